@@ -1,0 +1,95 @@
+/* Safety supervisor: a table-driven state machine.
+ *
+ * States: BOOT -> IDLE <-> PRESSURE, VENT; any -> FAULT on a fault; FAULT -> IDLE only by a
+ * CLEAR command, and only when no fault condition is present any more.
+ * The state decides what the actuators do (sl_sup_action): BOOT/IDLE hold (all valves
+ * closed), PRESSURE runs the PID, VENT and FAULT open the exhausts.
+ * Faults latch a bit in fault_bits (bit code-1) and stay until CLEAR.
+ * State and fault numbering equal the DBC's value tables (FW_HEARTBEAT.STATE, FAULT.CODE).
+ */
+#ifndef SL_SUPERVISOR_H
+#define SL_SUPERVISOR_H
+
+#include <stdbool.h>
+#include <stdint.h>
+#include "sl_config.h"
+#include "sl_error.h"
+
+typedef enum {
+    SL_STATE_BOOT = 0,
+    SL_STATE_IDLE = 1,
+    SL_STATE_PRESSURE = 2,
+    SL_STATE_VENT = 3,
+    SL_STATE_FAULT = 4,
+    SL_STATE_COUNT
+} sl_state_t;
+
+typedef enum {
+    SL_EV_BOOT_DONE = 0, /* self-test passed */
+    SL_EV_CMD_IDLE,      /* MODE_CMD IDLE */
+    SL_EV_CMD_VENT,      /* MODE_CMD VENT */
+    SL_EV_CMD_PRESSURE,  /* MODE_CMD PRESSURE */
+    SL_EV_CMD_CLEAR,     /* MODE_CMD CLEAR_FAULT */
+    SL_EV_FAULT,         /* a fault latched (raised internally by sl_sup_raise) */
+    SL_EV_COUNT
+} sl_event_t;
+
+typedef enum {
+    SL_FAULT_NONE = 0,
+    SL_FAULT_OVERPRESSURE = 1,   /* a chamber above its hard cap */
+    SL_FAULT_HEARTBEAT_LOST = 2, /* host silent longer than the watchdog timeout */
+    SL_FAULT_SENSOR_RANGE = 3,   /* ADC counts outside the sensor's valid band */
+    SL_FAULT_NONFINITE = 4,      /* a NaN/Inf reached a control input */
+    SL_FAULT_HIL_SEQUENCE = 5,   /* lockstep frames out of order */
+    SL_FAULT_COUNT
+} sl_fault_t;
+
+#define SL_FAULT_BIT(code) ((uint16_t)(1u << ((unsigned)(code) - 1u)))
+
+typedef enum {
+    SL_ACT_HOLD = 0, /* all valves closed */
+    SL_ACT_PID,      /* pressure PID drives the valves */
+    SL_ACT_VENT      /* exhaust valves fully open, inlets closed */
+} sl_action_t;
+
+typedef struct {
+    float cap_pa[SL_MAX_CHAMBERS];   /* hard pressure cap per chamber, Pa (gauge) */
+    uint16_t adc_min;                /* lowest valid sensor reading, counts */
+    uint16_t adc_max;                /* highest valid sensor reading, counts */
+    uint32_t heartbeat_timeout_ms;   /* host silence that trips the watchdog */
+    uint8_t n_chambers;              /* active chambers, 1..SL_MAX_CHAMBERS */
+} sl_safety_config_t;
+
+typedef struct {
+    float pressure_pa[SL_MAX_CHAMBERS];  /* converted sensor readings */
+    uint16_t adc[SL_MAX_CHAMBERS];       /* raw counts */
+    uint32_t ms_since_heartbeat;         /* time since the last host heartbeat */
+    bool heartbeat_seen;                 /* watchdog is armed by the first heartbeat */
+} sl_safety_inputs_t;
+
+typedef struct {
+    sl_state_t state;
+    uint16_t fault_bits;       /* latched faults */
+    sl_fault_t last_fault;     /* most recent fault code */
+    uint8_t last_chamber;      /* chamber of the most recent fault (0xFF: none) */
+    int32_t last_value;        /* offending value (Pa, counts or ms) */
+    uint8_t fault_count;       /* faults latched since boot, saturating */
+    uint16_t rejected_events;  /* events the table refused, saturating */
+} sl_supervisor_t;
+
+void sl_sup_init(sl_supervisor_t *sup);
+/* Applies an event through the transition table. Refused transitions return SL_ERR_STATE and
+ * leave the state unchanged. CLEAR clears fault_bits (the next check re-latches any fault whose
+ * condition persists). */
+sl_err_t sl_sup_event(sl_supervisor_t *sup, sl_event_t ev);
+/* Latches a fault and enters FAULT. Returns true if this fault bit was newly latched. */
+bool sl_sup_raise(sl_supervisor_t *sup, sl_fault_t code, uint8_t chamber, int32_t value);
+/* Per-tick safety checks (cap, sensor range, non-finite pressures, watchdog); raises faults.
+ * Returns the number of newly latched faults. */
+int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_safety_inputs_t *in);
+sl_action_t sl_sup_action(const sl_supervisor_t *sup);
+const char *sl_state_name(sl_state_t s);
+const char *sl_fault_name(sl_fault_t f);
+const char *sl_event_name(sl_event_t e);
+
+#endif
