@@ -41,6 +41,7 @@ add_library(sl_core STATIC ${SL_CORE_SOURCES})
 target_include_directories(sl_core PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/src")
 target_link_libraries(sl_core PUBLIC sl_dbc m)
 target_compile_options(sl_core PRIVATE ${SL_WARN} -Werror)
+add_dependencies(sl_core sl_dbc)
 
 # --- host HAL and the emulator ---
 file(GLOB SL_HAL_HOST_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/src/hal/host/*.c")

@@ -13,11 +13,20 @@
 #include "../core/sl_error.h"
 #include "cobs.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define SL_FRAME_VERSION 1u
 #define SL_FRAME_MAX_PAYLOAD 8u
 #define SL_FRAME_HEADER 5u
 #define SL_FRAME_RAW_MAX (SL_FRAME_HEADER + SL_FRAME_MAX_PAYLOAD + 2u)            /* 15 */
 #define SL_FRAME_WIRE_MAX (SL_COBS_MAX_ENCODED(SL_FRAME_RAW_MAX) + 1u)            /* 17 */
+#define SL_FRAME_RAW_MIN (SL_FRAME_HEADER + 2u)                                   /* 7 */
+/* Largest COBS block (without delimiter) of a valid frame; the stream decoder rejects a
+ * longer block OVERSIZE at its delimiter without decoding it. */
+#define SL_FRAME_BLOCK_MAX (SL_FRAME_WIRE_MAX - 1u)                                /* 16 */
+#define SL_FRAME_ID_MAX 0x7FFu                                                      /* 11-bit */
 
 /* One CAN-style message: what both transports carry. */
 typedef struct {
@@ -48,5 +57,9 @@ void sl_frame_stream_init(sl_frame_stream_t *s);
 /* Returns SL_ERR_PENDING until a delimiter arrives; then SL_OK with msg/seq filled, or the
  * rejection reason. Empty frames (two delimiters in a row) are skipped (SL_ERR_PENDING). */
 sl_err_t sl_frame_stream_push(sl_frame_stream_t *s, uint8_t byte, sl_msg_t *msg, uint8_t *seq);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -1,7 +1,11 @@
 /* Safety supervisor: a table-driven state machine.
  *
  * States: BOOT -> IDLE <-> PRESSURE, VENT; any -> FAULT on a fault; FAULT -> IDLE only by a
- * CLEAR command, and only when no fault condition is present any more.
+ * CLEAR command. CLEAR is always accepted in FAULT and clears fault_bits; if a fault condition
+ * is still present, the next sl_sup_check re-latches it and the state returns to FAULT.
+ * Commands in BOOT (CLEAR included) and commands other than CLEAR in FAULT are refused;
+ * repeated commands (IDLE in IDLE, ...) and CLEAR outside FAULT are accepted no-ops;
+ * BOOT_DONE outside BOOT is refused.
  * The state decides what the actuators do (sl_sup_action): BOOT/IDLE hold (all valves
  * closed), PRESSURE runs the PID, VENT and FAULT open the exhausts.
  * Faults latch a bit in fault_bits (bit code-1) and stay until CLEAR.
@@ -14,6 +18,10 @@
 #include <stdint.h>
 #include "sl_config.h"
 #include "sl_error.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
 
 typedef enum {
     SL_STATE_BOOT = 0,
@@ -82,14 +90,26 @@ void sl_sup_init(sl_supervisor_t *sup);
  * leave the state unchanged. CLEAR clears fault_bits (the next check re-latches any fault whose
  * condition persists). */
 sl_err_t sl_sup_event(sl_supervisor_t *sup, sl_event_t ev);
-/* Latches a fault and enters FAULT. Returns true if this fault bit was newly latched. */
+/* Latches a fault and enters FAULT. Returns true if this fault bit was newly latched.
+ * last_fault/last_chamber/last_value and fault_count (saturating at 255) are updated only when
+ * the bit is newly latched. code NONE or out of range: no effect, returns false. */
 bool sl_sup_raise(sl_supervisor_t *sup, sl_fault_t code, uint8_t chamber, int32_t value);
 /* Per-tick safety checks (cap, sensor range, non-finite pressures, watchdog); raises faults.
- * Returns the number of newly latched faults. */
+ * Runs in every state. Per chamber 0..n_chambers-1 (n_chambers above SL_MAX_CHAMBERS is clamped
+ * to it; 0 checks no chamber, the watchdog still runs):
+ *   adc outside [adc_min, adc_max]  -> SENSOR_RANGE, value = counts
+ *   pressure not finite             -> NONFINITE, value = 0 (NaN), +1 (+Inf), -1 (-Inf)
+ *   !(pressure <= cap) otherwise    -> OVERPRESSURE, value = Pa rounded (a NaN cap trips too)
+ * heartbeat_seen && ms_since_heartbeat > heartbeat_timeout_ms -> HEARTBEAT_LOST, chamber 0xFF,
+ * value = ms. Returns the number of newly latched faults, or -1 if an argument is NULL. */
 int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_safety_inputs_t *in);
 sl_action_t sl_sup_action(const sl_supervisor_t *sup);
 const char *sl_state_name(sl_state_t s);
 const char *sl_fault_name(sl_fault_t f);
 const char *sl_event_name(sl_event_t e);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

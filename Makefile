@@ -1,0 +1,44 @@
+# SoftLoop: `make demo` runs the whole loop, `make test` runs every test. Both bootstrap
+# their own environment (Debian packages, .venv) idempotently.
+SHELL := /bin/bash
+PY := .venv/bin/python
+BUILD := build/host
+JOBS ?= $(shell nproc)
+
+.PHONY: all bootstrap firmware test test-firmware test-python check-generated demo bench clean help
+
+all: firmware
+
+help:
+	@echo "make demo    the whole loop: fw_emu + HIL simulator (planar arm), plot/log/metrics in out/demo"
+	@echo "make test    every test: ctest (GoogleTest) and pytest, plus generated-file checks"
+	@echo "make bench   benchmarks as JSON in out/bench/"
+	@echo "make firmware  build fw_emu and the unit tests into $(BUILD)"
+
+bootstrap:
+	@scripts/bootstrap.sh
+
+firmware: bootstrap
+	@cmake -S firmware -B $(BUILD) -G Ninja -DSL_PYTHON=$(CURDIR)/$(PY) >/dev/null
+	@cmake --build $(BUILD) -j $(JOBS)
+
+test-firmware: firmware
+	ctest --test-dir $(BUILD) --output-on-failure -j $(JOBS)
+
+test-python: firmware
+	$(PY) -m pytest -q
+
+check-generated: bootstrap
+	$(PY) protocol/vectors/make_vectors.py --check
+
+test: test-firmware check-generated test-python
+
+demo: firmware
+	$(PY) -m host.cli demo --out out/demo
+
+bench: firmware
+	@mkdir -p out/bench
+	$(PY) -m host.cli bench hil --robot planar_arm --json | tee out/bench/hil.json
+
+clean:
+	rm -rf build out

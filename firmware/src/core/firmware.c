@@ -1,0 +1,497 @@
+/* The firmware application. Portable C99: everything here builds for the host, AVR and M4. */
+#include "firmware.h"
+
+#include <math.h>
+#include <stddef.h>
+#include <string.h>
+
+#include "../control/pid.h"
+#include "../control/valve_pwm.h"
+#include "../hal/hal.h"
+#include "scheduler.h"
+#include "sl_assert.h"
+#include "softloop_dbc.h"
+
+#define HEARTBEAT_PERIOD_MS 100u
+#define LINK_STATUS_PERIOD_MS 1000u
+#define HIL_ADC_PER_FRAME 3u
+#define HIL_VALVES_PER_FRAME 2u
+#define TELEMETRY_PER_FRAME 2u
+#define SETPOINTS_PER_FRAME 3u
+
+static sl_fw_state_t g;
+static sl_pid_t g_pid[SL_MAX_CHAMBERS];
+static uint16_t g_hil_adc[SL_MAX_CHAMBERS];
+static bool g_hil_active;
+static bool g_hil_have_tick;
+static uint16_t g_hil_tick;
+static uint8_t g_hb_seq;
+static sl_job_t g_jobs[3];
+
+/* ------------------------------------------------------------------ sending */
+
+static void send(uint16_t id, const uint8_t *data, int len)
+{
+    if (len < 0) {
+        g.counters.tx_dropped++;
+        return;
+    }
+    sl_msg_t m;
+    m.id = id;
+    m.len = (uint8_t)len;
+    memcpy(m.data, data, (size_t)len);
+    if (hal_link_send(&m) != SL_OK) {
+        g.counters.tx_dropped++;
+    }
+}
+
+static void send_fw_heartbeat(uint32_t tick)
+{
+    (void)tick;
+    struct softloop_dbc_fw_heartbeat_t hb;
+    uint8_t buf[8];
+    softloop_dbc_fw_heartbeat_init(&hb);
+    hb.state = (uint8_t)g.sup.state;
+    hb.n_chambers = g.params.n_chambers;
+    hb.seq = g_hb_seq++;
+    hb.fault_bits = g.sup.fault_bits;
+    hb.uptime_ms = g.tick;
+    send(SOFTLOOP_DBC_FW_HEARTBEAT_FRAME_ID, buf, softloop_dbc_fw_heartbeat_pack(buf, &hb, sizeof buf));
+}
+
+static int8_t duty_percent(uint8_t c)
+{
+    float u = g.command[c];
+    if (u > 1.0f) u = 1.0f;
+    if (u < -1.0f) u = -1.0f;
+    return (int8_t)lroundf(u * 100.0f);
+}
+
+static int16_t pressure_raw(float pa)
+{
+    if (!isfinite(pa)) {
+        pa = 0.0f;
+    }
+    if (pa > 300000.0f) pa = 300000.0f;
+    if (pa < -50000.0f) pa = -50000.0f;
+    return (int16_t)lroundf(pa / 10.0f);
+}
+
+static void send_telemetry(uint32_t tick)
+{
+    if (g.params.telemetry_period_ms == 0u || (tick % g.params.telemetry_period_ms) != 0u) {
+        return;
+    }
+    const uint8_t n = g.params.n_chambers;
+    for (uint8_t grp = 0; grp * TELEMETRY_PER_FRAME < n; ++grp) {
+        struct softloop_dbc_pressure_telemetry_t t;
+        uint8_t buf[8];
+        const uint8_t c0 = (uint8_t)(grp * TELEMETRY_PER_FRAME);
+        const uint8_t c1 = (uint8_t)(c0 + 1u);
+        softloop_dbc_pressure_telemetry_init(&t);
+        t.group = grp;
+        switch (grp) {
+        case 0:
+            t.pressure_0 = pressure_raw(g.pressure_pa[c0]); t.duty_0 = duty_percent(c0);
+            t.pressure_1 = pressure_raw(g.pressure_pa[c1]); t.duty_1 = duty_percent(c1);
+            break;
+        case 1:
+            t.pressure_2 = pressure_raw(g.pressure_pa[c0]); t.duty_2 = duty_percent(c0);
+            t.pressure_3 = pressure_raw(g.pressure_pa[c1]); t.duty_3 = duty_percent(c1);
+            break;
+        case 2:
+            t.pressure_4 = pressure_raw(g.pressure_pa[c0]); t.duty_4 = duty_percent(c0);
+            t.pressure_5 = pressure_raw(g.pressure_pa[c1]); t.duty_5 = duty_percent(c1);
+            break;
+        default:
+            t.pressure_6 = pressure_raw(g.pressure_pa[c0]); t.duty_6 = duty_percent(c0);
+            t.pressure_7 = pressure_raw(g.pressure_pa[c1]); t.duty_7 = duty_percent(c1);
+            break;
+        }
+        send(SOFTLOOP_DBC_PRESSURE_TELEMETRY_FRAME_ID, buf,
+             softloop_dbc_pressure_telemetry_pack(buf, &t, sizeof buf));
+    }
+}
+
+static void send_link_status(uint32_t tick)
+{
+    (void)tick;
+    struct softloop_dbc_link_status_t s;
+    uint8_t buf[8];
+    softloop_dbc_link_status_init(&s);
+    s.rx_ok = g.counters.rx_ok;
+    s.rx_dropped = (uint16_t)(g.counters.rx_dropped > 0xFFFFu ? 0xFFFFu : g.counters.rx_dropped);
+    s.tx_dropped = (uint16_t)(g.counters.tx_dropped > 0xFFFFu ? 0xFFFFu : g.counters.tx_dropped);
+    send(SOFTLOOP_DBC_LINK_STATUS_FRAME_ID, buf, softloop_dbc_link_status_pack(buf, &s, sizeof buf));
+}
+
+static void send_fault(void)
+{
+    struct softloop_dbc_fault_t f;
+    uint8_t buf[8];
+    softloop_dbc_fault_init(&f);
+    f.code = (uint8_t)g.sup.last_fault;
+    f.chamber = g.sup.last_chamber;
+    f.fault_bits = g.sup.fault_bits;
+    int32_t v = g.sup.last_value;
+    if (v > 8388607) v = 8388607;
+    if (v < -8388608) v = -8388608;
+    f.value = v;
+    f.count = g.sup.fault_count;
+    send(SOFTLOOP_DBC_FAULT_FRAME_ID, buf, softloop_dbc_fault_pack(buf, &f, sizeof buf));
+}
+
+static void send_model_info(void)
+{
+    struct softloop_dbc_model_info_t mi;
+    uint8_t buf[8];
+    softloop_dbc_model_info_init(&mi);
+    mi.kind = SOFTLOOP_DBC_MODEL_INFO_KIND_NONE_CHOICE; /* no predictive model in this image */
+    send(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID, buf, softloop_dbc_model_info_pack(buf, &mi, sizeof buf));
+}
+
+static void send_param_value(uint16_t id, sl_param_status_t status)
+{
+    struct softloop_dbc_param_value_t pv;
+    uint8_t buf[8];
+    float v = 0.0f;
+    softloop_dbc_param_value_init(&pv);
+    (void)sl_params_get(&g.params, id, &v);
+    pv.id = id;
+    pv.status = (uint8_t)status;
+    pv.value = v;
+    send(SOFTLOOP_DBC_PARAM_VALUE_FRAME_ID, buf, softloop_dbc_param_value_pack(buf, &pv, sizeof buf));
+}
+
+static void send_hil_actuator(uint16_t tick)
+{
+    const uint8_t n = g.params.n_chambers;
+    const uint8_t groups = (uint8_t)((n + HIL_VALVES_PER_FRAME - 1u) / HIL_VALVES_PER_FRAME);
+    for (uint8_t grp = 0; grp < groups; ++grp) {
+        struct softloop_dbc_hil_actuator_t a;
+        uint8_t buf[8];
+        uint16_t in0 = 0, ex0 = 0, in1 = 0, ex1 = 0;
+        const uint8_t c0 = (uint8_t)(grp * HIL_VALVES_PER_FRAME);
+        hal_valves_on_time_us(c0, &in0, &ex0);
+        if (c0 + 1u < n) {
+            hal_valves_on_time_us((uint8_t)(c0 + 1u), &in1, &ex1);
+        }
+        softloop_dbc_hil_actuator_init(&a);
+        a.tick = tick;
+        a.group = grp;
+        a.last = (grp + 1u == groups) ? 1u : 0u;
+        switch (grp) {
+        case 0: a.inlet_on_us_0 = in0; a.exhaust_on_us_0 = ex0; a.inlet_on_us_1 = in1; a.exhaust_on_us_1 = ex1; break;
+        case 1: a.inlet_on_us_2 = in0; a.exhaust_on_us_2 = ex0; a.inlet_on_us_3 = in1; a.exhaust_on_us_3 = ex1; break;
+        case 2: a.inlet_on_us_4 = in0; a.exhaust_on_us_4 = ex0; a.inlet_on_us_5 = in1; a.exhaust_on_us_5 = ex1; break;
+        default: a.inlet_on_us_6 = in0; a.exhaust_on_us_6 = ex0; a.inlet_on_us_7 = in1; a.exhaust_on_us_7 = ex1; break;
+        }
+        send(SOFTLOOP_DBC_HIL_ACTUATOR_FRAME_ID, buf, softloop_dbc_hil_actuator_pack(buf, &a, sizeof buf));
+    }
+}
+
+/* ------------------------------------------------------------------ configuration */
+
+static void apply_params(void)
+{
+    const sl_pid_config_t cfg = { g.params.pid_kp, g.params.pid_ki, g.params.pid_kd,
+                                  g.params.pid_d_tau_s, -1.0f, 1.0f, 1.0f / (float)SL_TICK_HZ };
+    for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+        (void)sl_pid_init(&g_pid[c], &cfg); /* cfg validated by sl_params_check */
+    }
+    g_jobs[0] = (sl_job_t){ "telemetry", 1u, 0u, send_telemetry };
+    g_jobs[1] = (sl_job_t){ "fw_heartbeat", HEARTBEAT_PERIOD_MS, 0u, send_fw_heartbeat };
+    g_jobs[2] = (sl_job_t){ "link_status", LINK_STATUS_PERIOD_MS, 500u, send_link_status };
+}
+
+static void sup_event(sl_event_t ev)
+{
+    const sl_state_t before = g.sup.state;
+    (void)sl_sup_event(&g.sup, ev);
+    if (g.sup.state == SL_STATE_PRESSURE && before != SL_STATE_PRESSURE) {
+        for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+            sl_pid_reset(&g_pid[c]);
+        }
+    }
+}
+
+void fw_init(sl_clock_mode_t clock)
+{
+    memset(&g, 0, sizeof g);
+    memset(g_hil_adc, 0, sizeof g_hil_adc);
+    g_hil_active = false;
+    g_hil_have_tick = false;
+    g_hil_tick = 0u;
+    g_hb_seq = 0u;
+    g.clock = clock;
+    sl_params_default(&g.params);
+    sl_sup_init(&g.sup);
+    apply_params();
+    if (sl_params_check(&g.params) == SL_OK) {
+        sup_event(SL_EV_BOOT_DONE);
+    }
+    send_model_info();
+}
+
+const sl_fw_state_t *fw_state(void) { return &g; }
+
+/* ------------------------------------------------------------------ control tick */
+
+static void run_actuators(void)
+{
+    const sl_action_t act = sl_sup_action(&g.sup);
+    const uint8_t n = g.params.n_chambers;
+    for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+        sl_valve_duty_t d = { 0.0f, 0.0f };
+        float u = 0.0f;
+        if (c < n) {
+            if (act == SL_ACT_PID) {
+                float sp = g.setpoint_pa[c];
+                if (sp > g.params.setpoint_max_pa[c]) sp = g.params.setpoint_max_pa[c];
+                if (sp < 0.0f) sp = 0.0f;
+                if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
+                    sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
+                    if (sl_sup_raise(&g.sup, SL_FAULT_NONFINITE, c, 0)) {
+                        send_fault();
+                    }
+                    d.inlet = 0.0f;
+                    d.exhaust = 1.0f;
+                    u = -1.0f;
+                }
+            } else if (act == SL_ACT_VENT) {
+                d.exhaust = 1.0f;
+                u = -1.0f;
+            }
+        }
+        g.command[c] = u;
+        hal_valves_set(c, d.inlet, d.exhaust, g.params.pwm.period_s);
+    }
+}
+
+void fw_tick(void)
+{
+    g.tick++;
+    hal_tick_begin(g.tick);
+
+    sl_safety_inputs_t in;
+    memset(&in, 0, sizeof in);
+    for (uint8_t c = 0; c < g.params.n_chambers; ++c) {
+        uint16_t counts = 0u;
+        if (g_hil_active) {
+            counts = g_hil_adc[c];
+        } else if (hal_adc_read(c, &counts) != SL_OK) {
+            counts = 0u; /* outside the valid band: SENSOR_RANGE */
+        }
+        in.adc[c] = counts;
+        in.pressure_pa[c] = sl_params_counts_to_pa(&g.params, counts);
+        g.pressure_pa[c] = in.pressure_pa[c];
+    }
+    in.heartbeat_seen = g.heartbeat_seen;
+    in.ms_since_heartbeat = g.tick - g.last_heartbeat_tick;
+
+    const sl_safety_config_t cfg = {
+        { g.params.cap_pa[0], g.params.cap_pa[1], g.params.cap_pa[2], g.params.cap_pa[3],
+          g.params.cap_pa[4], g.params.cap_pa[5], g.params.cap_pa[6], g.params.cap_pa[7] },
+        g.params.adc_min_counts, g.params.adc_max_counts, g.params.heartbeat_timeout_ms,
+        g.params.n_chambers };
+    if (sl_sup_check(&g.sup, &cfg, &in) > 0) {
+        send_fault();
+    }
+    run_actuators();
+    (void)sl_sched_run(g_jobs, (uint8_t)(sizeof g_jobs / sizeof g_jobs[0]), g.tick);
+}
+
+/* ------------------------------------------------------------------ dispatch */
+
+static bool on_host_heartbeat(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_host_heartbeat_t hb;
+    if (softloop_dbc_host_heartbeat_unpack(&hb, d, len) != 0) return false;
+    g.heartbeat_seen = true;
+    g.last_heartbeat_tick = g.tick;
+    return true;
+}
+
+SL_STATIC_ASSERT(SOFTLOOP_DBC_MODE_CMD_MODE_CLEAR_FAULT_CHOICE == 3u, mode_table_in_sync);
+
+static bool on_mode_cmd(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_mode_cmd_t m;
+    if (softloop_dbc_mode_cmd_unpack(&m, d, len) != 0 ||
+        !softloop_dbc_mode_cmd_mode_is_in_range(m.mode)) {
+        return false;
+    }
+    static const sl_event_t k_mode_event[] = {
+        SL_EV_CMD_IDLE,     /* SOFTLOOP_DBC_MODE_CMD_MODE_IDLE_CHOICE */
+        SL_EV_CMD_VENT,     /* ..._VENT_CHOICE */
+        SL_EV_CMD_PRESSURE, /* ..._PRESSURE_CHOICE */
+        SL_EV_CMD_CLEAR,    /* ..._CLEAR_FAULT_CHOICE */
+    };
+    sup_event(k_mode_event[m.mode]);
+    return true;
+}
+
+static bool set_setpoint(uint8_t c, int16_t raw)
+{
+    if (c >= SL_MAX_CHAMBERS) return false;
+    g.setpoint_pa[c] = softloop_dbc_pressure_setpoint_setpoint_0_decode(raw);
+    return true;
+}
+
+static bool on_pressure_setpoint(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_pressure_setpoint_t s;
+    if (softloop_dbc_pressure_setpoint_unpack(&s, d, len) != 0) return false;
+    int16_t raw[SETPOINTS_PER_FRAME];
+    switch (s.group) {
+    case 0: raw[0] = s.setpoint_0; raw[1] = s.setpoint_1; raw[2] = s.setpoint_2; break;
+    case 1: raw[0] = s.setpoint_3; raw[1] = s.setpoint_4; raw[2] = s.setpoint_5; break;
+    case 2: raw[0] = s.setpoint_6; raw[1] = s.setpoint_7; raw[2] = s.setpoint_8; break;
+    default: return false;
+    }
+    for (uint8_t j = 0; j < SETPOINTS_PER_FRAME; ++j) {
+        if (!softloop_dbc_pressure_setpoint_setpoint_0_is_in_range(raw[j])) return false;
+    }
+    for (uint8_t j = 0; j < SETPOINTS_PER_FRAME; ++j) {
+        (void)set_setpoint((uint8_t)(s.group * SETPOINTS_PER_FRAME + j), raw[j]);
+    }
+    return true;
+}
+
+static bool on_measurement(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_measurement_t m;
+    if (softloop_dbc_measurement_unpack(&m, d, len) != 0) return false;
+    if (m.index >= SL_MAX_OUTPUTS / 2u) return false;
+    /* every element of MEASUREMENT shares the scaling of Y_0 */
+    int32_t a = 0, b = 0;
+    switch (m.index) {
+#define Y_CASE(i, e0, e1) case i: a = m.y_##e0; b = m.y_##e1; break;
+        Y_CASE(0, 0, 1) Y_CASE(1, 2, 3) Y_CASE(2, 4, 5) Y_CASE(3, 6, 7) Y_CASE(4, 8, 9)
+        Y_CASE(5, 10, 11) Y_CASE(6, 12, 13) Y_CASE(7, 14, 15) Y_CASE(8, 16, 17)
+        Y_CASE(9, 18, 19) Y_CASE(10, 20, 21) Y_CASE(11, 22, 23) Y_CASE(12, 24, 25)
+        Y_CASE(13, 26, 27) Y_CASE(14, 28, 29) Y_CASE(15, 30, 31) Y_CASE(16, 32, 33)
+        Y_CASE(17, 34, 35) Y_CASE(18, 36, 37) Y_CASE(19, 38, 39) Y_CASE(20, 40, 41)
+        Y_CASE(21, 42, 43) Y_CASE(22, 44, 45) Y_CASE(23, 46, 47)
+#undef Y_CASE
+    default: return false;
+    }
+    if (!softloop_dbc_measurement_y_0_is_in_range(a) || !softloop_dbc_measurement_y_0_is_in_range(b)) {
+        return false;
+    }
+    g.y[2u * m.index] = softloop_dbc_measurement_y_0_decode(a);
+    g.y[2u * m.index + 1u] = softloop_dbc_measurement_y_0_decode(b);
+    if (g.y_valid_count < 254u) g.y_valid_count = (uint8_t)(g.y_valid_count + 2u);
+    return true;
+}
+
+static bool on_param_set(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_param_set_t p;
+    if (softloop_dbc_param_set_unpack(&p, d, len) != 0) return false;
+    sl_param_status_t st;
+    if (g.sup.state != SL_STATE_IDLE && g.sup.state != SL_STATE_BOOT) {
+        st = SL_PARAM_BUSY;
+    } else {
+        st = sl_params_set(&g.params, p.id, p.value);
+        if (st == SL_PARAM_OK) {
+            apply_params();
+        }
+    }
+    send_param_value(p.id, st);
+    return st == SL_PARAM_OK || st == SL_PARAM_BUSY;
+}
+
+static bool on_param_get(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_param_get_t p;
+    if (softloop_dbc_param_get_unpack(&p, d, len) != 0) return false;
+    float v;
+    const sl_param_status_t st = sl_params_get(&g.params, p.id, &v);
+    send_param_value(p.id, st);
+    return st == SL_PARAM_OK;
+}
+
+static bool on_hil_sensor(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_hil_sensor_t s;
+    if (softloop_dbc_hil_sensor_unpack(&s, d, len) != 0) return false;
+    uint16_t adc[HIL_ADC_PER_FRAME];
+    switch (s.group) {
+    case 0: adc[0] = s.adc_0; adc[1] = s.adc_1; adc[2] = s.adc_2; break;
+    case 1: adc[0] = s.adc_3; adc[1] = s.adc_4; adc[2] = s.adc_5; break;
+    case 2: adc[0] = s.adc_6; adc[1] = s.adc_7; adc[2] = s.adc_8; break;
+    default: return false;
+    }
+    for (uint8_t j = 0; j < HIL_ADC_PER_FRAME; ++j) {
+        const unsigned c = (unsigned)s.group * HIL_ADC_PER_FRAME + j;
+        if (c < SL_MAX_CHAMBERS) g_hil_adc[c] = adc[j];
+    }
+    g_hil_active = true;
+    if (!s.last || g.clock != SL_CLOCK_LOCKSTEP) {
+        return true;
+    }
+    if (g_hil_have_tick && s.tick == g_hil_tick) {
+        /* the simulator repeated a tick (its answer was lost): answer again, do not run twice */
+        g.counters.hil_duplicate++;
+        send_hil_actuator(s.tick);
+        return true;
+    }
+    if (g_hil_have_tick && s.tick != (uint16_t)(g_hil_tick + 1u)) {
+        if (sl_sup_raise(&g.sup, SL_FAULT_HIL_SEQUENCE, 0xFFu, (int32_t)s.tick)) {
+            send_fault();
+        }
+    }
+    g_hil_have_tick = true;
+    g_hil_tick = s.tick;
+    g.counters.hil_ticks++;
+    fw_tick();
+    send_hil_actuator(s.tick);
+    return true;
+}
+
+typedef bool (*rx_handler_t)(const uint8_t *data, uint8_t len);
+typedef struct {
+    uint16_t id;
+    rx_handler_t fn;
+} rx_entry_t;
+
+/* Messages the firmware receives; everything else is counted and dropped. */
+static const rx_entry_t k_rx[] = {
+    { SOFTLOOP_DBC_HOST_HEARTBEAT_FRAME_ID, on_host_heartbeat },
+    { SOFTLOOP_DBC_MODE_CMD_FRAME_ID, on_mode_cmd },
+    { SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, on_pressure_setpoint },
+    { SOFTLOOP_DBC_MEASUREMENT_FRAME_ID, on_measurement },
+    { SOFTLOOP_DBC_PARAM_SET_FRAME_ID, on_param_set },
+    { SOFTLOOP_DBC_PARAM_GET_FRAME_ID, on_param_get },
+    { SOFTLOOP_DBC_HIL_SENSOR_FRAME_ID, on_hil_sensor },
+};
+
+void fw_on_message(const sl_msg_t *msg)
+{
+    if (msg == NULL) {
+        return;
+    }
+    const int dbc_len = sl_msg_dbc_length(msg->id);
+    if (dbc_len < 0 || msg->len != (uint8_t)dbc_len) {
+        g.counters.rx_dropped++;
+        return;
+    }
+    for (size_t i = 0; i < sizeof k_rx / sizeof k_rx[0]; ++i) {
+        if (k_rx[i].id == msg->id) {
+            if (k_rx[i].fn(msg->data, msg->len)) {
+                g.counters.rx_ok++;
+            } else {
+                g.counters.rx_dropped++;
+            }
+            return;
+        }
+    }
+    g.counters.rx_dropped++;
+}
+
+void fw_on_link_error(sl_err_t reason)
+{
+    (void)reason;
+    g.counters.rx_dropped++;
+}

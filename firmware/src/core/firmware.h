@@ -1,0 +1,50 @@
+/* The firmware application: message dispatch, the 1 kHz control tick and its periodic jobs.
+ * Platform code (hal/<target>/) calls only these. One static instance; no heap. */
+#ifndef SL_FIRMWARE_H
+#define SL_FIRMWARE_H
+
+#include <stdbool.h>
+#include <stdint.h>
+#include "../comm/frame.h"
+#include "params.h"
+#include "supervisor.h"
+
+typedef enum {
+    SL_CLOCK_REALTIME = 0, /* the platform's timer calls fw_tick() at 1 kHz */
+    SL_CLOCK_LOCKSTEP = 1  /* HIL: the HIL_SENSOR frame with LAST=1 runs the tick */
+} sl_clock_mode_t;
+
+typedef struct {
+    uint32_t rx_ok;        /* messages accepted by dispatch */
+    uint32_t rx_dropped;   /* malformed frames and messages refused (bad CRC, length, unknown id, range) */
+    uint32_t tx_dropped;   /* messages the link could not send */
+    uint32_t hil_ticks;    /* ticks run by HIL frames */
+    uint32_t hil_duplicate;/* repeated HIL ticks answered again without running */
+} sl_fw_counters_t;
+
+/* Read-only view of the firmware state, for the emulator's tests and debug output. */
+typedef struct {
+    sl_supervisor_t sup;
+    sl_params_t params;
+    float setpoint_pa[SL_MAX_CHAMBERS];
+    float pressure_pa[SL_MAX_CHAMBERS];
+    float command[SL_MAX_CHAMBERS];  /* PID output u in [-1, 1] */
+    float y[SL_MAX_OUTPUTS];         /* last measurement vector from the host */
+    uint8_t y_valid_count;           /* measurement elements received since boot (saturating) */
+    uint32_t tick;                   /* control ticks since boot (= ms) */
+    uint32_t last_heartbeat_tick;
+    bool heartbeat_seen;
+    sl_fw_counters_t counters;
+    sl_clock_mode_t clock;
+} sl_fw_state_t;
+
+void fw_init(sl_clock_mode_t clock);
+/* One control tick: sensors, supervisor, PID, PWM, periodic telemetry. */
+void fw_tick(void);
+/* A message from the link (already de-framed / CAN-received). */
+void fw_on_message(const sl_msg_t *msg);
+/* The link layer rejected a frame (bad CRC, COBS, ...): counted in LINK_STATUS.RX_DROPPED. */
+void fw_on_link_error(sl_err_t reason);
+const sl_fw_state_t *fw_state(void);
+
+#endif

@@ -1,0 +1,51 @@
+/* Firmware parameters: one table, ids and names from the DBC (PARAM_SET.ID value table).
+ * Values are SI floats on the wire; each has a range, and a set is refused (nothing changes)
+ * unless the whole parameter set stays consistent. */
+#ifndef SL_PARAMS_H
+#define SL_PARAMS_H
+
+#include <stdint.h>
+#include "sl_config.h"
+#include "sl_error.h"
+#include "../control/pid.h"
+#include "../control/valve_pwm.h"
+
+typedef struct {
+    uint8_t n_chambers;
+    sl_pwm_config_t pwm;
+    float pid_kp, pid_ki, pid_kd, pid_d_tau_s;
+    uint32_t heartbeat_timeout_ms;
+    float sensor_p_max_pa;   /* pressure at the sensor's v_max_frac output */
+    uint8_t sensor_adc_bits; /* 10 or 12 */
+    float sensor_v_min_frac; /* sensor output at 0 Pa, fraction of supply */
+    float sensor_v_max_frac; /* sensor output at p_max, fraction of supply */
+    uint16_t adc_min_counts; /* readings below: sensor fault (open wire, short) */
+    uint16_t adc_max_counts;
+    uint16_t telemetry_period_ms;
+    float cap_pa[SL_MAX_CHAMBERS];          /* hard cap: above it the supervisor vents and faults */
+    float setpoint_max_pa[SL_MAX_CHAMBERS]; /* set-points are clamped to this (< cap) */
+} sl_params_t;
+
+typedef enum {
+    SL_PARAM_OK = 0,        /* DBC PARAM_VALUE.STATUS values */
+    SL_PARAM_UNKNOWN_ID = 1,
+    SL_PARAM_OUT_OF_RANGE = 2,
+    SL_PARAM_NOT_FINITE = 3,
+    SL_PARAM_BUSY = 4
+} sl_param_status_t;
+
+#define SL_PARAM_COUNT 32u
+
+/* Defaults: the planar two-chamber arm (host/hil_sim/robots/planar_arm.toml). */
+void sl_params_default(sl_params_t *p);
+/* Whole-set consistency (ranges, setpoint_max <= cap, adc_min < adc_max, PWM and PID configs). */
+sl_err_t sl_params_check(const sl_params_t *p);
+/* Reads parameter id as a float. */
+sl_param_status_t sl_params_get(const sl_params_t *p, uint16_t id, float *value);
+/* Writes parameter id; on any refusal p is unchanged. */
+sl_param_status_t sl_params_set(sl_params_t *p, uint16_t id, float value);
+const char *sl_param_name(uint16_t id);
+/* Sensor transfer: counts -> gauge Pa. */
+float sl_params_counts_to_pa(const sl_params_t *p, uint16_t counts);
+
+#endif

@@ -1,0 +1,25 @@
+/* Hardware abstraction: the only calls the portable firmware makes into a platform.
+ * Each target implements them in hal/<target>/ (host: the emulator). Register code lives there
+ * and nowhere else. */
+#ifndef SL_HAL_H
+#define SL_HAL_H
+
+#include <stdint.h>
+#include "../core/sl_error.h"
+#include "../comm/frame.h"
+
+/* The control tick `tick` (ms since boot) starts: platforms with software timers advance them. */
+void hal_tick_begin(uint32_t tick);
+/* Raw pressure-sensor reading of a chamber, ADC counts. */
+sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts);
+/* Valve duties of a chamber's inlet/exhaust pair, each in [0, 1], for PWM period period_s.
+ * The PWM timer latches a new duty at the start of its next period. */
+void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float period_s);
+/* Microseconds each valve of a chamber was open during the tick that just ran (HIL frames). */
+void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaust_us);
+/* Queues a message on the active link (CAN or framed serial). */
+sl_err_t hal_link_send(const sl_msg_t *msg);
+/* Free-running cycle counter (for solve-time statistics). */
+uint32_t hal_cycle_count(void);
+
+#endif

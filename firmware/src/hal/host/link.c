@@ -1,0 +1,358 @@
+/* Emulator links: slcan (Lawicel ASCII) on a pty, the framed serial link on a pty, SocketCAN. */
+#include "link.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <net/if.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <termios.h>
+#include <unistd.h>
+#include <linux/can.h>
+#include <linux/can/raw.h>
+
+#include "../../core/firmware.h"
+
+/* ------------------------------------------------------------------ tx buffer */
+
+static sl_err_t tx_append(sl_link_t *l, const void *data, size_t n)
+{
+    if (l->tx_len + n > sizeof l->tx) {
+        if (sl_link_flush(l) != SL_OK || l->tx_len + n > sizeof l->tx) {
+            return SL_ERR_SIZE;
+        }
+    }
+    memcpy(l->tx + l->tx_len, data, n);
+    l->tx_len += n;
+    return SL_OK;
+}
+
+sl_err_t sl_link_flush(sl_link_t *l)
+{
+    size_t off = 0;
+    if (l->kind == SL_LINK_SOCKETCAN) {
+        l->tx_len = 0;
+        return SL_OK;
+    }
+    while (off < l->tx_len) {
+        ssize_t w = write(l->fd, l->tx + off, l->tx_len - off);
+        if (w < 0) {
+            if (errno == EINTR) continue;
+            if (errno == EAGAIN || errno == EWOULDBLOCK) {
+                /* nobody reads the pty: drop what does not fit, the firmware carries on */
+                break;
+            }
+            l->tx_len = 0;
+            return SL_ERR_IO;
+        }
+        off += (size_t)w;
+    }
+    const sl_err_t err = off == l->tx_len ? SL_OK : SL_ERR_IO;
+    l->tx_len = 0;
+    return err;
+}
+
+/* ------------------------------------------------------------------ slcan */
+
+static int hexval(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+sl_err_t sl_slcan_parse(const char *line, size_t n, sl_msg_t *msg)
+{
+    if (n < 5 || line[0] != 't') return SL_ERR_TRUNCATED;
+    int id = 0;
+    for (int i = 1; i <= 3; ++i) {
+        const int h = hexval(line[i]);
+        if (h < 0) return SL_ERR_RANGE;
+        id = (id << 4) | h;
+    }
+    if (id > 0x7FF) return SL_ERR_RANGE;
+    const int dlc = hexval(line[4]);
+    if (dlc < 0 || dlc > 8) return SL_ERR_OVERSIZE;
+    if (n != 5u + 2u * (size_t)dlc) return n < 5u + 2u * (size_t)dlc ? SL_ERR_TRUNCATED : SL_ERR_OVERSIZE;
+    for (int i = 0; i < dlc; ++i) {
+        const int hi = hexval(line[5 + 2 * i]);
+        const int lo = hexval(line[6 + 2 * i]);
+        if (hi < 0 || lo < 0) return SL_ERR_RANGE;
+        msg->data[i] = (uint8_t)((hi << 4) | lo);
+    }
+    msg->id = (uint16_t)id;
+    msg->len = (uint8_t)dlc;
+    return SL_OK;
+}
+
+size_t sl_slcan_format(const sl_msg_t *msg, char *out, size_t cap)
+{
+    static const char hex[] = "0123456789ABCDEF";
+    const size_t n = 5u + 2u * msg->len + 1u;
+    if (cap < n || msg->len > 8u) return 0;
+    out[0] = 't';
+    out[1] = hex[(msg->id >> 8) & 0x7u];
+    out[2] = hex[(msg->id >> 4) & 0xFu];
+    out[3] = hex[msg->id & 0xFu];
+    out[4] = hex[msg->len];
+    for (unsigned i = 0; i < msg->len; ++i) {
+        out[5 + 2 * i] = hex[msg->data[i] >> 4];
+        out[6 + 2 * i] = hex[msg->data[i] & 0xFu];
+    }
+    out[n - 1] = '\r';
+    return n;
+}
+
+static void slcan_reply(sl_link_t *l, const char *s) { (void)tx_append(l, s, strlen(s)); }
+
+void sl_slcan_handle_line(sl_link_t *l, const char *line, size_t n)
+{
+    if (n == 0) {
+        return;
+    }
+    switch (line[0]) {
+    case 'O': /* open */
+    case 'L': /* listen only: treated as open */
+        l->slcan_open = 1;
+        slcan_reply(l, "\r");
+        break;
+    case 'C':
+        l->slcan_open = 0;
+        slcan_reply(l, "\r");
+        break;
+    case 'S': /* bit rate: any of S0..S8 */
+        if (n == 2 && line[1] >= '0' && line[1] <= '8') slcan_reply(l, "\r");
+        else slcan_reply(l, "\a");
+        break;
+    case 's': /* BTR registers: accepted, the emulated bus has no bit timing */
+    case 'Z': /* timestamps: not supported, acknowledged off */
+    case 'M':
+    case 'm':
+        slcan_reply(l, "\r");
+        break;
+    case 'V':
+        slcan_reply(l, "V1013\r");
+        break;
+    case 'v':
+        slcan_reply(l, "vSL01\r");
+        break;
+    case 'N':
+        slcan_reply(l, "NSL01\r");
+        break;
+    case 'F':
+        slcan_reply(l, "F00\r");
+        break;
+    case 't': {
+        sl_msg_t m;
+        const sl_err_t err = sl_slcan_parse(line, n, &m);
+        if (!l->slcan_open || err != SL_OK) {
+            fw_on_link_error(err != SL_OK ? err : SL_ERR_STATE);
+            slcan_reply(l, "\a");
+        } else {
+            fw_on_message(&m);
+        }
+        break;
+    }
+    default: /* extended, remote and FD frames are not part of the protocol */
+        fw_on_link_error(SL_ERR_UNKNOWN_ID);
+        slcan_reply(l, "\a");
+        break;
+    }
+}
+
+static void slcan_rx(sl_link_t *l, const uint8_t *buf, size_t n)
+{
+    for (size_t i = 0; i < n; ++i) {
+        const char c = (char)buf[i];
+        if (c == '\r' || c == '\n') {
+            if (l->line_overflow) {
+                fw_on_link_error(SL_ERR_OVERSIZE);
+                slcan_reply(l, "\a");
+            } else {
+                sl_slcan_handle_line(l, l->line, l->line_len);
+            }
+            l->line_len = 0;
+            l->line_overflow = 0;
+        } else if (l->line_len < sizeof l->line) {
+            l->line[l->line_len++] = c;
+        } else {
+            l->line_overflow = 1;
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ serial framing */
+
+static void serial_rx(sl_link_t *l, const uint8_t *buf, size_t n)
+{
+    for (size_t i = 0; i < n; ++i) {
+        sl_msg_t m;
+        uint8_t seq;
+        const sl_err_t err = sl_frame_stream_push(&l->stream, buf[i], &m, &seq);
+        if (err == SL_OK) {
+            fw_on_message(&m);
+        } else if (err != SL_ERR_PENDING) {
+            fw_on_link_error(err);
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ open / send / poll */
+
+static sl_err_t open_pty(sl_link_t *l, char *err, size_t errlen)
+{
+    l->fd = posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
+    if (l->fd < 0 || grantpt(l->fd) != 0 || unlockpt(l->fd) != 0) {
+        snprintf(err, errlen, "cannot open a pty: %s", strerror(errno));
+        return SL_ERR_IO;
+    }
+    const char *path = ptsname(l->fd);
+    if (path == NULL) {
+        snprintf(err, errlen, "ptsname failed: %s", strerror(errno));
+        return SL_ERR_IO;
+    }
+    snprintf(l->name, sizeof l->name, "%s", path);
+    l->slave_fd = open(path, O_RDWR | O_NOCTTY);
+    if (l->slave_fd < 0) {
+        snprintf(err, errlen, "cannot open %s: %s", path, strerror(errno));
+        return SL_ERR_IO;
+    }
+    struct termios tio;
+    if (tcgetattr(l->slave_fd, &tio) == 0) {
+        cfmakeraw(&tio);
+        (void)tcsetattr(l->slave_fd, TCSANOW, &tio);
+    }
+    return SL_OK;
+}
+
+static sl_err_t open_socketcan(sl_link_t *l, const char *iface, char *err, size_t errlen)
+{
+    if (iface == NULL || iface[0] == '\0' || strlen(iface) >= IFNAMSIZ) {
+        snprintf(err, errlen, "socketcan needs an interface name, e.g. --can socketcan:vcan0");
+        return SL_ERR_RANGE;
+    }
+    l->fd = socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK, CAN_RAW);
+    if (l->fd < 0) {
+        snprintf(err, errlen, "SocketCAN is not available on this kernel: %s", strerror(errno));
+        return SL_ERR_IO;
+    }
+    struct ifreq ifr;
+    memset(&ifr, 0, sizeof ifr);
+    snprintf(ifr.ifr_name, sizeof ifr.ifr_name, "%s", iface);
+    if (ioctl(l->fd, SIOCGIFINDEX, &ifr) < 0) {
+        snprintf(err, errlen, "CAN interface '%s' does not exist: %s", iface, strerror(errno));
+        return SL_ERR_IO;
+    }
+    struct sockaddr_can addr;
+    memset(&addr, 0, sizeof addr);
+    addr.can_family = AF_CAN;
+    addr.can_ifindex = ifr.ifr_ifindex;
+    if (bind(l->fd, (struct sockaddr *)&addr, sizeof addr) < 0) {
+        snprintf(err, errlen, "cannot bind to '%s': %s", iface, strerror(errno));
+        return SL_ERR_IO;
+    }
+    snprintf(l->name, sizeof l->name, "socketcan:%s", iface);
+    return SL_OK;
+}
+
+sl_err_t sl_link_open(sl_link_t *l, sl_link_kind_t kind, const char *iface, char *err, size_t errlen)
+{
+    memset(l, 0, sizeof *l);
+    l->kind = kind;
+    l->fd = -1;
+    l->slave_fd = -1;
+    sl_frame_stream_init(&l->stream);
+    switch (kind) {
+    case SL_LINK_SLCAN_PTY:
+    case SL_LINK_SERIAL_PTY:
+        return open_pty(l, err, errlen);
+    case SL_LINK_SOCKETCAN:
+        return open_socketcan(l, iface, err, errlen);
+    default:
+        snprintf(err, errlen, "unknown link kind");
+        return SL_ERR_RANGE;
+    }
+}
+
+void sl_link_close(sl_link_t *l)
+{
+    (void)sl_link_flush(l);
+    if (l->fd >= 0) close(l->fd);
+    if (l->slave_fd >= 0) close(l->slave_fd);
+    l->fd = -1;
+    l->slave_fd = -1;
+}
+
+sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
+{
+    sl_link_t *l = (sl_link_t *)ctx;
+    if (l == NULL || msg == NULL) return SL_ERR_NULL;
+    switch (l->kind) {
+    case SL_LINK_SLCAN_PTY: {
+        if (!l->slcan_open) return SL_OK; /* channel closed: the adapter forwards nothing */
+        char line[32];
+        const size_t n = sl_slcan_format(msg, line, sizeof line);
+        return n ? tx_append(l, line, n) : SL_ERR_SIZE;
+    }
+    case SL_LINK_SERIAL_PTY: {
+        uint8_t wire[SL_FRAME_WIRE_MAX];
+        size_t n = 0;
+        const sl_err_t err = sl_frame_encode(msg, l->tx_seq, wire, sizeof wire, &n);
+        if (err != SL_OK) return err;
+        l->tx_seq++;
+        return tx_append(l, wire, n);
+    }
+    case SL_LINK_SOCKETCAN: {
+        struct can_frame f;
+        memset(&f, 0, sizeof f);
+        f.can_id = msg->id;
+        f.can_dlc = msg->len;
+        memcpy(f.data, msg->data, msg->len);
+        const ssize_t w = write(l->fd, &f, sizeof f);
+        return w == (ssize_t)sizeof f ? SL_OK : SL_ERR_IO;
+    }
+    default:
+        return SL_ERR_RANGE;
+    }
+}
+
+sl_err_t sl_link_poll_rx(sl_link_t *l)
+{
+    if (l->kind == SL_LINK_SOCKETCAN) {
+        for (;;) {
+            struct can_frame f;
+            const ssize_t r = read(l->fd, &f, sizeof f);
+            if (r < 0) {
+                if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) return SL_OK;
+                return SL_ERR_IO;
+            }
+            if (r != (ssize_t)sizeof f || (f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) ||
+                f.can_dlc > 8u) {
+                fw_on_link_error(SL_ERR_UNKNOWN_ID);
+                continue;
+            }
+            sl_msg_t m;
+            m.id = (uint16_t)(f.can_id & CAN_SFF_MASK);
+            m.len = f.can_dlc;
+            memcpy(m.data, f.data, f.can_dlc);
+            fw_on_message(&m);
+        }
+    }
+    uint8_t buf[4096];
+    for (;;) {
+        const ssize_t r = read(l->fd, buf, sizeof buf);
+        if (r < 0) {
+            if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) return SL_OK;
+            if (errno == EIO) return SL_OK; /* no client on the pty slave yet */
+            return SL_ERR_IO;
+        }
+        if (r == 0) return SL_OK;
+        if (l->kind == SL_LINK_SLCAN_PTY) slcan_rx(l, buf, (size_t)r);
+        else serial_rx(l, buf, (size_t)r);
+        if ((size_t)r < sizeof buf) return SL_OK;
+    }
+}

@@ -1,0 +1,54 @@
+/* Emulator links: the transports fw_emu speaks to the host over. */
+#ifndef SL_LINK_H
+#define SL_LINK_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "../../comm/frame.h"
+#include "../../core/sl_error.h"
+
+#define SL_LINK_TXBUF 8192u
+#define SL_SLCAN_LINE_MAX 64u
+
+typedef enum { SL_LINK_SLCAN_PTY, SL_LINK_SERIAL_PTY, SL_LINK_SOCKETCAN } sl_link_kind_t;
+
+typedef struct {
+    sl_link_kind_t kind;
+    int fd;          /* pty master or CAN socket */
+    int slave_fd;    /* pty slave kept open so the master never sees a hang-up */
+    char name[128];  /* pty path or interface name */
+    /* transmit buffer, flushed by sl_link_flush (one write per batch) */
+    uint8_t tx[SL_LINK_TXBUF];
+    size_t tx_len;
+    /* slcan */
+    char line[SL_SLCAN_LINE_MAX];
+    size_t line_len;
+    int line_overflow;
+    int slcan_open;
+    /* serial framing */
+    sl_frame_stream_t stream;
+    uint8_t tx_seq;
+} sl_link_t;
+
+/* Opens the link. spec: "slcan-pty", "serial-pty", or "socketcan:IFACE". On failure returns an
+ * error and writes a message for the user into err (size errlen). */
+sl_err_t sl_link_open(sl_link_t *l, sl_link_kind_t kind, const char *iface, char *err, size_t errlen);
+void sl_link_close(sl_link_t *l);
+/* Queues a message (hal_host tx function). */
+sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx);
+/* Reads what is available and dispatches every complete message to the firmware.
+ * Returns SL_ERR_IO on a fatal link error. */
+sl_err_t sl_link_poll_rx(sl_link_t *l);
+/* Writes the queued bytes. */
+sl_err_t sl_link_flush(sl_link_t *l);
+
+/* slcan line handling (exposed for unit tests): one line without its '\r'. Returns the reply
+ * the adapter writes ('\r' ok, '\a' error, or a version string) via the link's tx buffer, and
+ * dispatches a 't' frame to the firmware. */
+void sl_slcan_handle_line(sl_link_t *l, const char *line, size_t n);
+/* Formats a message as an slcan 't' line with '\r'. Returns its length, 0 if out is too small. */
+size_t sl_slcan_format(const sl_msg_t *msg, char *out, size_t cap);
+/* Parses "tIIILDD..": returns SL_OK and fills msg, or the reason it is malformed. */
+sl_err_t sl_slcan_parse(const char *line, size_t n, sl_msg_t *msg);
+
+#endif

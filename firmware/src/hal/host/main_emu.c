@@ -1,0 +1,200 @@
+/* fw_emu: the SoftLoop firmware built for Linux.
+ *
+ *   fw_emu --can slcan-pty [--lockstep]        slcan (Lawicel) adapter on a new pty
+ *   fw_emu --serial pty [--lockstep]           framed serial link on a new pty
+ *   fw_emu --can socketcan:IFACE [--lockstep]  a SocketCAN interface (e.g. vcan0)
+ *   fw_emu --bench-ticks N                     run N control ticks with no link (for callgrind)
+ *
+ * The first line printed is the pty path (or socketcan:IFACE). With --lockstep the HIL
+ * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick. Otherwise a 1 kHz
+ * monotonic timer runs the ticks. SIGINT/SIGTERM exit cleanly. */
+#include <errno.h>
+#include <getopt.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/timerfd.h>
+#include <unistd.h>
+
+#include "../../core/firmware.h"
+#include "hal_host.h"
+#include "link.h"
+#include "softloop_dbc.h"
+
+static volatile sig_atomic_t g_stop;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    g_stop = 1;
+}
+
+static void usage(FILE *out)
+{
+    fprintf(out,
+            "usage: fw_emu (--can slcan-pty | --can socketcan:IFACE | --serial pty) [--lockstep]\n"
+            "       fw_emu --bench-ticks N\n"
+            "\n"
+            "The SoftLoop firmware, built for the host.\n"
+            "  --can slcan-pty        open a pty speaking slcan (like a USB-CAN adapter); prints its path\n"
+            "  --can socketcan:IFACE  use a SocketCAN interface, e.g. socketcan:vcan0\n"
+            "  --serial pty           open a pty with the framed serial link (COBS + CRC-16); prints its path\n"
+            "  --lockstep             HIL lockstep: HIL_SENSOR frames (LAST=1) run the 1 kHz tick\n"
+            "                         (default: a real-time 1 kHz timer)\n"
+            "  --bench-ticks N        no link: run N ticks in pressure mode and exit (instruction counts)\n"
+            "  -h, --help             this text\n");
+}
+
+/* Deterministic workload for instruction counting: pressure mode, a moving sensor reading. */
+static int run_bench(long n)
+{
+    fw_init(SL_CLOCK_REALTIME);
+    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
+    sl_msg_t m;
+    m.id = SOFTLOOP_DBC_MODE_CMD_FRAME_ID;
+    m.len = (uint8_t)softloop_dbc_mode_cmd_pack(m.data, &mc, sizeof m.data);
+    fw_on_message(&m);
+    struct softloop_dbc_pressure_setpoint_t sp;
+    softloop_dbc_pressure_setpoint_init(&sp);
+    sp.group = 0;
+    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
+    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
+    m.id = SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID;
+    m.len = (uint8_t)softloop_dbc_pressure_setpoint_pack(m.data, &sp, sizeof m.data);
+    fw_on_message(&m);
+    for (long k = 0; k < n; ++k) {
+        hal_host_set_adc(0, (uint16_t)(410 + (k % 200)));
+        hal_host_set_adc(1, (uint16_t)(410 + ((k * 7) % 100)));
+        fw_tick();
+    }
+    const sl_fw_state_t *s = fw_state();
+    printf("{\"ticks\": %ld, \"state\": \"%s\", \"fault_bits\": %u}\n", n, sl_state_name(s->sup.state),
+           (unsigned)s->sup.fault_bits);
+    return s->sup.state == SL_STATE_PRESSURE ? 0 : 1;
+}
+
+int main(int argc, char **argv)
+{
+    const char *can_spec = NULL;
+    const char *serial_spec = NULL;
+    int lockstep = 0;
+    long bench_ticks = -1;
+    static const struct option opts[] = {
+        { "can", required_argument, NULL, 'c' },
+        { "serial", required_argument, NULL, 's' },
+        { "lockstep", no_argument, NULL, 'l' },
+        { "bench-ticks", required_argument, NULL, 'b' },
+        { "help", no_argument, NULL, 'h' },
+        { NULL, 0, NULL, 0 },
+    };
+    int c;
+    while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
+        switch (c) {
+        case 'c': can_spec = optarg; break;
+        case 's': serial_spec = optarg; break;
+        case 'l': lockstep = 1; break;
+        case 'b': {
+            char *end = NULL;
+            bench_ticks = strtol(optarg, &end, 10);
+            if (end == optarg || *end != '\0' || bench_ticks < 1) {
+                fprintf(stderr, "fw_emu: --bench-ticks needs a positive integer, got '%s'\n", optarg);
+                return 2;
+            }
+            break;
+        }
+        case 'h': usage(stdout); return 0;
+        default: usage(stderr); return 2;
+        }
+    }
+    if (optind < argc) {
+        fprintf(stderr, "fw_emu: unexpected argument '%s'\n", argv[optind]);
+        usage(stderr);
+        return 2;
+    }
+    if (bench_ticks > 0) {
+        return run_bench(bench_ticks);
+    }
+    if ((can_spec == NULL) == (serial_spec == NULL)) {
+        fprintf(stderr, "fw_emu: give exactly one link: --can slcan-pty, --can socketcan:IFACE or --serial pty\n");
+        usage(stderr);
+        return 2;
+    }
+
+    sl_link_kind_t kind;
+    const char *iface = NULL;
+    if (serial_spec != NULL) {
+        if (strcmp(serial_spec, "pty") != 0) {
+            fprintf(stderr, "fw_emu: --serial takes 'pty', got '%s'\n", serial_spec);
+            return 2;
+        }
+        kind = SL_LINK_SERIAL_PTY;
+    } else if (strcmp(can_spec, "slcan-pty") == 0) {
+        kind = SL_LINK_SLCAN_PTY;
+    } else if (strncmp(can_spec, "socketcan:", 10) == 0) {
+        kind = SL_LINK_SOCKETCAN;
+        iface = can_spec + 10;
+    } else {
+        fprintf(stderr, "fw_emu: --can takes 'slcan-pty' or 'socketcan:IFACE', got '%s'\n", can_spec);
+        return 2;
+    }
+
+    static sl_link_t link; /* large tx buffer: static storage, not the stack */
+    char err[256] = "";
+    if (sl_link_open(&link, kind, iface, err, sizeof err) != SL_OK) {
+        fprintf(stderr, "fw_emu: %s\n", err);
+        return 1;
+    }
+    printf("%s\n", link.name);
+    fflush(stdout);
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);
+
+    hal_host_set_link(sl_link_send, &link);
+    fw_init(lockstep ? SL_CLOCK_LOCKSTEP : SL_CLOCK_REALTIME);
+
+    int tfd = -1;
+    if (!lockstep) {
+        tfd = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK);
+        struct itimerspec its = { { 0, 1000000 }, { 0, 1000000 } };
+        if (tfd < 0 || timerfd_settime(tfd, 0, &its, NULL) != 0) {
+            fprintf(stderr, "fw_emu: cannot start the 1 kHz timer: %s\n", strerror(errno));
+            return 1;
+        }
+    }
+
+    int rc = 0;
+    while (!g_stop) {
+        struct pollfd pfd[2] = { { link.fd, POLLIN, 0 }, { tfd, POLLIN, 0 } };
+        const int np = poll(pfd, tfd >= 0 ? 2u : 1u, 100);
+        if (np < 0) {
+            if (errno == EINTR) continue;
+            fprintf(stderr, "fw_emu: poll: %s\n", strerror(errno));
+            rc = 1;
+            break;
+        }
+        if (pfd[0].revents & POLLIN) {
+            if (sl_link_poll_rx(&link) != SL_OK) {
+                fprintf(stderr, "fw_emu: link read failed: %s\n", strerror(errno));
+                rc = 1;
+                break;
+            }
+        }
+        if (tfd >= 0 && (pfd[1].revents & POLLIN)) {
+            uint64_t expirations = 0;
+            if (read(tfd, &expirations, sizeof expirations) == (ssize_t)sizeof expirations) {
+                if (expirations > 50u) expirations = 50u; /* after a stall, do not spin to catch up */
+                for (uint64_t k = 0; k < expirations; ++k) fw_tick();
+            }
+        }
+        (void)sl_link_flush(&link);
+    }
+    sl_link_close(&link);
+    return rc;
+}

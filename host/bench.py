@@ -1,0 +1,56 @@
+"""Benchmarks (``softloop bench``): JSON out, instruction counts where the machine is noisy."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from host.link.emulator import find_fw_emu
+
+
+def tick_instructions(n_ticks: int = 20000) -> dict:
+    """Instructions per firmware control tick (2 chambers, pressure mode), from callgrind.
+
+    Runs ``fw_emu --bench-ticks N`` under ``valgrind --tool=callgrind`` collecting only inside
+    ``fw_tick`` (inclusive: sensors, supervisor, PID, PWM, telemetry packing).
+    """
+    if shutil.which("valgrind") is None:
+        return {"tick_instructions": None, "tick_instructions_error": "valgrind is not installed"}
+    exe = find_fw_emu()
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "callgrind.out"
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+               "--toggle-collect=fw_tick", str(exe), "--bench-ticks", str(n_ticks)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            return {"tick_instructions": None,
+                    "tick_instructions_error": f"callgrind run failed: {proc.stderr.strip()[-300:]}"}
+        text = out.read_text()
+    m = re.search(r"^summary:\s+(\d+)", text, re.M) or re.search(r"^totals:\s+(\d+)", text, re.M)
+    if not m:
+        return {"tick_instructions": None, "tick_instructions_error": "no totals in callgrind output"}
+    total = int(m.group(1))
+    return {"tick_instructions": total / n_ticks, "tick_instructions_ticks": n_ticks,
+            "tick_instructions_tool": "valgrind --tool=callgrind (Ir, inclusive of fw_tick)"}
+
+
+def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0) -> dict:
+    """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link."""
+    from host.hil_sim.runner import RunConfig, run_hil
+
+    out: dict = {"robot": robot, "duration_s": duration_s, "tick_hz": 1000}
+    per_link = {}
+    for link in links:
+        res = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, seed=seed))
+        per_link[link] = {"real_time_factor": res.metrics["real_time_factor"],
+                          "wall_s": res.metrics["wall_s"],
+                          "frames_dropped": res.metrics["frames_dropped"]}
+    out["real_time_factor_by_link"] = per_link
+    out["link"] = links[0]
+    out["real_time_factor"] = per_link[links[0]]["real_time_factor"]
+    out["goal_real_time_factor"] = 10.0
+    out.update(tick_instructions())
+    return out

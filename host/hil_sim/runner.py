@@ -1,0 +1,367 @@
+"""HIL runs: the firmware (fw_emu or a board) closes its loop against the simulated robot.
+
+In lockstep the simulator owns the clock. For each 1 kHz tick k:
+
+1. the host's own traffic for this instant (heartbeat, set-points, measurements, commands)
+2. HIL_SENSOR frames with the simulated ADC counts for tick k
+3. the firmware runs tick k and answers HIL_ACTUATOR (microseconds each valve is open)
+4. the simulator steps pneumatics and physics by one tick with those valve timings
+
+No wall-clock time enters the loop, so a run is reproducible for a given seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from host.errors import LinkError, SoftLoopError
+from host.link.bus import open_bus, parse_link
+from host.link.codec import Codec
+from host.link.emulator import Emulator
+from host.link.firmware import FirmwareLink
+
+SETPOINT_PERIOD_TICKS = 10   # the host refreshes set-points at 100 Hz
+HEARTBEAT_PERIOD_TICKS = 100  # host heartbeat at 10 Hz
+
+
+@dataclass
+class RunConfig:
+    """One HIL pressure run.
+
+    events : list of (t_s, action)
+        scheduled actions: ``"heartbeat_off"``, ``"heartbeat_on"``, ``"mode:idle|vent|pressure|clear"``,
+        ``"corrupt"`` (a corrupted frame on the link: a MODE_CMD VENT whose CRC, or slcan hex, is broken)
+    """
+
+    robot: str = "planar_arm"
+    link: str = "slcan"
+    duration_s: float = 10.0
+    program: Callable[[float], list] | None = None
+    program_label: str = "steps+sine"
+    seed: int = 0
+    events: list = field(default_factory=list)
+    progress: bool = False
+    settle_band: float = 0.02
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    log: dict  # column name -> list
+    telemetry: object
+
+    def column(self, name):
+        return self.log[name]
+
+
+def firmware_params(cfg) -> dict:
+    """Firmware parameters for this robot, from its TOML (sent with PARAM_SET before a run)."""
+    b, s = cfg.board, cfg.sensor
+    full = (1 << s.adc_bits) - 1
+    params = {
+        "N_CHAMBERS": len(cfg.chambers),
+        "PWM_PERIOD_S": b.pwm_period_s,
+        "PWM_MIN_PULSE_S": b.min_pulse_s,
+        "PWM_DEAD_BAND": b.dead_band,
+        "PID_KP": b.kp,
+        "PID_KI": b.ki,
+        "PID_KD": b.kd,
+        "PID_D_TAU_S": b.d_filter_tau_s,
+        "HEARTBEAT_TIMEOUT_MS": b.heartbeat_timeout_ms,
+        "SENSOR_P_MAX_PA": s.p_max_pa,
+        "SENSOR_ADC_BITS": s.adc_bits,
+        "SENSOR_V_MIN_FRAC": s.v_min_frac,
+        "SENSOR_V_MAX_FRAC": s.v_max_frac,
+        "ADC_MIN_COUNTS": math.floor(0.05 * full),
+        "ADC_MAX_COUNTS": math.ceil(0.95 * full),
+    }
+    for i, ch in enumerate(cfg.chambers):
+        params[f"CAP_PA_{i}"] = ch.cap_pa
+        params[f"SETPOINT_MAX_PA_{i}"] = ch.setpoint_max_pa
+    return params
+
+
+def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
+    """Put one corrupted MODE_CMD VENT frame on the link (it must be counted and ignored)."""
+    msg = codec.encode("MODE_CMD", MODE=1)
+    if transport == "serial":
+        from host.link.framing import cobs_encode, crc16_ccitt_false
+
+        raw = bytes([1, 0xEE, msg.arbitration_id >> 8, msg.arbitration_id & 0xFF, len(msg.data)]) + bytes(msg.data)
+        crc = crc16_ccitt_false(raw) ^ 0x5A5A  # wrong CRC
+        bus.send_raw(cobs_encode(raw + bytes([crc >> 8, crc & 0xFF])) + b"\x00")
+    elif transport == "slcan":
+        # a frame line with a non-hex data byte: malformed, counted by the firmware
+        bus.serialPortOrig.write(b"t0201Z1\r")
+        bus.serialPortOrig.flush()
+    else:
+        raise SoftLoopError(f"cannot inject a corrupted frame on a {transport} link")
+
+
+def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
+    """Run one lockstep HIL pressure run and return its metrics and log."""
+    from host.hil_sim.planar_arm import PlanarArmSim
+    from host.hil_sim.robot_config import load_robot
+
+    cfg = load_robot(rc.robot)
+    spec = parse_link(rc.link)
+    emu = None
+    bus = None
+    sim = None
+    codec = Codec()
+    try:
+        if spec.emulated:
+            emu = Emulator(spec.transport, iface=spec.target, lockstep=True)
+            target = emu.path if spec.transport != "socketcan" else spec.target
+        else:
+            target = spec.target
+        bus = open_bus(spec.transport, target)
+        fw = FirmwareLink(bus, codec)
+        for name, value in firmware_params(cfg).items():
+            fw.set_param(name, value)
+        sim = PlanarArmSim(cfg, seed=rc.seed)
+        return _loop(rc, cfg, sim, fw, bus, codec, spec.transport)
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        if sim is not None:
+            sim.close()
+        if emu is not None:
+            emu.stop()
+
+
+def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport) -> RunResult:
+    n = sim.n_chambers
+    dt = sim.dt
+    n_ticks = int(round(rc.duration_s / dt))
+    program = rc.program
+    if program is None:
+        from host.hil_sim.program import StepSine
+
+        program = StepSine(n)
+    mocap_every = max(1, int(round(1.0 / (cfg.mocap.rate_hz * dt))))
+    events = sorted(((int(round(t / dt)), a) for t, a in rc.events), key=lambda e: e[0])
+    ev_i = 0
+    heartbeat_on = True
+    caps = [ch.cap_pa for ch in cfg.chambers]
+
+    cols = ["t", *[f"sp_{c}" for c in range(n)], *[f"p_{c}" for c in range(n)],
+            *[f"fw_p_{c}" for c in range(n)], *[f"duty_{c}" for c in range(n)],
+            "tip_x", "tip_z", "mocap_x", "mocap_z", "state"]
+    log = {c: [] for c in cols}
+    cap_exceeded = 0
+    bar = None
+    if rc.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(rc.duration_s, 3), unit="sim s", file=sys.stderr, leave=False,
+                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+
+    fw.heartbeat()
+    fw.set_mode("pressure")
+    sp = program(0.0)
+    fw.set_setpoints(sp)
+    mocap = sim.mocap()
+    wall0 = time.perf_counter()
+    state_code = {"BOOT": 0, "IDLE": 1, "PRESSURE": 2, "VENT": 3, "FAULT": 4}
+    tm = fw.tm
+    sensor_counts = sim.sensor_counts
+    sim_step = sim.step
+    lockstep_tick = fw.lockstep_tick
+    pressures = sim.pressures_pa
+    inv_us = 1e-6
+    for k in range(1, n_ticks + 1):
+        t = k * dt
+        while ev_i < len(events) and events[ev_i][0] <= k:
+            action = events[ev_i][1]
+            ev_i += 1
+            if action == "heartbeat_off":
+                heartbeat_on = False
+            elif action == "heartbeat_on":
+                heartbeat_on = True
+            elif action.startswith("mode:"):
+                fw.set_mode(action[5:])
+            elif action == "corrupt":
+                _corrupt_frame(bus, codec, transport)
+            else:
+                raise SoftLoopError(f"unknown run event {action!r}")
+        if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
+            fw.heartbeat()
+        if k % SETPOINT_PERIOD_TICKS == 0:
+            sp = program(t)
+            fw.set_setpoints(sp)
+        if k % mocap_every == 0:
+            mocap = sim.mocap()
+            fw.send_measurement(mocap)
+        inlet_us, exhaust_us = lockstep_tick(k, sensor_counts())
+        sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
+        p = pressures()
+        for c in range(n):
+            if p[c] > caps[c]:
+                cap_exceeded += 1
+                break
+        if k % log_every == 0:
+            tip = sim.tip_position()
+            log["t"].append(t)
+            for c in range(n):
+                log[f"sp_{c}"].append(sp[c])
+                log[f"p_{c}"].append(p[c])
+                log[f"fw_p_{c}"].append(tm.pressure_pa.get(c, float("nan")))
+                log[f"duty_{c}"].append(tm.duty_pct.get(c, 0.0))
+            log["tip_x"].append(tip[0])
+            log["tip_z"].append(tip[1])
+            log["mocap_x"].append(mocap[0])
+            log["mocap_z"].append(mocap[1])
+            log["state"].append(state_code.get(tm.state, -1))
+        if bar is not None and k % 100 == 0:
+            bar.update(0.1)
+    wall = time.perf_counter() - wall0
+    fw.drain(0.05)
+    if bar is not None:
+        bar.close()
+    host_rejected = sum(getattr(bus, "rejected", {}).values()) if hasattr(bus, "rejected") else 0
+    metrics = compute_metrics(log, n, dt * log_every, rc.settle_band)
+    metrics.update({
+        "robot": rc.robot,
+        "link": rc.link,
+        "duration_s": rc.duration_s,
+        "program": rc.program_label,
+        "seed": rc.seed,
+        "cap_exceeded_samples": cap_exceeded,
+        "frames_dropped": tm.rx_dropped + host_rejected,
+        "fw_rx_dropped": tm.rx_dropped,
+        "fw_rx_ok": tm.rx_ok,
+        "host_rx_rejected": host_rejected,
+        "lockstep_retransmits": fw.retransmits,
+        "real_time_factor": rc.duration_s / wall if wall > 0 else float("inf"),
+        "wall_s": wall,
+        "final_state": tm.state,
+        "faults": tm.faults,
+        "fw_heartbeats": tm.heartbeats,
+        "fw_heartbeat_gaps": tm.heartbeat_gaps,
+    })
+    return RunResult(metrics=metrics, log=log, telemetry=tm)
+
+
+def _moving_mean(x: list, w: int) -> list:
+    out, acc = [], 0.0
+    for i, v in enumerate(x):
+        acc += v
+        if i >= w:
+            acc -= x[i - w]
+        out.append(acc / min(i + 1, w))
+    return out
+
+
+def compute_metrics(log: dict, n: int, dt: float, band: float = 0.02) -> dict:
+    """Pressure metrics of a run.
+
+    settle_time_s: chamber 0's first set-point step; the time from the step until the pressure,
+    averaged over one 10 ms PWM period, stays within ``band`` of the step size around the new
+    set-point for the rest of that set-point. pressure_rmse_kpa: per chamber, RMS of
+    (pressure - set-point) from the end of that settling to the end of the run.
+    """
+    t = log["t"]
+    sp0 = log["sp_0"]
+    i_step = next((i for i in range(1, len(sp0)) if sp0[i] != sp0[i - 1]), None)
+    settle = None
+    step = None
+    i_from = 0
+    if i_step is not None:
+        step = {"t_s": t[i_step], "from_kpa": sp0[i_step - 1] / 1e3, "to_kpa": sp0[i_step] / 1e3}
+        i_end = next((i for i in range(i_step + 1, len(sp0)) if sp0[i] != sp0[i_step]), len(sp0))
+        p_avg = _moving_mean(log["p_0"], max(1, int(round(0.01 / dt))))
+        tol = band * abs(sp0[i_step] - sp0[i_step - 1])
+        last_out = None
+        for i in range(i_step, i_end):
+            if abs(p_avg[i] - sp0[i_step]) > tol:
+                last_out = i
+        if last_out is None:
+            settle = 0.0
+            i_from = i_step
+        elif last_out < i_end - 1:
+            settle = t[last_out + 1] - t[i_step]
+            i_from = last_out + 1
+        else:
+            i_from = i_end  # never settled within the step
+    rmse = []
+    for c in range(n):
+        p, s = log[f"p_{c}"], log[f"sp_{c}"]
+        err = [(p[i] - s[i]) ** 2 for i in range(i_from, len(p))]
+        rmse.append(math.sqrt(sum(err) / len(err)) / 1e3 if err else None)
+    return {"settle_time_s": settle, "settle_step": step, "settle_band": band,
+            "pressure_rmse_kpa": rmse,
+            "max_pressure_kpa": [max(log[f"p_{c}"]) / 1e3 for c in range(n)] if t else []}
+
+
+def write_log_csv(log: dict, path: Path) -> None:
+    """Write the log atomically (a temporary file renamed into place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = list(log)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for row in zip(*(log[c] for c in cols)):
+                w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def write_json(obj, path: Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def plot_run(log: dict, n: int, path: Path, title: str) -> None:
+    """PNG: set-point vs pressure per chamber, valve duty, and the tip path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t = log["t"]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+    ax = axes[0]
+    for c in range(n):
+        ax.plot(t, [v / 1e3 for v in log[f"p_{c}"]], label=f"chamber {c} pressure")
+        ax.plot(t, [v / 1e3 for v in log[f"sp_{c}"]], "--", label=f"chamber {c} set-point")
+    ax.set_ylabel("kPa (gauge)")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[1]
+    for c in range(n):
+        ax.plot(t, log[f"duty_{c}"], label=f"chamber {c}")
+    ax.set_ylabel("valve duty % (+inlet / -exhaust)")
+    ax.set_xlabel("simulated time (s)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[2]
+    ax.plot([x * 1e3 for x in log["tip_x"]], [z * 1e3 for z in log["tip_z"]], lw=1)
+    ax.set_xlabel("tip x (mm)")
+    ax.set_ylabel("tip z (mm)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("tip path (motion capture frame)")
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -1,0 +1,216 @@
+"""The host side of the SoftLoop protocol over any python-can Bus.
+
+:class:`FirmwareLink` sends commands, set-points, parameters and heartbeats, keeps the latest
+telemetry, and drives the firmware's tick in HIL lockstep (:meth:`FirmwareLink.lockstep_tick`):
+the simulator sends the HIL sensor frames for tick k, the firmware runs tick k and answers with
+its HIL actuator frames, and only then does the simulator step its physics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import can
+
+from host.errors import LinkError, LockstepTimeout
+from host.link.codec import Codec
+
+STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT")
+MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3}
+PARAM_STATUS = ("OK", "UNKNOWN_ID", "OUT_OF_RANGE", "NOT_FINITE", "BUSY")
+FAULT_NAMES = {1: "OVERPRESSURE", 2: "HEARTBEAT_LOST", 3: "SENSOR_RANGE", 4: "NONFINITE", 5: "HIL_SEQUENCE"}
+
+
+@dataclass
+class Telemetry:
+    """Latest values reported by the firmware."""
+
+    state: str = "UNKNOWN"
+    fault_bits: int = 0
+    uptime_ms: int = 0
+    heartbeat_seq: int = -1
+    heartbeats: int = 0
+    heartbeat_gaps: int = 0
+    n_chambers: int = 0
+    pressure_pa: dict = field(default_factory=dict)
+    duty_pct: dict = field(default_factory=dict)
+    faults: list = field(default_factory=list)
+    rx_ok: int = 0
+    rx_dropped: int = 0
+    tx_dropped: int = 0
+    model: dict = field(default_factory=dict)
+    unknown_frames: int = 0
+
+
+class FirmwareLink:
+    """Talk to a SoftLoop firmware (fw_emu or a board) over a python-can Bus."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec | None = None):
+        self.bus = bus
+        self.codec = codec or Codec()
+        self.tm = Telemetry()
+        self._hb_seq = 0
+        self._param_replies: dict[int, tuple[int, float]] = {}
+        self._ids = self.codec.id
+        self.retransmits = 0
+
+    # ------------------------------------------------------------------ sending
+    def send(self, name: str, **signals) -> None:
+        self.bus.send(self.codec.encode(name, **signals))
+
+    def heartbeat(self) -> None:
+        self.send("HOST_HEARTBEAT", SEQ=self._hb_seq)
+        self._hb_seq = (self._hb_seq + 1) & 0xFF
+
+    def set_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
+        self.send("MODE_CMD", MODE=MODES[mode])
+
+    def set_setpoints(self, pa) -> None:
+        """Pressure set-points in Pa (gauge), one per chamber."""
+        n = len(pa)
+        for g in range((n + 2) // 3):
+            sig = {"GROUP": g}
+            for j in range(3):
+                c = 3 * g + j
+                sig[f"SETPOINT_{c}"] = round(float(pa[c]) / 10.0) * 10.0 if c < n else 0.0
+            self.send("PRESSURE_SETPOINT", **sig)
+
+    def send_measurement(self, y) -> None:
+        """Measurement vector y (m), two elements per MEASUREMENT frame."""
+        n = len(y)
+        for i in range((n + 1) // 2):
+            a = float(y[2 * i])
+            b = float(y[2 * i + 1]) if 2 * i + 1 < n else 0.0
+            self.send("MEASUREMENT", INDEX=i, **{f"Y_{2 * i}": round(a, 6), f"Y_{2 * i + 1}": round(b, 6)})
+
+    def set_param(self, name: str, value: float, timeout: float = 2.0) -> float:
+        """Write a firmware parameter and wait for its PARAM_VALUE; returns the value it holds."""
+        if name not in self.codec.param_ids:
+            raise LinkError(f"unknown firmware parameter {name!r}")
+        pid = self.codec.param_ids[name]
+        self._param_replies.pop(pid, None)
+        self.send("PARAM_SET", ID=pid, VALUE=float(value))
+        status, held = self._wait_param(pid, timeout)
+        if status != 0:
+            raise LinkError(f"firmware refused {name}={value}: {PARAM_STATUS[status] if status < len(PARAM_STATUS) else status}")
+        return held
+
+    def get_param(self, name: str, timeout: float = 2.0) -> float:
+        pid = self.codec.param_ids[name]
+        self._param_replies.pop(pid, None)
+        self.send("PARAM_GET", ID=pid)
+        status, held = self._wait_param(pid, timeout)
+        if status != 0:
+            raise LinkError(f"firmware could not read {name}: status {status}")
+        return held
+
+    def _wait_param(self, pid: int, timeout: float):
+        deadline = time.monotonic() + timeout
+        while pid not in self._param_replies:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkError(f"no PARAM_VALUE answer for parameter id {pid} within {timeout} s: "
+                                "is the firmware running on this link?")
+            msg = self.bus.recv(timeout=remaining)
+            if msg is not None:
+                self.handle(msg)
+        return self._param_replies.pop(pid)
+
+    # ------------------------------------------------------------------ receiving
+    def handle(self, msg: can.Message) -> None:
+        """Update the telemetry from one received message."""
+        dec = self.codec.decode(msg)
+        if dec is None:
+            self.tm.unknown_frames += 1
+            return
+        name, s = dec
+        tm = self.tm
+        if name == "PRESSURE_TELEMETRY":
+            g = int(s["GROUP"])
+            for j in range(2):
+                c = 2 * g + j
+                if f"PRESSURE_{c}" in s:
+                    tm.pressure_pa[c] = float(s[f"PRESSURE_{c}"])
+                    tm.duty_pct[c] = float(s[f"DUTY_{c}"])
+        elif name == "FW_HEARTBEAT":
+            seq = int(s["SEQ"])
+            if tm.heartbeat_seq >= 0 and seq != (tm.heartbeat_seq + 1) & 0xFF:
+                tm.heartbeat_gaps += 1
+            tm.heartbeat_seq = seq
+            tm.heartbeats += 1
+            st = int(s["STATE"])
+            tm.state = STATES[st] if st < len(STATES) else f"STATE_{st}"
+            tm.fault_bits = int(s["FAULT_BITS"])
+            tm.uptime_ms = int(s["UPTIME_MS"])
+            tm.n_chambers = int(s["N_CHAMBERS"])
+        elif name == "FAULT":
+            code = int(s["CODE"])
+            tm.faults.append({"code": code, "name": FAULT_NAMES.get(code, str(code)),
+                              "chamber": int(s["CHAMBER"]), "value": int(s["VALUE"]),
+                              "fault_bits": int(s["FAULT_BITS"]), "uptime_ms": tm.uptime_ms})
+            tm.fault_bits = int(s["FAULT_BITS"])
+        elif name == "LINK_STATUS":
+            tm.rx_ok = int(s["RX_OK"])
+            tm.rx_dropped = int(s["RX_DROPPED"])
+            tm.tx_dropped = int(s["TX_DROPPED"])
+        elif name == "PARAM_VALUE":
+            self._param_replies[int(s["ID"])] = (int(s["STATUS"]), float(s["VALUE"]))
+        elif name == "MODEL_INFO":
+            tm.model = {k.lower(): int(v) for k, v in s.items()}
+
+    def drain(self, timeout: float = 0.0) -> int:
+        """Handle every message already received; returns how many."""
+        n = 0
+        while True:
+            msg = self.bus.recv(timeout=timeout)
+            if msg is None:
+                return n
+            self.handle(msg)
+            n += 1
+            timeout = 0.0
+
+    # ------------------------------------------------------------------ lockstep
+    def lockstep_tick(self, tick: int, counts, timeout: float = 1.0, retries: int = 3):
+        """Run firmware tick ``tick`` with these ADC counts.
+
+        Returns ``(inlet_us, exhaust_us)``: lists, per chamber, of the microseconds each valve
+        is open during the tick. Messages that arrive meanwhile update :attr:`tm`. If the answer
+        does not come within ``timeout`` wall seconds the sensor frames are sent again (the
+        firmware answers a repeated tick without running it twice), up to ``retries`` times.
+        """
+        n = len(counts)
+        frames = self.codec.hil_sensor_frames(tick, counts)
+        inlet = [0] * n
+        exhaust = [0] * n
+        want = tick & 0xFFFF
+        act_id = self.codec.actuator_id
+        decode = self.codec.decode_actuator
+        bus = self.bus
+        for attempt in range(retries + 1):
+            for f in frames:
+                bus.send(f)
+            deadline = time.monotonic() + timeout
+            while True:
+                msg = bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+                if msg is None:
+                    break
+                if msg.arbitration_id != act_id:
+                    self.handle(msg)
+                    continue
+                s = decode(msg.data)
+                if s["TICK"] != want:
+                    continue  # a stale answer to an earlier, repeated tick
+                g = s["GROUP"]
+                for j in range(2):
+                    c = 2 * g + j
+                    if c < n:
+                        inlet[c] = s[f"INLET_ON_US_{c}"]
+                        exhaust[c] = s[f"EXHAUST_ON_US_{c}"]
+                if s["LAST"]:
+                    return inlet, exhaust
+            self.retransmits += 1
+        raise LockstepTimeout(
+            f"the firmware did not answer HIL tick {tick} within {timeout} s ({retries} retries)")
