@@ -9,6 +9,10 @@
 #include "params.h"
 #include "supervisor.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef enum {
     SL_CLOCK_REALTIME = 0, /* the platform's timer calls fw_tick() at 1 kHz */
     SL_CLOCK_LOCKSTEP = 1  /* HIL: the HIL_SENSOR frame with LAST=1 runs the tick */
@@ -46,5 +50,9 @@ void fw_on_message(const sl_msg_t *msg);
 /* The link layer rejected a frame (bad CRC, COBS, ...): counted in LINK_STATUS.RX_DROPPED. */
 void fw_on_link_error(sl_err_t reason);
 const sl_fw_state_t *fw_state(void);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -10,6 +10,10 @@
 #include "../control/pid.h"
 #include "../control/valve_pwm.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef struct {
     uint8_t n_chambers;
     sl_pwm_config_t pwm;
@@ -47,5 +51,9 @@ sl_param_status_t sl_params_set(sl_params_t *p, uint16_t id, float value);
 const char *sl_param_name(uint16_t id);
 /* Sensor transfer: counts -> gauge Pa. */
 float sl_params_counts_to_pa(const sl_params_t *p, uint16_t counts);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

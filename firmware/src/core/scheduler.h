@@ -6,6 +6,10 @@
 #include <stdint.h>
 #include "sl_error.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef void (*sl_job_fn)(uint32_t tick);
 
 typedef struct {
@@ -17,5 +21,9 @@ typedef struct {
 
 /* Runs every job due at this tick, in table order. Jobs with period 0 or a NULL fn are skipped. */
 sl_err_t sl_sched_run(const sl_job_t *jobs, uint8_t n_jobs, uint32_t tick);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -3,6 +3,10 @@
 #ifndef SL_ERROR_H
 #define SL_ERROR_H
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef enum {
     SL_OK = 0,
     SL_ERR_NULL,          /* a required pointer was NULL */
@@ -24,5 +28,9 @@ typedef enum {
 
 /* Human-readable message for an error code (never NULL). */
 const char *sl_err_str(sl_err_t err);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -8,6 +8,10 @@
 #include "../core/sl_error.h"
 #include "../comm/frame.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* The control tick `tick` (ms since boot) starts: platforms with software timers advance them. */
 void hal_tick_begin(uint32_t tick);
 /* Raw pressure-sensor reading of a chamber, ADC counts. */
@@ -21,5 +25,9 @@ void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaus
 sl_err_t hal_link_send(const sl_msg_t *msg);
 /* Free-running cycle counter (for solve-time statistics). */
 uint32_t hal_cycle_count(void);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -6,6 +6,10 @@
 #include "../../comm/frame.h"
 #include "../../core/sl_error.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 /* The active link's transmit function (set by main_emu.c). */
 typedef sl_err_t (*hal_host_tx_fn)(const sl_msg_t *msg, void *ctx);
 void hal_host_set_link(hal_host_tx_fn fn, void *ctx);
@@ -24,5 +28,9 @@ typedef struct {
 } hal_host_pwm_t;
 void hal_host_pwm_init(hal_host_pwm_t *t);
 uint16_t hal_host_pwm_on_us(hal_host_pwm_t *t, uint64_t t_us, uint32_t dt_us);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

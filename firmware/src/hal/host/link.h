@@ -7,6 +7,10 @@
 #include "../../comm/frame.h"
 #include "../../core/sl_error.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define SL_LINK_TXBUF 8192u
 #define SL_SLCAN_LINE_MAX 64u
 
@@ -50,5 +54,9 @@ void sl_slcan_handle_line(sl_link_t *l, const char *line, size_t n);
 size_t sl_slcan_format(const sl_msg_t *msg, char *out, size_t cap);
 /* Parses "tIIILDD..": returns SL_OK and fills msg, or the reason it is malformed. */
 sl_err_t sl_slcan_parse(const char *line, size_t n, sl_msg_t *msg);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -1,0 +1,117 @@
+// Parameters, scheduler, the host PWM timer model and slcan line handling.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include "core/params.h"
+#include "core/scheduler.h"
+#include "hal/host/hal_host.h"
+#include "hal/host/link.h"
+
+namespace {
+
+TEST(Params, DefaultsAreConsistentAndNamed) {
+    sl_params_t p;
+    sl_params_default(&p);
+    EXPECT_EQ(sl_params_check(&p), SL_OK);
+    EXPECT_STREQ(sl_param_name(0), "N_CHAMBERS");
+    EXPECT_STREQ(sl_param_name(16), "CAP_PA_0");
+    EXPECT_STREQ(sl_param_name(31), "SETPOINT_MAX_PA_7");
+    EXPECT_STREQ(sl_param_name(32), "unknown");
+}
+
+TEST(Params, SetRefusesWithoutChangingAnything) {
+    sl_params_t p;
+    sl_params_default(&p);
+    const sl_params_t before = p;
+    EXPECT_EQ(sl_params_set(&p, 99, 1.0f), SL_PARAM_UNKNOWN_ID);
+    EXPECT_EQ(sl_params_set(&p, 4, INFINITY), SL_PARAM_NOT_FINITE);
+    EXPECT_EQ(sl_params_set(&p, 0, 9.0f), SL_PARAM_OUT_OF_RANGE);       // 9 chambers > 8
+    EXPECT_EQ(sl_params_set(&p, 16, 100000.0f), SL_PARAM_OUT_OF_RANGE); // cap below setpoint_max
+    EXPECT_EQ(sl_params_set(&p, 2, 0.009f), SL_PARAM_OUT_OF_RANGE);     // min pulse > period/2
+    EXPECT_EQ(std::memcmp(&p, &before, sizeof p), 0);
+    EXPECT_EQ(sl_params_set(&p, 0, 3.0f), SL_PARAM_OK);
+    float v = 0;
+    EXPECT_EQ(sl_params_get(&p, 0, &v), SL_PARAM_OK);
+    EXPECT_FLOAT_EQ(v, 3.0f);
+}
+
+TEST(Params, SensorTransferMatchesTheDatasheetFormula) {
+    sl_params_t p;
+    sl_params_default(&p);
+    // 10 % of 4095 -> 0 Pa; 90 % -> p_max
+    EXPECT_NEAR(sl_params_counts_to_pa(&p, 410), (410.0 / 4095.0 - 0.1) / 0.8 * 689476.0, 0.5);
+    EXPECT_NEAR(sl_params_counts_to_pa(&p, 3686), (3686.0 / 4095.0 - 0.1) / 0.8 * 689476.0, 1.0);
+}
+
+std::vector<uint32_t> g_runs_a, g_runs_b;
+void job_a(uint32_t t) { g_runs_a.push_back(t); }
+void job_b(uint32_t t) { g_runs_b.push_back(t); }
+
+TEST(Scheduler, RunsJobsAtTheirPeriodAndOffset) {
+    const sl_job_t jobs[] = {{"a", 10, 0, job_a}, {"b", 100, 50, job_b}, {"off", 0, 0, job_a}};
+    g_runs_a.clear();
+    g_runs_b.clear();
+    for (uint32_t t = 1; t <= 300; ++t) sl_sched_run(jobs, 3, t);
+    EXPECT_EQ(g_runs_a.size(), 30u);
+    EXPECT_EQ(g_runs_a.front(), 10u);
+    EXPECT_EQ(g_runs_b, (std::vector<uint32_t>{50, 150, 250}));
+    EXPECT_EQ(sl_sched_run(nullptr, 1, 0), SL_ERR_NULL);
+}
+
+TEST(HostPwm, OpenTimePerTickFollowsTheLatchedDuty) {
+    hal_host_pwm_t t;
+    hal_host_pwm_init(&t);  // 10 ms period
+    t.pending = 0.35f;
+    // the duty latches at the next period start (t = 10 ms): first period stays closed
+    uint32_t total = 0;
+    for (int k = 0; k < 10; ++k) total += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    EXPECT_EQ(total, 0u);
+    std::vector<uint16_t> on;
+    for (int k = 10; k < 20; ++k) on.push_back(hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
+    EXPECT_EQ(on, (std::vector<uint16_t>{1000, 1000, 1000, 500, 0, 0, 0, 0, 0, 0}));  // 3.5 ms open
+    t.pending = 1.0f;
+    total = 0;
+    for (int k = 20; k < 30; ++k) total += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    EXPECT_EQ(total, 10000u);
+}
+
+TEST(HostPwm, PeriodShorterThanATick) {
+    hal_host_pwm_t t;
+    hal_host_pwm_init(&t);
+    t.period_us = 250u;  // four periods per tick
+    t.latched = t.pending = 0.5f;
+    EXPECT_EQ(hal_host_pwm_on_us(&t, 0u, 1000u), 500u);
+}
+
+TEST(Slcan, FormatAndParseRoundTrip) {
+    sl_msg_t m{};
+    m.id = 0x101;
+    m.len = 3;
+    m.data[0] = 0xAB;
+    m.data[1] = 0x00;
+    m.data[2] = 0x7F;
+    char line[32];
+    const size_t n = sl_slcan_format(&m, line, sizeof line);
+    EXPECT_EQ(std::string(line, n), "t1013AB007F\r");
+    sl_msg_t back{};
+    EXPECT_EQ(sl_slcan_parse(line, n - 1, &back), SL_OK);
+    EXPECT_EQ(back.id, 0x101);
+    EXPECT_EQ(back.len, 3);
+    EXPECT_EQ(std::memcmp(back.data, m.data, 3), 0);
+}
+
+TEST(Slcan, MalformedLinesAreRejected) {
+    sl_msg_t m{};
+    EXPECT_EQ(sl_slcan_parse("t01", 3, &m), SL_ERR_TRUNCATED);
+    EXPECT_EQ(sl_slcan_parse("t0201Z1", 7, &m), SL_ERR_RANGE);    // non-hex data
+    EXPECT_EQ(sl_slcan_parse("t0209", 5, &m), SL_ERR_OVERSIZE);   // dlc 9
+    EXPECT_EQ(sl_slcan_parse("t0202001122", 11, &m), SL_ERR_OVERSIZE);  // dlc 2 with 3 data bytes
+    EXPECT_EQ(sl_slcan_parse("t020200", 7, &m), SL_ERR_TRUNCATED);      // dlc 2 with 1 data byte
+    EXPECT_EQ(sl_slcan_parse("t8001", 5, &m), SL_ERR_RANGE);            // id above 0x7FF
+}
+
+}  // namespace
