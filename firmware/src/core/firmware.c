@@ -67,14 +67,15 @@ static int8_t duty_percent(uint8_t c)
     return (int8_t)lroundf(u * 100.0f);
 }
 
-static int16_t pressure_raw(float pa)
+/* Telemetry pressure as its DBC raw value, saturated to the signal's physical range. */
+static uint16_t pressure_raw(float pa)
 {
     if (!isfinite(pa)) {
         pa = 0.0f;
     }
-    if (pa > 300000.0f) pa = 300000.0f;
-    if (pa < -50000.0f) pa = -50000.0f;
-    return (int16_t)lroundf(pa / 10.0f);
+    if (pa > 1.0e6f) pa = 1.0e6f;
+    if (pa < -1.0e5f) pa = -1.0e5f;
+    return softloop_dbc_pressure_telemetry_pressure_0_encode(pa);
 }
 
 static void send_telemetry(uint32_t tick)
@@ -331,7 +332,7 @@ static bool on_mode_cmd(const uint8_t *d, uint8_t len)
     return true;
 }
 
-static bool set_setpoint(uint8_t c, int16_t raw)
+static bool set_setpoint(uint8_t c, uint16_t raw)
 {
     if (c >= SL_MAX_CHAMBERS) return false;
     g.setpoint_pa[c] = softloop_dbc_pressure_setpoint_setpoint_0_decode(raw);
@@ -342,7 +343,7 @@ static bool on_pressure_setpoint(const uint8_t *d, uint8_t len)
 {
     struct softloop_dbc_pressure_setpoint_t s;
     if (softloop_dbc_pressure_setpoint_unpack(&s, d, len) != 0) return false;
-    int16_t raw[SETPOINTS_PER_FRAME];
+    uint16_t raw[SETPOINTS_PER_FRAME];
     switch (s.group) {
     case 0: raw[0] = s.setpoint_0; raw[1] = s.setpoint_1; raw[2] = s.setpoint_2; break;
     case 1: raw[0] = s.setpoint_3; raw[1] = s.setpoint_4; raw[2] = s.setpoint_5; break;
