@@ -42,10 +42,10 @@ def cmd_run(args) -> int:
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty())
     res = run_hil(rc)
-    out = args.out or DEFAULT_OUT / f"run-{cfg.name}-{args.link.replace(':', '_').replace('/', '_')}"
+    out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
     n = len(cfg.chambers)
     write_log_csv(res.log, out / "log.csv")
-    plot_run(res.log, n, out / "pressure.png", f"{cfg.name}: HIL pressure run over {args.link}")
+    plot_run(res.log, n, out / "pressure.png", f"{cfg.robot.name}: HIL pressure run over {args.link}")
     m = dict(res.metrics)
     m["files"] = {"log": str(out / "log.csv"), "plot": str(out / "pressure.png"), "metrics": str(out / "metrics.json")}
     write_json(m, out / "metrics.json")
@@ -142,10 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from host.hil_sim.robot_config import RobotConfigError
+
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except SoftLoopError as e:
+    except (SoftLoopError, RobotConfigError) as e:
         print(f"softloop: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -72,10 +72,10 @@ def firmware_params(cfg) -> dict:
         "PWM_PERIOD_S": b.pwm_period_s,
         "PWM_MIN_PULSE_S": b.min_pulse_s,
         "PWM_DEAD_BAND": b.dead_band,
-        "PID_KP": b.kp,
-        "PID_KI": b.ki,
-        "PID_KD": b.kd,
-        "PID_D_TAU_S": b.d_filter_tau_s,
+        "PID_KP": b.pid.kp,
+        "PID_KI": b.pid.ki,
+        "PID_KD": b.pid.kd,
+        "PID_D_TAU_S": b.pid.d_filter_tau_s,
         "HEARTBEAT_TIMEOUT_MS": b.heartbeat_timeout_ms,
         "SENSOR_P_MAX_PA": s.p_max_pa,
         "SENSOR_ADC_BITS": s.adc_bits,
@@ -107,8 +107,25 @@ def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
         raise SoftLoopError(f"cannot inject a corrupted frame on a {transport} link")
 
 
+def import_pybullet_quietly() -> None:
+    """Import pybullet with its build-time banner kept off stdout (``--json`` owns stdout)."""
+    if "pybullet" in sys.modules:
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
     """Run one lockstep HIL pressure run and return its metrics and log."""
+    import_pybullet_quietly()
     from host.hil_sim.planar_arm import PlanarArmSim
     from host.hil_sim.robot_config import load_robot
 
@@ -129,7 +146,7 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
         for name, value in firmware_params(cfg).items():
             fw.set_param(name, value)
         sim = PlanarArmSim(cfg, seed=rc.seed)
-        return _loop(rc, cfg, sim, fw, bus, codec, spec.transport)
+        return _loop(rc, cfg, sim, fw, bus, codec, spec.transport, log_every)
     finally:
         if bus is not None:
             bus.shutdown()
@@ -139,7 +156,7 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
             emu.stop()
 
 
-def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport) -> RunResult:
+def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_every: int) -> RunResult:
     n = sim.n_chambers
     dt = sim.dt
     n_ticks = int(round(rc.duration_s / dt))
@@ -181,6 +198,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport) -> R
     inv_us = 1e-6
     for k in range(1, n_ticks + 1):
         t = k * dt
+        fw.now_s = t
         while ev_i < len(events) and events[ev_i][0] <= k:
             action = events[ev_i][1]
             ev_i += 1

@@ -54,6 +54,8 @@ class FirmwareLink:
         self._param_replies: dict[int, tuple[int, float]] = {}
         self._ids = self.codec.id
         self.retransmits = 0
+        #: the caller's clock (simulated seconds in a HIL run), stamped on received faults
+        self.now_s = 0.0
 
     # ------------------------------------------------------------------ sending
     def send(self, name: str, **signals) -> None:
@@ -150,7 +152,7 @@ class FirmwareLink:
             code = int(s["CODE"])
             tm.faults.append({"code": code, "name": FAULT_NAMES.get(code, str(code)),
                               "chamber": int(s["CHAMBER"]), "value": int(s["VALUE"]),
-                              "fault_bits": int(s["FAULT_BITS"]), "uptime_ms": tm.uptime_ms})
+                              "fault_bits": int(s["FAULT_BITS"]), "t_s": self.now_s})
             tm.fault_bits = int(s["FAULT_BITS"])
         elif name == "LINK_STATUS":
             tm.rx_ok = int(s["RX_OK"])

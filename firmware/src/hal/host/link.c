@@ -237,7 +237,7 @@ static sl_err_t open_socketcan(sl_link_t *l, const char *iface, char *err, size_
     }
     l->fd = socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK, CAN_RAW);
     if (l->fd < 0) {
-        snprintf(err, errlen, "SocketCAN is not available on this kernel: %s", strerror(errno));
+        snprintf(err, errlen, "cannot open CAN interface '%s': SocketCAN is not available on this kernel (%s)", iface, strerror(errno));
         return SL_ERR_IO;
     }
     struct ifreq ifr;

@@ -1,0 +1,100 @@
+"""The command line as a user meets it: help, JSON output, files, and clear errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from host.link.dbc import REPO_ROOT
+from host.link.emulator import find_fw_emu
+
+SOFTLOOP = [sys.executable, "-m", "host.cli"]
+
+
+def run(args, **kw):
+    return subprocess.run(SOFTLOOP + args, capture_output=True, text=True, cwd=REPO_ROOT, timeout=300, **kw)
+
+
+@pytest.mark.parametrize("args", [[], ["run"], ["bench"], ["demo"]])
+def test_help_is_there_for_every_command(args):
+    p = run(args + ["--help"])
+    assert p.returncode == 0, p.stderr
+    assert "usage: softloop" in p.stdout
+    for word in {(): ["run", "bench", "demo"], ("run",): ["--link", "--duration", "--setpoints", "--json"],
+                 ("bench",): ["hil", "--json"], ("demo",): ["--out"]}[tuple(args)]:
+        assert word in p.stdout
+
+
+def test_run_json_and_files(tmp_path):
+    sp = tmp_path / "sp.csv"
+    sp.write_text("t_s,chamber_0_kpa,chamber_1_kpa\n0.0,0,0\n0.3,30,10\n")
+    p = run(["run", "--robot", "planar_arm", "--mode", "pressure", "--link", "serial", "--duration", "1.2",
+             "--setpoints", str(sp), "--out", str(tmp_path / "o"), "--json", "--no-progress"])
+    assert p.returncode == 0, p.stderr
+    m = json.loads(p.stdout)  # stdout is exactly one JSON object
+    for key in ("pressure_rmse_kpa", "settle_time_s", "cap_exceeded_samples", "frames_dropped", "real_time_factor"):
+        assert key in m
+    assert len(m["pressure_rmse_kpa"]) == 2
+    assert m["settle_step"] == {"t_s": pytest.approx(0.3, abs=0.011), "from_kpa": 0.0, "to_kpa": 30.0}
+    assert m["cap_exceeded_samples"] == 0
+    for f in ("log.csv", "pressure.png", "metrics.json"):
+        assert (tmp_path / "o" / f).stat().st_size > 0
+    header = (tmp_path / "o" / "log.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t", "sp_0", "sp_1"]
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["settle_time_s"] == m["settle_time_s"]
+
+
+@pytest.mark.parametrize("link,message", [
+    ("serial:/dev/does-not-exist", "does not exist"),
+    ("can:slcan:/dev/does-not-exist", "does not exist"),
+    ("can:socketcan:nosuchcan0", "does not exist"),
+    ("carrier-pigeon", "unknown link"),
+])
+def test_a_link_that_does_not_exist_is_an_error_not_a_traceback(link, message, tmp_path):
+    p = run(["run", "--link", link, "--duration", "1", "--out", str(tmp_path), "--no-progress"])
+    assert p.returncode != 0
+    assert message in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_bad_robot_file_names_the_parameter(tmp_path):
+    src = (REPO_ROOT / "host/hil_sim/robots/planar_arm.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(src.replace("youngs_modulus_pa = 1.5e6", "youngs_modulus_pa = -3.0"))
+    p = run(["run", "--robot", str(bad), "--duration", "1", "--out", str(tmp_path), "--no-progress"])
+    assert p.returncode != 0
+    assert "arm.youngs_modulus_pa" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_bad_setpoint_csv_is_refused_with_its_line(tmp_path):
+    sp = tmp_path / "sp.csv"
+    sp.write_text("t_s,chamber_0_kpa\n0.0,0\n0.5,abc\n")
+    p = run(["run", "--link", "serial", "--setpoints", str(sp), "--out", str(tmp_path), "--no-progress"])
+    assert p.returncode != 0
+    assert "sp.csv:3" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_fw_emu_unknown_option_prints_usage_and_fails():
+    p = subprocess.run([str(find_fw_emu()), "--frobnicate"], capture_output=True, text=True, timeout=10)
+    assert p.returncode == 2
+    assert "usage: fw_emu" in p.stderr
+    p = subprocess.run([str(find_fw_emu())], capture_output=True, text=True, timeout=10)
+    assert p.returncode == 2 and "give exactly one link" in p.stderr
+    p = subprocess.run([str(find_fw_emu()), "--can", "socketcan:nosuchcan0"], capture_output=True, text=True, timeout=10)
+    assert p.returncode == 1 and "nosuchcan0" in p.stderr
+
+
+def test_fw_emu_prints_its_pty_first():
+    proc = subprocess.Popen([str(find_fw_emu()), "--serial", "pty"], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline().strip()
+        assert line.startswith("/dev/pts/") and os.path.exists(line)
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=5) == 0

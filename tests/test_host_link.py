@@ -1,0 +1,112 @@
+"""Host link layer: link specs, the DBC codec, set-point programs, the lockstep client against
+fw_emu with no simulator, and parameters over both transports."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from host.errors import LinkError, SoftLoopError
+from host.hil_sim.program import CsvProgram, StepSine
+from host.link.bus import open_bus, parse_link
+from host.link.codec import Codec
+from host.link.emulator import Emulator
+from host.link.firmware import FirmwareLink
+
+
+def test_parse_link_forms():
+    assert parse_link("slcan").emulated and parse_link("serial").emulated
+    s = parse_link("socketcan:vcan0")
+    assert (s.transport, s.target, s.emulated) == ("socketcan", "vcan0", True)
+    s = parse_link("serial:/dev/ttyACM0")
+    assert (s.transport, s.target, s.emulated) == ("serial", "/dev/ttyACM0", False)
+    s = parse_link("can:slcan:/dev/ttyUSB0")
+    assert (s.transport, s.target, s.emulated) == ("slcan", "/dev/ttyUSB0", False)
+    for bad in ("", "can:", "can:kvaser:0", "serial:", "socketcan:"):
+        with pytest.raises(LinkError):
+            parse_link(bad)
+
+
+def test_codec_param_ids_come_from_the_dbc():
+    c = Codec()
+    assert c.param_ids["N_CHAMBERS"] == 0
+    assert c.param_ids["CAP_PA_0"] == 16
+    assert c.param_names[31] == "SETPOINT_MAX_PA_7"
+
+
+def test_codec_hil_sensor_frames_group_and_last():
+    c = Codec()
+    frames = c.hil_sensor_frames(70000, [100, 200, 300, 400])  # tick wraps at 16 bits
+    assert len(frames) == 2
+    db = c.message("HIL_SENSOR")
+    a, b = (db.decode(bytes(f.data), decode_choices=False) for f in frames)
+    assert (a["TICK"], a["GROUP"], a["LAST"], a["ADC_0"], a["ADC_2"]) == (70000 & 0xFFFF, 0, 0, 100, 300)
+    assert (b["GROUP"], b["LAST"], b["ADC_3"]) == (1, 1, 400)
+
+
+def test_codec_refuses_out_of_range_values():
+    with pytest.raises(Exception):
+        Codec().encode("PRESSURE_SETPOINT", GROUP=0, SETPOINT_0=2e6, SETPOINT_1=0, SETPOINT_2=0)
+
+
+def test_step_sine_program():
+    p = StepSine(2)
+    assert p(0.0) == [0.0, 0.0]
+    assert p(1.0) == [30e3, 0.0]
+    assert p(2.0) == [30e3, 15e3]
+    assert p(4.0)[0] == 60e3
+    assert p(5.5)[0] == pytest.approx(40e3 + 20e3 * math.sin(math.pi * 0.5))
+
+
+def test_csv_program_zero_order_hold(tmp_path):
+    f = tmp_path / "sp.csv"
+    f.write_text("t_s,chamber_1_kpa\n0.5,10\n1.0,20\n")
+    p = CsvProgram(f, 2)
+    assert p(0.0) == [0.0, 0.0]
+    assert p(0.7) == [0.0, 10e3]
+    assert p(3.0) == [0.0, 20e3]
+
+
+@pytest.mark.parametrize("text,where", [
+    ("time,chamber_0_kpa\n0,1\n", "header"),
+    ("t_s,chamber_5_kpa\n0,1\n", "chambers 0..1"),
+    ("t_s,chamber_0_kpa\n1,1\n0.5,2\n", ":3: times must increase"),
+    ("t_s,chamber_0_kpa\n0,nan\n", ":2: non-finite"),
+    ("t_s,chamber_0_kpa\n", "no set-point rows"),
+])
+def test_csv_program_errors(tmp_path, text, where):
+    f = tmp_path / "sp.csv"
+    f.write_text(text)
+    with pytest.raises(SoftLoopError, match=where.replace(".", r"\.")):
+        CsvProgram(f, 2)
+
+
+@pytest.mark.parametrize("transport", ["slcan", "serial"])
+def test_params_and_lockstep_without_simulator(transport):
+    with Emulator(transport, lockstep=True) as emu:
+        bus = open_bus(transport, emu.path)
+        try:
+            fw = FirmwareLink(bus)
+            assert fw.set_param("PID_KP", 3e-5) == pytest.approx(3e-5, rel=1e-6)
+            assert fw.get_param("N_CHAMBERS") == 2
+            with pytest.raises(LinkError, match="OUT_OF_RANGE"):
+                fw.set_param("N_CHAMBERS", 9)
+            with pytest.raises(LinkError, match="NOT_FINITE"):
+                fw.set_param("PID_KI", float("nan"))
+            fw.heartbeat()
+            fw.set_mode("pressure")
+            fw.set_setpoints([30e3, 0.0])
+            on = None
+            for k in range(1, 251):
+                if k % 100 == 0:
+                    fw.heartbeat()
+                on = fw.lockstep_tick(k, [410, 410])  # sensors at 0 Pa: chamber 0 must fill
+            assert fw.tm.state == "PRESSURE" and fw.tm.heartbeats == 2
+            assert fw.tm.duty_pct[0] == 100.0  # saturated inlet
+            assert on[0][0] == 1000 and on[1][0] == 0  # inlet open the whole tick, exhaust shut
+            # parameters are refused while the supervisor is not idle
+            with pytest.raises(LinkError, match="BUSY"):
+                fw.set_param("PID_KP", 1e-5)
+        finally:
+            bus.shutdown()
