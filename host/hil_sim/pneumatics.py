@@ -33,7 +33,9 @@ One tick
 The firmware reports, per tick of length ``dt``, the seconds each valve is open; the valve is
 open for the first ``t_on`` seconds of the tick. :meth:`Chamber.step` splits the tick at the
 valve switching instants and integrates each piece with Heun's method (RK2) in sub-steps of at
-most ``sim.max_substep_s``; a piece with both valves closed costs nothing (no leak is modelled).
+most ``sim.max_substep_s`` (and at most 0.2 / the fastest linearised rate of the chamber ODE, so a
+small chamber with big valves stays accurate); a piece with both valves closed costs nothing (no
+leak is modelled).
 
 Pressure sensor (Honeywell SSC analog transfer function, ratiometric ADC)
 -------------------------------------------------------------------------
@@ -132,10 +134,9 @@ class Chamber:
 
     def __init__(self, pneu: PneumaticsConfig, sim: SimConfig, p0_pa: float = 0.0):
         if not (0.0 <= p0_pa <= pneu.supply_pa):
-            raise ValueError(f"initial chamber pressure must be in [0, supply = {pneu.supply_pa:g}] "
-                             f"Pa gauge (got {p0_pa!r})")
+            raise ValueError(f"initial chamber pressure must be in [0, supply = "
+                             f"{pneu.supply_pa:g}] Pa gauge (got {p0_pa!r})")
         self.dt = sim.dt_s
-        self.h_max = sim.max_substep_s
         self.pa = pneu.atmosphere_pa
         self.ps = pneu.supply_pa + pneu.atmosphere_pa          # absolute supply
         self.v0_minus = pneu.chamber_volume_m3 - pneu.chamber_compliance_m3_per_pa * self.pa
@@ -154,6 +155,13 @@ class Chamber:
         self._inv_ex = 1.0 / (1.0 - self.b_ex)
         self._lam_in = _phi(LAMINAR_RATIO, self.b_in) / (1.0 - LAMINAR_RATIO)
         self._lam_ex = _phi(LAMINAR_RATIO, self.b_ex) / (1.0 - LAMINAR_RATIO)
+        # fastest linearised rate of the chamber ODE: the laminar piece near equilibrium,
+        # d(dP/dt)/dP = n R T * k * phi(r_l)/(1 - r_l) / (V + n c P), largest at the smallest V
+        g_max = max(self.k_in * self._lam_in, self.k_ex * self._lam_ex)
+        v_min = self.v0_minus + self.c * self.pa + self.n * self.c * self.pa
+        self.rate_max = self.nrt * g_max / v_min                  # 1/s
+        # Heun is stable for h*rate < 2; keep h*rate <= 0.2 for accuracy whatever the config
+        self.h_max = min(sim.max_substep_s, 0.2 / self.rate_max)
 
     @property
     def p(self) -> float:
@@ -257,7 +265,8 @@ class Chamber:
 def counts_to_pa(counts: float, sensor: SensorConfig) -> float:
     """ADC counts -> gauge Pa, the firmware's formula (see the module docstring)."""
     n = sensor.full_scale_counts
-    return (counts / n - sensor.v_min_frac) / (sensor.v_max_frac - sensor.v_min_frac) * sensor.p_max_pa
+    span = sensor.v_max_frac - sensor.v_min_frac
+    return (counts / n - sensor.v_min_frac) / span * sensor.p_max_pa
 
 
 def pa_to_counts(p_gauge_pa: float, sensor: SensorConfig) -> int:

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from host.errors import SoftLoopError
+
 __all__ = [
     "RobotConfigError",
     "RobotInfo",
@@ -55,7 +57,7 @@ __all__ = [
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 
 
-class RobotConfigError(Exception):
+class RobotConfigError(SoftLoopError):
     """A robot file is missing, malformed, or describes a non-physical robot.
 
     Attributes
@@ -203,7 +205,7 @@ class RobotConfig:
     mocap: MocapConfig
     board: BoardConfig
     sim: SimConfig
-    source: str = ""
+    source: str = field(default="", compare=False)
     # dotted parameter -> line in the source file (for error messages raised later)
     lines: dict[str, int] = field(default_factory=dict, compare=False, repr=False, hash=False)
 
@@ -517,7 +519,8 @@ class _Reader:
             what = "array of tables [[" if kind is list else "table ["
             close = "]]" if kind is list else "]"
             parent_line = self.line(dotted.rpartition(".")[0]) if "." in dotted else 1
-            raise _error(self.path, parent_line, dotted, f"is missing (required {what}{dotted}{close})")
+            raise _error(self.path, parent_line, dotted,
+                         f"is missing (required {what}{dotted}{close})")
         v = data[key]
         if kind is list:
             if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
@@ -577,7 +580,8 @@ def load_robot(name_or_path: str | Path) -> RobotConfig:
     for key in data:
         if key not in _TOP_TABLES:
             hint = difflib.get_close_matches(key, _TOP_TABLES, n=1)
-            sugg = f" (did you mean [{hint[0]}]?)" if hint else f" (known: {', '.join(_TOP_TABLES)})"
+            sugg = (f" (did you mean [{hint[0]}]?)" if hint
+                    else f" (known: {', '.join(_TOP_TABLES)})")
             raise r.fail(key, f"is not a known table{sugg}")
 
     robot = r.table(r.sub(data, "robot", "robot"), "robot", "robot")
@@ -619,7 +623,8 @@ def load_robot(name_or_path: str | Path) -> RobotConfig:
                                         f"the sensor cannot see above it (got {c['cap_pa']:g})")
         if c["setpoint_max_pa"] > c["cap_pa"]:
             raise r.fail(f"{d}.setpoint_max_pa",
-                         f"must be <= {d}.cap_pa = {c['cap_pa']:g} Pa (got {c['setpoint_max_pa']:g})")
+                         f"must be <= {d}.cap_pa = {c['cap_pa']:g} Pa "
+                         f"(got {c['setpoint_max_pa']:g})")
         if c["setpoint_max_pa"] >= pn["supply_pa"]:
             raise r.fail(f"{d}.setpoint_max_pa",
                          f"must be < pneumatics.supply_pa = {pn['supply_pa']:g} Pa, the supply "
@@ -640,7 +645,8 @@ def load_robot(name_or_path: str | Path) -> RobotConfig:
             raise r.fail("robot.outputs", f"names {nm!r}; known outputs: tip_x, tip_z")
     if board["min_pulse_s"] > board["pwm_period_s"] / 2:
         raise r.fail("board.min_pulse_s", f"must be <= board.pwm_period_s / 2 = "
-                                          f"{board['pwm_period_s'] / 2:g} s (got {board['min_pulse_s']:g})")
+                                          f"{board['pwm_period_s'] / 2:g} s "
+                                          f"(got {board['min_pulse_s']:g})")
     if board["pwm_period_s"] < sim["dt_s"]:
         raise r.fail("board.pwm_period_s", f"must be >= sim.dt_s = {sim['dt_s']:g} s "
                                            f"(got {board['pwm_period_s']:g})")
