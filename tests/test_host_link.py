@@ -110,3 +110,19 @@ def test_params_and_lockstep_without_simulator(transport):
                 fw.set_param("PID_KP", 1e-5)
         finally:
             bus.shutdown()
+
+
+def test_firmware_defaults_are_the_planar_arm_toml():
+    """The image's compiled-in parameters equal planar_arm.toml's [board], caps and sensor."""
+    from host.hil_sim.robot_config import load_robot
+    from host.hil_sim.runner import firmware_params
+
+    want = firmware_params(load_robot("planar_arm"))
+    with Emulator("serial", lockstep=True) as emu:
+        bus = open_bus("serial", emu.path)
+        try:
+            fw = FirmwareLink(bus)
+            for name, value in want.items():
+                assert fw.get_param(name) == pytest.approx(value, rel=1e-6), name
+        finally:
+            bus.shutdown()

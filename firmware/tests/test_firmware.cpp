@@ -134,7 +134,7 @@ TEST_F(Firmware, ParamSetAnswersWithStatusAndRefusesWhileRunning) {
     // NaN and out of range are refused, nothing changes
     m = param_set(SOFTLOOP_DBC_PARAM_SET_ID_PID_KP_CHOICE, NAN);
     fw_on_message(&m);
-    m = param_set(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_0_CHOICE, 200000.0f);  // above the cap
+    m = param_set(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_0_CHOICE, 700000.0f);  // above the cap
     fw_on_message(&m);
     pv = sent_with_id(SOFTLOOP_DBC_PARAM_VALUE_FRAME_ID);
     ASSERT_EQ(pv.size(), 3u);
@@ -143,7 +143,7 @@ TEST_F(Firmware, ParamSetAnswersWithStatusAndRefusesWhileRunning) {
     softloop_dbc_param_value_unpack(&r, pv[2].data, pv[2].len);
     EXPECT_EQ(r.status, SL_PARAM_OUT_OF_RANGE);
     EXPECT_FLOAT_EQ(fw_state()->params.pid_kp, 3.0e-5f);
-    EXPECT_FLOAT_EQ(fw_state()->params.setpoint_max_pa[0], 120000.0f);
+    EXPECT_FLOAT_EQ(fw_state()->params.setpoint_max_pa[0], 620528.0f);
 
     m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
@@ -158,10 +158,10 @@ TEST_F(Firmware, ParamSetAnswersWithStatusAndRefusesWhileRunning) {
 TEST_F(Firmware, LockstepTickRunsPidAndAnswersActuatorFrame) {
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
-    m = setpoints(30000.0f, 0.0f);
+    m = setpoints(30000.0f, 20000.0f);
     fw_on_message(&m);
     g_sent.clear();
-    hil_tick(0.0f, 0.0f);
+    hil_tick(0.0f, 20000.0f);
     EXPECT_EQ(fw_state()->tick, 1u);
     auto act = sent_with_id(SOFTLOOP_DBC_HIL_ACTUATOR_FRAME_ID);
     ASSERT_EQ(act.size(), 1u);
@@ -169,13 +169,13 @@ TEST_F(Firmware, LockstepTickRunsPidAndAnswersActuatorFrame) {
     softloop_dbc_hil_actuator_unpack(&a, act[0].data, act[0].len);
     EXPECT_EQ(a.tick, 1u);
     EXPECT_EQ(a.last, 1u);
-    EXPECT_GT(fw_state()->command[0], 0.6f);  // 30 kPa error, kp 2e-5 -> u = 0.6 + integral
+    EXPECT_FLOAT_EQ(fw_state()->command[0], 1.0f);  // 30 kPa error, kp 6e-5: saturated fill
     // the PWM timer latches a new duty at its next period start (10 ms): closed until then
     uint32_t inlet = a.inlet_on_us_0, exhaust = a.exhaust_on_us_0, other = a.inlet_on_us_1 + a.exhaust_on_us_1;
     float duty_at_latch = 0.0f;
     for (int k = 2; k <= 20; ++k) {
         g_sent.clear();
-        hil_tick(0.0f, 0.0f);
+        hil_tick(0.0f, 20000.0f);
         if (k == 11) duty_at_latch = fw_state()->command[0];
         auto f = sent_with_id(SOFTLOOP_DBC_HIL_ACTUATOR_FRAME_ID);
         ASSERT_EQ(f.size(), 1u);
@@ -192,6 +192,19 @@ TEST_F(Firmware, LockstepTickRunsPidAndAnswersActuatorFrame) {
     EXPECT_NEAR(static_cast<double>(inlet), duty_at_latch * 10000.0, 1.0);
     EXPECT_EQ(exhaust, 0u);
     EXPECT_EQ(other, 0u);  // chamber 1 sits at its set-point (inside the dead band)
+}
+
+TEST_F(Firmware, ZeroSetpointVentsWithoutIntegratorWindup) {
+    sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
+    fw_on_message(&m);
+    m = setpoints(0.0f, 30000.0f);
+    fw_on_message(&m);
+    for (int k = 0; k < 3000; ++k) hil_tick(150.0f, 30000.0f);  // 3 s at a zero set-point
+    EXPECT_FLOAT_EQ(fw_state()->command[0], -1.0f);  // exhaust wide open: atmosphere
+    m = setpoints(300000.0f, 30000.0f);
+    fw_on_message(&m);
+    hil_tick(150.0f, 30000.0f);
+    EXPECT_FLOAT_EQ(fw_state()->command[0], 1.0f);  // fills at once, no integrator to unwind
 }
 
 TEST_F(Firmware, RepeatedTickIsAnsweredWithoutRunningTwice) {
@@ -212,7 +225,7 @@ TEST_F(Firmware, RepeatedTickIsAnsweredWithoutRunningTwice) {
 TEST_F(Firmware, OverpressureVentsAndLatches) {
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
-    hil_tick(160000.0f, 0.0f);  // cap is 150 kPa
+    hil_tick(680000.0f, 0.0f);  // cap is 655 kPa
     EXPECT_EQ(fw_state()->sup.state, SL_STATE_FAULT);
     EXPECT_TRUE(fw_state()->sup.fault_bits & SL_FAULT_BIT(SL_FAULT_OVERPRESSURE));
     auto f = sent_with_id(SOFTLOOP_DBC_FAULT_FRAME_ID);
@@ -221,7 +234,7 @@ TEST_F(Firmware, OverpressureVentsAndLatches) {
     softloop_dbc_fault_unpack(&s, f[0].data, f[0].len);
     EXPECT_EQ(s.code, SL_FAULT_OVERPRESSURE);
     EXPECT_EQ(s.chamber, 0u);
-    EXPECT_NEAR(s.value, 160000, 300);  // one ADC count is ~210 Pa
+    EXPECT_NEAR(s.value, 680000, 300);  // one ADC count is ~210 Pa
     // venting: exhausts open on both chambers, inlets closed
     EXPECT_FLOAT_EQ(fw_state()->command[0], -1.0f);
     EXPECT_FLOAT_EQ(fw_state()->command[1], -1.0f);
@@ -274,10 +287,10 @@ TEST_F(Firmware, SensorOutOfBandIsASensorFault) {
 TEST_F(Firmware, SetpointsAreClampedToSetpointMax) {
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
-    m = setpoints(140000.0f, 0.0f);  // above setpoint_max (120 kPa), below the cap
+    m = setpoints(640000.0f, 0.0f);  // above setpoint_max (620.5 kPa), below the cap
     fw_on_message(&m);
-    EXPECT_FLOAT_EQ(fw_state()->setpoint_pa[0], 140000.0f);
-    hil_tick(120000.0f, 0.0f);  // at setpoint_max: the PID must not fill further
+    EXPECT_FLOAT_EQ(fw_state()->setpoint_pa[0], 640000.0f);
+    hil_tick(620528.0f, 0.0f);  // at setpoint_max: the PID must not fill further
     EXPECT_LE(fw_state()->command[0], 0.02f);
 }
 

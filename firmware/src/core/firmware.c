@@ -249,8 +249,13 @@ static void run_actuators(void)
             if (act == SL_ACT_PID) {
                 float sp = g.setpoint_pa[c];
                 if (sp > g.params.setpoint_max_pa[c]) sp = g.params.setpoint_max_pa[c];
-                if (sp < 0.0f) sp = 0.0f;
-                if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
+                if (sp <= 0.0f) {
+                    /* a zero set-point is atmosphere: vent. A PID cannot reach it (the exhaust
+                     * only falls toward ambient) and its integrator would wind up below zero. */
+                    sl_pid_reset(&g_pid[c]);
+                    d.exhaust = 1.0f;
+                    u = -1.0f;
+                } else if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
                     sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
                     if (sl_sup_raise(&g.sup, SL_FAULT_NONFINITE, c, 0)) {
                         send_fault();

@@ -58,21 +58,21 @@ void sl_params_default(sl_params_t *p)
     p->pwm.period_s = 0.01f;
     p->pwm.min_pulse_s = 0.001f;
     p->pwm.dead_band = 0.02f;
-    p->pid_kp = 2.0e-5f;
-    p->pid_ki = 2.0e-4f;
-    p->pid_kd = 0.0f;
+    p->pid_kp = 6.0e-5f;
+    p->pid_ki = 3.0e-5f;
+    p->pid_kd = 5.0e-8f;
     p->pid_d_tau_s = 0.005f;
     p->heartbeat_timeout_ms = 300u;
     p->sensor_p_max_pa = 689476.0f; /* Honeywell SSCDANN100PGAA5: 0-100 psi */
     p->sensor_adc_bits = 12u;
     p->sensor_v_min_frac = 0.1f;
     p->sensor_v_max_frac = 0.9f;
-    p->adc_min_counts = 205u;  /* 5 % of full scale */
-    p->adc_max_counts = 3890u; /* 95 % of full scale */
+    p->adc_min_counts = 204u;  /* floor(5 % of full scale) */
+    p->adc_max_counts = 3891u; /* ceil(95 % of full scale) */
     p->telemetry_period_ms = 10u;
     for (unsigned c = 0; c < SL_MAX_CHAMBERS; ++c) {
-        p->cap_pa[c] = 150000.0f;
-        p->setpoint_max_pa[c] = 120000.0f;
+        p->cap_pa[c] = 655000.0f;          /* 95 psi, below the sensor's 100 psi */
+        p->setpoint_max_pa[c] = 620528.0f; /* 90 psi, the paper's input limit */
     }
 }
 

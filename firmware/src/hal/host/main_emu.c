@@ -16,7 +16,6 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/timerfd.h>
-#include <time.h>
 #include <unistd.h>
 
 #include "../../core/firmware.h"
@@ -170,32 +169,8 @@ int main(int argc, char **argv)
         }
     }
 
-    /* Lockstep: the next HIL frame follows within microseconds, so read without sleeping for a
-     * short while (SL_SPIN_US) before blocking in poll(); waking a sleeping process costs more
-     * than the whole tick on a virtual machine. */
-    long spin_us = 0;
-    const char *spin_env = getenv("SOFTLOOP_SPIN_US");
-    if (lockstep) {
-        spin_us = spin_env ? strtol(spin_env, NULL, 10) : 0;
-    }
     int rc = 0;
     while (!g_stop) {
-        if (spin_us > 0) {
-            struct timespec t0, now;
-            clock_gettime(CLOCK_MONOTONIC, &t0);
-            int got = 0;
-            for (;;) {
-                struct pollfd q = { link.fd, POLLIN, 0 };
-                if (poll(&q, 1, 0) > 0 && (q.revents & POLLIN)) { got = 1; break; }
-                clock_gettime(CLOCK_MONOTONIC, &now);
-                if ((now.tv_sec - t0.tv_sec) * 1000000L + (now.tv_nsec - t0.tv_nsec) / 1000L > spin_us) break;
-            }
-            if (got) {
-                if (sl_link_poll_rx(&link) != SL_OK) { rc = 1; break; }
-                (void)sl_link_flush(&link);
-                continue;
-            }
-        }
         struct pollfd pfd[2] = { { link.fd, POLLIN, 0 }, { tfd, POLLIN, 0 } };
         const int np = poll(pfd, tfd >= 0 ? 2u : 1u, 100);
         if (np < 0) {
