@@ -37,17 +37,26 @@ def tick_instructions(n_ticks: int = 20000) -> dict:
             "tick_instructions_tool": "valgrind --tool=callgrind (Ir, inclusive of fw_tick)"}
 
 
-def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0) -> dict:
-    """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link."""
+def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, repeats: int = 3) -> dict:
+    """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link.
+
+    Each link runs ``repeats`` times and reports the median (this machine is a small virtual
+    machine whose scheduling varies from run to run) with every run's value beside it.
+    ``real_time_factor`` is the first link's median.
+    """
+    from statistics import median
+
     from host.hil_sim.runner import RunConfig, run_hil
 
-    out: dict = {"robot": robot, "duration_s": duration_s, "tick_hz": 1000}
+    out: dict = {"robot": robot, "duration_s": duration_s, "tick_hz": 1000, "repeats": repeats}
     per_link = {}
     for link in links:
-        res = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, seed=seed))
-        per_link[link] = {"real_time_factor": res.metrics["real_time_factor"],
-                          "wall_s": res.metrics["wall_s"],
-                          "frames_dropped": res.metrics["frames_dropped"]}
+        runs = [run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, seed=seed)).metrics
+                for _ in range(repeats)]
+        rtf = [m["real_time_factor"] for m in runs]
+        per_link[link] = {"real_time_factor": median(rtf), "runs": rtf,
+                          "us_per_tick": 1e6 / 1000.0 / median(rtf),
+                          "frames_dropped": sum(m["frames_dropped"] for m in runs)}
     out["real_time_factor_by_link"] = per_link
     out["link"] = links[0]
     out["real_time_factor"] = per_link[links[0]]["real_time_factor"]

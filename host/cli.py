@@ -18,7 +18,8 @@ DEFAULT_OUT = Path("out")
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="planar_arm", help="robot name or TOML path (default: planar_arm)")
     p.add_argument("--link", default="slcan",
-                   help="slcan | serial | socketcan:IFACE start fw_emu on that link (default slcan); "
+                   help="slcan | serial | serial-socket | socketcan:IFACE start fw_emu on that link "
+                        "(default slcan; slcan and serial are ptys, serial-socket a Unix socket); "
                         "can:slcan:PATH | can:socketcan:IFACE | serial:PATH use an existing device")
     p.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds (default 10)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed (default 0)")
@@ -78,8 +79,8 @@ def cmd_bench(args) -> int:
     from host.bench import bench_hil
 
     if args.what == "hil":
-        links = [args.link] if args.link else ["serial", "slcan"]
-        res = bench_hil(args.robot, args.duration, links, seed=args.seed)
+        links = [args.link] if args.link else ["serial-socket", "serial", "slcan"]
+        res = bench_hil(args.robot, args.duration, links, seed=args.seed, repeats=args.repeats)
     else:  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown benchmark {args.what}")
     if args.json:
@@ -125,7 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=["hil"], help="hil: lockstep HIL loop and firmware tick")
     b.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
     b.add_argument("--duration", type=float, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
-    b.add_argument("--link", default=None, help="only this link (default: serial, then slcan)")
+    b.add_argument("--link", default=None,
+                   help="only this link (default: serial-socket, then the serial and slcan ptys)")
+    b.add_argument("--repeats", type=int, default=3, help="runs per link; the median is reported (default 3)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(fn=cmd_bench)
@@ -134,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Planar arm, fw_emu in lockstep, HIL pressure run; prints where the "
                                    "plot, log and metrics are.")
     d.add_argument("--out", type=Path, default=DEFAULT_OUT / "demo", metavar="DIR", help="output folder (default out/demo)")
-    d.add_argument("--link", default="slcan", help="slcan or serial (default slcan)")
+    d.add_argument("--link", default="slcan", help="slcan, serial or serial-socket (default slcan)")
     d.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds (default 10)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(fn=cmd_demo)

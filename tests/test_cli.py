@@ -98,3 +98,16 @@ def test_fw_emu_prints_its_pty_first():
     finally:
         proc.terminate()
         assert proc.wait(timeout=5) == 0
+
+
+def test_fw_emu_serial_socket_prints_its_path_and_removes_it():
+    import stat
+
+    proc = subprocess.Popen([str(find_fw_emu()), "--serial", "socket", "--lockstep"], stdout=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.endswith(".sock") and stat.S_ISSOCK(os.stat(path).st_mode)
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=5) == 0
+    assert not os.path.exists(path)

@@ -9,7 +9,7 @@ from host.hil_sim.robot_config import load_robot
 from host.hil_sim.runner import RunConfig, run_hil
 from host.link.bus import socketcan_available
 
-LINKS = ["slcan", "serial"]
+LINKS = ["slcan", "serial", "serial-socket"]
 CFG = load_robot("planar_arm")
 CAPS = [c.cap_pa for c in CFG.chambers]
 FAULT = 4  # FW_HEARTBEAT.STATE value table

@@ -82,7 +82,7 @@ def test_csv_program_errors(tmp_path, text, where):
         CsvProgram(f, 2)
 
 
-@pytest.mark.parametrize("transport", ["slcan", "serial"])
+@pytest.mark.parametrize("transport", ["slcan", "serial", "serial-socket"])
 def test_params_and_lockstep_without_simulator(transport):
     with Emulator(transport, lockstep=True) as emu:
         bus = open_bus(transport, emu.path)

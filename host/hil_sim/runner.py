@@ -93,7 +93,7 @@ def firmware_params(cfg) -> dict:
 def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
     """Put one corrupted MODE_CMD VENT frame on the link (it must be counted and ignored)."""
     msg = codec.encode("MODE_CMD", MODE=1)
-    if transport == "serial":
+    if transport in ("serial", "serial-socket"):
         from host.link.framing import cobs_encode, crc16_ccitt_false
 
         raw = bytes([1, 0xEE, msg.arbitration_id >> 8, msg.arbitration_id & 0xFF, len(msg.data)]) + bytes(msg.data)
@@ -188,6 +188,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
     sp = program(0.0)
     fw.set_setpoints(sp)
     mocap = sim.mocap()
+    tip = sim.tip_position()
     wall0 = time.perf_counter()
     state_code = {"BOOT": 0, "IDLE": 1, "PRESSURE": 2, "VENT": 3, "FAULT": 4}
     tm = fw.tm
@@ -219,6 +220,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
             fw.set_setpoints(sp)
         if k % mocap_every == 0:
             mocap = sim.mocap()
+            tip = sim.tip_position()
             fw.send_measurement(mocap)
         inlet_us, exhaust_us = lockstep_tick(k, sensor_counts())
         sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
@@ -228,7 +230,6 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
                 cap_exceeded += 1
                 break
         if k % log_every == 0:
-            tip = sim.tip_position()
             log["t"].append(t)
             for c in range(n):
                 log[f"sp_{c}"].append(sp[c])

@@ -2,8 +2,9 @@
 
 Link specs (``--link``):
 
-``slcan``, ``serial``, ``socketcan:IFACE``
-    the emulator (fw_emu) is started on that transport; see :mod:`host.link.emulator`
+``slcan``, ``serial``, ``serial-socket``, ``socketcan:IFACE``
+    the emulator (fw_emu) is started on that transport (slcan and serial on a pty, serial-socket
+    on a Unix-domain socket, the fastest for lockstep); see :mod:`host.link.emulator`
 ``can:slcan:PATH``, ``can:socketcan:IFACE``, ``can:virtual:CHANNEL``, ``serial:PATH``
     an existing device: a board, a USB-CAN adapter, or a python-can virtual bus
 """
@@ -17,7 +18,7 @@ import can
 
 from host.errors import LinkError
 
-EMULATED = ("slcan", "serial")
+EMULATED = ("slcan", "serial", "serial-socket")
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def parse_link(spec: str) -> LinkSpec:
         if len(parts) == 3 and parts[1] in ("slcan", "socketcan", "virtual") and parts[2]:
             return LinkSpec(parts[1], parts[2], False)
     raise LinkError(
-        f"unknown link '{spec}': use slcan, serial or socketcan:IFACE (emulator), or "
+        f"unknown link '{spec}': use slcan, serial, serial-socket or socketcan:IFACE (emulator), or "
         "can:slcan:PATH, can:socketcan:IFACE, can:virtual:NAME, serial:PATH (a device)"
     )
 
@@ -62,6 +63,10 @@ def open_bus(transport: str, target: str) -> can.BusABC:
         from host.link.serial_bus import FramedSerialBus
 
         return FramedSerialBus(target)
+    if transport == "serial-socket":
+        from host.link.serial_bus import FramedSerialBus
+
+        return FramedSerialBus(f"unix:{target}")
     if transport == "slcan":
         if not os.path.exists(target):
             raise LinkError(f"slcan device {target} does not exist")

@@ -50,21 +50,38 @@ class Codec:
             return None
         return m.name, m.decode(bytes(msg.data), decode_choices=False)
 
+    def decode_raw(self, msg_id: int, data: bytes):
+        """Like :meth:`decode`, for an id and a payload."""
+        m = self._by_id.get(msg_id)
+        if m is None:
+            return None
+        return m.name, m.decode(bytes(data), decode_choices=False)
+
     # --- HIL hot path: raw integer signals (scale 1), values clipped by the simulator ---
 
-    def hil_sensor_frames(self, tick: int, counts) -> list[can.Message]:
-        """HIL_SENSOR frames for one tick: three ADC readings per group, LAST on the final one."""
+    def hil_sensor_payloads(self, tick: int, counts) -> list[bytes]:
+        """HIL_SENSOR payloads for one tick: three ADC readings per group, LAST on the final one."""
         n = len(counts)
         groups = (n + 2) // 3
         out = []
+        encode = self._sensor.encode
         for g in range(groups):
             sig = {"TICK": tick & 0xFFFF, "GROUP": g, "LAST": int(g == groups - 1)}
             for j in range(3):
                 c = 3 * g + j
                 sig[f"ADC_{c}"] = int(counts[c]) if c < n else 0
-            data = self._sensor.encode(sig, scaling=False, strict=False)
-            out.append(can.Message(arbitration_id=self._sensor.frame_id, data=data, is_extended_id=False))
+            out.append(encode(sig, scaling=False, strict=False))
         return out
+
+    def hil_sensor_frames(self, tick: int, counts) -> list[can.Message]:
+        """The HIL_SENSOR frames of :meth:`hil_sensor_payloads` as python-can messages."""
+        fid = self._sensor.frame_id
+        return [can.Message(arbitration_id=fid, data=d, is_extended_id=False)
+                for d in self.hil_sensor_payloads(tick, counts)]
+
+    @property
+    def sensor_id(self) -> int:
+        return self._sensor.frame_id
 
     def decode_actuator(self, data: bytes) -> dict:
         """Raw signals of a HIL_ACTUATOR payload."""

@@ -33,7 +33,7 @@ class Emulator:
 
     Parameters
     ----------
-    transport : {"slcan", "serial", "socketcan"}
+    transport : {"slcan", "serial", "serial-socket", "socketcan"}
     iface : str, optional
         SocketCAN interface for ``socketcan``.
     lockstep : bool
@@ -49,6 +49,8 @@ class Emulator:
             args = ["--can", "slcan-pty"]
         elif transport == "serial":
             args = ["--serial", "pty"]
+        elif transport == "serial-socket":
+            args = ["--serial", "socket"]
         elif transport == "socketcan":
             args = ["--can", f"socketcan:{iface}"]
         else:

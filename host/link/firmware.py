@@ -124,7 +124,14 @@ class FirmwareLink:
     # ------------------------------------------------------------------ receiving
     def handle(self, msg: can.Message) -> None:
         """Update the telemetry from one received message."""
-        dec = self.codec.decode(msg)
+        if msg.is_extended_id:
+            self.tm.unknown_frames += 1
+            return
+        self.handle_raw(msg.arbitration_id, msg.data)
+
+    def handle_raw(self, msg_id: int, data: bytes) -> None:
+        """Update the telemetry from one received message given as id and payload."""
+        dec = self.codec.decode_raw(msg_id, data)
         if dec is None:
             self.tm.unknown_frames += 1
             return
@@ -184,25 +191,39 @@ class FirmwareLink:
         firmware answers a repeated tick without running it twice), up to ``retries`` times.
         """
         n = len(counts)
-        frames = self.codec.hil_sensor_frames(tick, counts)
+        payloads = self.codec.hil_sensor_payloads(tick, counts)
+        sensor_id = self.codec.sensor_id
         inlet = [0] * n
         exhaust = [0] * n
         want = tick & 0xFFFF
         act_id = self.codec.actuator_id
         decode = self.codec.decode_actuator
         bus = self.bus
+        # a bus with the raw fast path (the framed serial link) skips python-can Message objects
+        fast = hasattr(bus, "recv_frame")
         for attempt in range(retries + 1):
-            for f in frames:
-                bus.send(f)
+            for d in payloads:
+                if fast:
+                    bus.send_frame(sensor_id, d)
+                else:
+                    bus.send(can.Message(arbitration_id=sensor_id, data=d, is_extended_id=False))
             deadline = time.monotonic() + timeout
             while True:
-                msg = bus.recv(timeout=max(0.0, deadline - time.monotonic()))
-                if msg is None:
-                    break
-                if msg.arbitration_id != act_id:
-                    self.handle(msg)
+                remaining = max(0.0, deadline - time.monotonic())
+                if fast:
+                    got = bus.recv_frame(remaining)
+                    if got is None:
+                        break
+                    msg_id, data = got
+                else:
+                    msg = bus.recv(timeout=remaining)
+                    if msg is None:
+                        break
+                    msg_id, data = msg.arbitration_id, msg.data
+                if msg_id != act_id:
+                    self.handle_raw(msg_id, data)
                     continue
-                s = decode(msg.data)
+                s = decode(data)
                 if s["TICK"] != want:
                     continue  # a stale answer to an earlier, repeated tick
                 g = s["GROUP"]

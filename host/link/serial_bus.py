@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import os
 import select
+import socket
 import time
 
 import can
@@ -25,22 +26,41 @@ class FramedSerialBus(can.BusABC):
     Parameters
     ----------
     channel : str
-        Serial device path (a board's ``/dev/ttyACM0`` or fw_emu's pty).
+        Serial device path (a board's ``/dev/ttyACM0`` or fw_emu's pty), or ``unix:PATH`` for
+        fw_emu's Unix-socket serial link.
     baudrate : int
-        Line rate for a real UART; ignored by ptys.
+        Line rate for a real UART; ignored by ptys and sockets.
+    spin_s : float, optional
+        Busy-poll this long for an answer before sleeping in select (default: 2 ms on a Unix
+        socket, where a lockstep round trip is a few microseconds; 0 on a tty, whose kernel flush
+        work dominates anyway).
     """
 
-    def __init__(self, channel: str, baudrate: int = 1_000_000, **kwargs):
-        if not os.path.exists(channel):
-            raise LinkError(f"serial device {channel} does not exist")
-        try:
-            self._port = serial.Serial(channel, baudrate=baudrate, timeout=0, exclusive=False)
-        except (serial.SerialException, OSError) as e:
-            raise LinkError(f"cannot open serial device {channel}: {e}") from None
-        self._fd = self._port.fileno()
+    def __init__(self, channel: str, baudrate: int = 1_000_000, spin_s: float | None = None, **kwargs):
+        self._port = None
+        self._sock = None
+        if channel.startswith("unix:"):
+            path = channel[len("unix:"):]
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                self._sock.connect(path)
+            except OSError as e:
+                self._sock.close()
+                raise LinkError(f"cannot connect to serial socket {path}: {e}") from None
+            self._fd = self._sock.fileno()
+            self.spin_s = 0.002 if spin_s is None else spin_s
+        else:
+            if not os.path.exists(channel):
+                raise LinkError(f"serial device {channel} does not exist")
+            try:
+                self._port = serial.Serial(channel, baudrate=baudrate, timeout=0, exclusive=False)
+            except (serial.SerialException, OSError) as e:
+                raise LinkError(f"cannot open serial device {channel}: {e}") from None
+            self._fd = self._port.fileno()
+            self.spin_s = 0.0 if spin_s is None else spin_s
         os.set_blocking(self._fd, False)
         self._stream = FrameStream()
-        self._rx: collections.deque[can.Message] = collections.deque()
+        self._raw: collections.deque[tuple[int, bytes]] = collections.deque()
         self._seq = 0
         self.channel_info = f"SoftLoop framed serial on {channel}"
         self.sequence_gaps = 0
@@ -70,37 +90,67 @@ class FramedSerialBus(can.BusABC):
             view = view[n:]
 
     def _read_available(self, timeout: float | None) -> None:
+        fd = self._fd
+        data = b""
         try:
-            r, _, _ = select.select([self._fd], [], [], timeout)
-            if not r:
-                return
-            data = os.read(self._fd, 65536)
+            if self.spin_s > 0.0:
+                end = time.perf_counter() + (self.spin_s if timeout is None else min(self.spin_s, timeout))
+                while True:
+                    try:
+                        data = os.read(fd, 65536)
+                        break
+                    except BlockingIOError:
+                        if time.perf_counter() >= end:
+                            break
+            if not data:
+                r, _, _ = select.select([fd], [], [], timeout)
+                if not r:
+                    return
+                data = os.read(fd, 65536)
         except BlockingIOError:
             return
         except OSError as e:
             raise LinkError(f"serial read failed: {e}") from None
+        if not data:
+            raise LinkError("the serial link was closed by the other end")
+        raw = self._raw
         for seq, msg_id, payload in self._stream.feed(data):
             if self._last_rx_seq is not None and seq != (self._last_rx_seq + 1) & 0xFF:
                 self.sequence_gaps += 1
             self._last_rx_seq = seq
-            self._rx.append(can.Message(arbitration_id=msg_id, data=payload, is_extended_id=False,
-                                        check=False))
+            raw.append((msg_id, payload))
+
+    def recv_frame(self, timeout: float | None):
+        """Fast path for the lockstep loop: ``(id, payload)`` or None, no Message object."""
+        raw = self._raw
+        if not raw:
+            self._read_available(timeout)
+            if not raw:
+                return None
+        return raw.popleft()
+
+    def send_frame(self, msg_id: int, data: bytes) -> None:
+        """Fast path for the lockstep loop: send one message given as id and payload."""
+        self.send_raw(encode_frame(msg_id, data, self._seq))
+        self._seq = (self._seq + 1) & 0xFF
 
     def _recv_internal(self, timeout: float | None):
-        if self._rx:
-            return self._rx.popleft(), False
+        raw = self._raw
         deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
+        while not raw:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             self._read_available(remaining)
-            if self._rx:
-                return self._rx.popleft(), False
-            if deadline is not None and time.monotonic() >= deadline:
+            if not raw and deadline is not None and time.monotonic() >= deadline:
                 return None, False
+        msg_id, payload = raw.popleft()
+        return can.Message(arbitration_id=msg_id, data=payload, is_extended_id=False, check=False), False
 
     def shutdown(self) -> None:
         super().shutdown()
         try:
-            self._port.close()
+            if self._port is not None:
+                self._port.close()
+            if self._sock is not None:
+                self._sock.close()
         except Exception:  # noqa: BLE001 - closing a vanished pty
             pass

@@ -9,6 +9,7 @@
 #include <string.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
+#include <sys/un.h>
 #include <termios.h>
 #include <unistd.h>
 #include <linux/can.h>
@@ -33,7 +34,7 @@ static sl_err_t tx_append(sl_link_t *l, const void *data, size_t n)
 sl_err_t sl_link_flush(sl_link_t *l)
 {
     size_t off = 0;
-    if (l->kind == SL_LINK_SOCKETCAN) {
+    if (l->kind == SL_LINK_SOCKETCAN || l->fd < 0) {
         l->tx_len = 0;
         return SL_OK;
     }
@@ -44,6 +45,12 @@ sl_err_t sl_link_flush(sl_link_t *l)
             if (errno == EAGAIN || errno == EWOULDBLOCK) {
                 /* nobody reads the pty: drop what does not fit, the firmware carries on */
                 break;
+            }
+            if (l->kind == SL_LINK_SERIAL_SOCKET && (errno == EPIPE || errno == ECONNRESET)) {
+                close(l->fd); /* the client left */
+                l->fd = -1;
+                l->tx_len = 0;
+                return SL_OK;
             }
             l->tx_len = 0;
             return SL_ERR_IO;
@@ -229,6 +236,38 @@ static sl_err_t open_pty(sl_link_t *l, char *err, size_t errlen)
     return SL_OK;
 }
 
+static sl_err_t open_serial_socket(sl_link_t *l, char *err, size_t errlen)
+{
+    const char *dir = getenv("TMPDIR");
+    struct sockaddr_un addr;
+    memset(&addr, 0, sizeof addr);
+    addr.sun_family = AF_UNIX;
+    snprintf(l->name, sizeof l->name, "%s/fw_emu-%ld.sock", dir && dir[0] ? dir : "/tmp", (long)getpid());
+    if (strlen(l->name) >= sizeof addr.sun_path) {
+        snprintf(err, errlen, "socket path %s is too long", l->name);
+        return SL_ERR_SIZE;
+    }
+    memcpy(addr.sun_path, l->name, strlen(l->name) + 1);
+    (void)unlink(l->name);
+    l->listen_fd = socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK, 0);
+    if (l->listen_fd < 0 || bind(l->listen_fd, (struct sockaddr *)&addr, sizeof addr) != 0 ||
+        listen(l->listen_fd, 1) != 0) {
+        snprintf(err, errlen, "cannot listen on %s: %s", l->name, strerror(errno));
+        return SL_ERR_IO;
+    }
+    return SL_OK;
+}
+
+void sl_link_accept(sl_link_t *l)
+{
+    if (l->kind != SL_LINK_SERIAL_SOCKET) return;
+    const int c = accept4(l->listen_fd, NULL, NULL, SOCK_NONBLOCK);
+    if (c < 0) return;
+    if (l->fd >= 0) close(l->fd);
+    l->fd = c;
+    sl_frame_stream_init(&l->stream);
+}
+
 static sl_err_t open_socketcan(sl_link_t *l, const char *iface, char *err, size_t errlen)
 {
     if (iface == NULL || iface[0] == '\0' || strlen(iface) >= IFNAMSIZ) {
@@ -265,11 +304,14 @@ sl_err_t sl_link_open(sl_link_t *l, sl_link_kind_t kind, const char *iface, char
     l->kind = kind;
     l->fd = -1;
     l->slave_fd = -1;
+    l->listen_fd = -1;
     sl_frame_stream_init(&l->stream);
     switch (kind) {
     case SL_LINK_SLCAN_PTY:
     case SL_LINK_SERIAL_PTY:
         return open_pty(l, err, errlen);
+    case SL_LINK_SERIAL_SOCKET:
+        return open_serial_socket(l, err, errlen);
     case SL_LINK_SOCKETCAN:
         return open_socketcan(l, iface, err, errlen);
     default:
@@ -283,8 +325,13 @@ void sl_link_close(sl_link_t *l)
     (void)sl_link_flush(l);
     if (l->fd >= 0) close(l->fd);
     if (l->slave_fd >= 0) close(l->slave_fd);
+    if (l->listen_fd >= 0) {
+        close(l->listen_fd);
+        (void)unlink(l->name);
+    }
     l->fd = -1;
     l->slave_fd = -1;
+    l->listen_fd = -1;
 }
 
 sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
@@ -298,7 +345,9 @@ sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
         const size_t n = sl_slcan_format(msg, line, sizeof line);
         return n ? tx_append(l, line, n) : SL_ERR_SIZE;
     }
-    case SL_LINK_SERIAL_PTY: {
+    case SL_LINK_SERIAL_PTY:
+    case SL_LINK_SERIAL_SOCKET: {
+        if (l->fd < 0) return SL_OK; /* no client connected: nothing is listening */
         uint8_t wire[SL_FRAME_WIRE_MAX];
         size_t n = 0;
         const sl_err_t err = sl_frame_encode(msg, l->tx_seq, wire, sizeof wire, &n);
@@ -322,6 +371,9 @@ sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
 
 sl_err_t sl_link_poll_rx(sl_link_t *l)
 {
+    if (l->fd < 0) {
+        return SL_OK;
+    }
     if (l->kind == SL_LINK_SOCKETCAN) {
         for (;;) {
             struct can_frame f;
@@ -348,9 +400,20 @@ sl_err_t sl_link_poll_rx(sl_link_t *l)
         if (r < 0) {
             if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) return SL_OK;
             if (errno == EIO) return SL_OK; /* no client on the pty slave yet */
+            if (l->kind == SL_LINK_SERIAL_SOCKET && (errno == ECONNRESET || errno == EPIPE)) {
+                close(l->fd);
+                l->fd = -1;
+                return SL_OK;
+            }
             return SL_ERR_IO;
         }
-        if (r == 0) return SL_OK;
+        if (r == 0) {
+            if (l->kind == SL_LINK_SERIAL_SOCKET) { /* the client left: wait for the next one */
+                close(l->fd);
+                l->fd = -1;
+            }
+            return SL_OK;
+        }
         if (l->kind == SL_LINK_SLCAN_PTY) slcan_rx(l, buf, (size_t)r);
         else serial_rx(l, buf, (size_t)r);
         if ((size_t)r < sizeof buf) return SL_OK;

@@ -14,12 +14,20 @@ extern "C" {
 #define SL_LINK_TXBUF 8192u
 #define SL_SLCAN_LINE_MAX 64u
 
-typedef enum { SL_LINK_SLCAN_PTY, SL_LINK_SERIAL_PTY, SL_LINK_SOCKETCAN } sl_link_kind_t;
+typedef enum {
+    SL_LINK_SLCAN_PTY,     /* slcan (Lawicel ASCII) on a pty, like a USB-CAN adapter */
+    SL_LINK_SERIAL_PTY,    /* framed serial link on a pty */
+    SL_LINK_SERIAL_SOCKET, /* framed serial link on a Unix-domain stream socket (as QEMU's
+                              -serial unix:): no tty layer, so a lockstep round trip is a few
+                              microseconds instead of the pty's ~60 */
+    SL_LINK_SOCKETCAN      /* a SocketCAN interface */
+} sl_link_kind_t;
 
 typedef struct {
     sl_link_kind_t kind;
     int fd;          /* pty master or CAN socket */
     int slave_fd;    /* pty slave kept open so the master never sees a hang-up */
+    int listen_fd;   /* serial socket: the listening socket (fd is the accepted client, or -1) */
     char name[128];  /* pty path or interface name */
     /* transmit buffer, flushed by sl_link_flush (one write per batch) */
     uint8_t tx[SL_LINK_TXBUF];
@@ -45,6 +53,8 @@ sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx);
 sl_err_t sl_link_poll_rx(sl_link_t *l);
 /* Writes the queued bytes. */
 sl_err_t sl_link_flush(sl_link_t *l);
+/* Serial socket: accepts a waiting client (replacing a previous one). */
+void sl_link_accept(sl_link_t *l);
 
 /* slcan line handling (exposed for unit tests): one line without its '\r'. Returns the reply
  * the adapter writes ('\r' ok, '\a' error, or a version string) via the link's tx buffer, and

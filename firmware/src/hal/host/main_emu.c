@@ -16,6 +16,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/timerfd.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "../../core/firmware.h"
@@ -34,13 +35,15 @@ static void on_signal(int sig)
 static void usage(FILE *out)
 {
     fprintf(out,
-            "usage: fw_emu (--can slcan-pty | --can socketcan:IFACE | --serial pty) [--lockstep]\n"
+            "usage: fw_emu (--can slcan-pty | --can socketcan:IFACE | --serial pty|socket) [--lockstep]\n"
             "       fw_emu --bench-ticks N\n"
             "\n"
             "The SoftLoop firmware, built for the host.\n"
             "  --can slcan-pty        open a pty speaking slcan (like a USB-CAN adapter); prints its path\n"
             "  --can socketcan:IFACE  use a SocketCAN interface, e.g. socketcan:vcan0\n"
             "  --serial pty           open a pty with the framed serial link (COBS + CRC-16); prints its path\n"
+            "  --serial socket        the framed serial link on a Unix-domain socket; prints its path\n"
+            "                         (in lockstep it busy-polls between ticks: the fastest HIL link)\n"
             "  --lockstep             HIL lockstep: HIL_SENSOR frames (LAST=1) run the 1 kHz tick\n"
             "                         (default: a real-time 1 kHz timer)\n"
             "  --bench-ticks N        no link: run N ticks in pressure mode and exit (instruction counts)\n"
@@ -117,7 +120,7 @@ int main(int argc, char **argv)
         return run_bench(bench_ticks);
     }
     if ((can_spec == NULL) == (serial_spec == NULL)) {
-        fprintf(stderr, "fw_emu: give exactly one link: --can slcan-pty, --can socketcan:IFACE or --serial pty\n");
+        fprintf(stderr, "fw_emu: give exactly one link: --can slcan-pty, --can socketcan:IFACE, --serial pty or --serial socket\n");
         usage(stderr);
         return 2;
     }
@@ -125,11 +128,14 @@ int main(int argc, char **argv)
     sl_link_kind_t kind;
     const char *iface = NULL;
     if (serial_spec != NULL) {
-        if (strcmp(serial_spec, "pty") != 0) {
-            fprintf(stderr, "fw_emu: --serial takes 'pty', got '%s'\n", serial_spec);
+        if (strcmp(serial_spec, "pty") == 0) {
+            kind = SL_LINK_SERIAL_PTY;
+        } else if (strcmp(serial_spec, "socket") == 0) {
+            kind = SL_LINK_SERIAL_SOCKET;
+        } else {
+            fprintf(stderr, "fw_emu: --serial takes 'pty' or 'socket', got '%s'\n", serial_spec);
             return 2;
         }
-        kind = SL_LINK_SERIAL_PTY;
     } else if (strcmp(can_spec, "slcan-pty") == 0) {
         kind = SL_LINK_SLCAN_PTY;
     } else if (strncmp(can_spec, "socketcan:", 10) == 0) {
@@ -169,22 +175,53 @@ int main(int argc, char **argv)
         }
     }
 
+    /* Lockstep on the socket link: the next HIL frame follows within microseconds, so poll
+     * without sleeping for up to SPIN_NS after the last traffic; waking a sleeping process on a
+     * virtual machine costs more than the whole tick. (The pty's own flush work costs ~60 us
+     * per round trip whatever the reader does, so the pty links always sleep in poll().) */
+    const int spin = lockstep && kind == SL_LINK_SERIAL_SOCKET;
+    const long SPIN_NS = 20L * 1000L * 1000L;
+    struct timespec last_io;
+    clock_gettime(CLOCK_MONOTONIC, &last_io);
     int rc = 0;
     while (!g_stop) {
-        struct pollfd pfd[2] = { { link.fd, POLLIN, 0 }, { tfd, POLLIN, 0 } };
-        const int np = poll(pfd, tfd >= 0 ? 2u : 1u, 100);
+        if (spin && link.fd >= 0) {
+            const ssize_t before = (ssize_t)fw_state()->counters.rx_ok + (ssize_t)fw_state()->counters.rx_dropped;
+            if (sl_link_poll_rx(&link) != SL_OK) {
+                fprintf(stderr, "fw_emu: link read failed: %s\n", strerror(errno));
+                rc = 1;
+                break;
+            }
+            (void)sl_link_flush(&link);
+            struct timespec now;
+            clock_gettime(CLOCK_MONOTONIC, &now);
+            const ssize_t after = (ssize_t)fw_state()->counters.rx_ok + (ssize_t)fw_state()->counters.rx_dropped;
+            if (after != before) {
+                last_io = now;
+                continue;
+            }
+            if ((now.tv_sec - last_io.tv_sec) * 1000000000L + (now.tv_nsec - last_io.tv_nsec) < SPIN_NS) {
+                continue;
+            }
+        }
+        struct pollfd pfd[3] = { { link.fd, POLLIN, 0 }, { tfd, POLLIN, 0 }, { link.listen_fd, POLLIN, 0 } };
+        const int np = poll(pfd, 3, 100);
         if (np < 0) {
             if (errno == EINTR) continue;
             fprintf(stderr, "fw_emu: poll: %s\n", strerror(errno));
             rc = 1;
             break;
         }
-        if (pfd[0].revents & POLLIN) {
+        if (pfd[2].revents & POLLIN) {
+            sl_link_accept(&link);
+        }
+        if (pfd[0].revents & (POLLIN | POLLHUP)) {
             if (sl_link_poll_rx(&link) != SL_OK) {
                 fprintf(stderr, "fw_emu: link read failed: %s\n", strerror(errno));
                 rc = 1;
                 break;
             }
+            clock_gettime(CLOCK_MONOTONIC, &last_io);
         }
         if (tfd >= 0 && (pfd[1].revents & POLLIN)) {
             uint64_t expirations = 0;
