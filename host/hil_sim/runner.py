@@ -174,7 +174,10 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
     cols = ["t", *[f"sp_{c}" for c in range(n)], *[f"p_{c}" for c in range(n)],
             *[f"fw_p_{c}" for c in range(n)], *[f"duty_{c}" for c in range(n)],
             "tip_x", "tip_z", "mocap_x", "mocap_z", "state"]
-    log = {c: [] for c in cols}
+    rows: list = []
+    rows_append = rows.append
+    nan = float("nan")
+    fw_vals = ((nan,) * n, (0.0,) * n, -1)
     cap_exceeded = 0
     bar = None
     if rc.progress:
@@ -229,21 +232,27 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
             if p[c] > caps[c]:
                 cap_exceeded += 1
                 break
+        if k % 10 == 0:  # firmware telemetry and state arrive at 100 Hz / 10 Hz
+            fw_vals = (tuple(tm.pressure_pa.get(c, nan) for c in range(n)),
+                       tuple(tm.duty_pct.get(c, 0.0) for c in range(n)), state_code.get(tm.state, -1))
         if k % log_every == 0:
-            log["t"].append(t)
-            for c in range(n):
-                log[f"sp_{c}"].append(sp[c])
-                log[f"p_{c}"].append(p[c])
-                log[f"fw_p_{c}"].append(tm.pressure_pa.get(c, float("nan")))
-                log[f"duty_{c}"].append(tm.duty_pct.get(c, 0.0))
-            log["tip_x"].append(tip[0])
-            log["tip_z"].append(tip[1])
-            log["mocap_x"].append(mocap[0])
-            log["mocap_z"].append(mocap[1])
-            log["state"].append(state_code.get(tm.state, -1))
+            rows_append((t, sp, p, fw_vals, tip, mocap))
         if bar is not None and k % 100 == 0:
             bar.update(0.1)
     wall = time.perf_counter() - wall0
+    log = {c: [] for c in cols}
+    for t, sp_k, p_k, (fw_p, duty, state), tip_k, mocap_k in rows:
+        log["t"].append(t)
+        for c in range(n):
+            log[f"sp_{c}"].append(sp_k[c])
+            log[f"p_{c}"].append(p_k[c])
+            log[f"fw_p_{c}"].append(fw_p[c])
+            log[f"duty_{c}"].append(duty[c])
+        log["tip_x"].append(tip_k[0])
+        log["tip_z"].append(tip_k[1])
+        log["mocap_x"].append(mocap_k[0])
+        log["mocap_z"].append(mocap_k[1])
+        log["state"].append(state)
     fw.drain(0.05)
     if bar is not None:
         bar.close()
