@@ -102,6 +102,83 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _parse_options(items) -> dict:
+    """--option k=v pairs; values parsed as int, float, bool or left as strings."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise SoftLoopError(f"--option takes KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        for conv in (int, float):
+            try:
+                out[k] = conv(v)
+                break
+            except ValueError:
+                continue
+        else:
+            out[k] = {"true": True, "false": False, "none": None}.get(v.lower(), v)
+    return out
+
+
+def cmd_collect(args) -> int:
+    from host.learn.collect import collect
+    from host.learn.datasets import save_dataset
+
+    ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
+                 sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
+                 progress=not args.no_progress)
+    path = save_dataset(ds, args.out)
+    n = sum(len(tr) for tr in ds.trials)
+    info = {"dataset": str(path), "robot": ds.robot, "trials": len(ds.trials), "train": len(ds.train),
+            "val": len(ds.val), "samples": n, "dt": ds.dt, "inputs": ds.input_names,
+            "outputs": ds.output_names, "states": len(ds.state_names)}
+    print(json.dumps(info) if args.json else
+          f"wrote {path}: {len(ds.train)} train + {len(ds.val)} val trials, {n} samples at {1 / ds.dt:.0f} Hz, "
+          f"inputs {ds.input_names}, outputs {ds.output_names}, {len(ds.state_names)} state components")
+    return 0
+
+
+def _table(res: dict) -> str:
+    units = res.get("units", "")
+    lines = [f"{res['method']}: open-loop RMSE on {res['n_val_trials']} validation trials, "
+             f"{res['n_windows']} windows ({units})",
+             "| horizon | seconds | model | persistence | ARX |", "|---|---|---|---|---|"]
+    for h in res["horizons"]:
+        lines.append(f"| {h['steps']} | {h['seconds']:.3f} | {h['rmse']:.4g} | {h['persistence_rmse']:.4g} | "
+                     f"{h['arx_rmse']:.4g} |")
+    return "\n".join(lines)
+
+
+def cmd_evaluate(args) -> int:
+    from host.learn import METHODS, fit
+    from host.learn.datasets import load_dataset
+    from host.learn.evaluate import evaluate
+    from host.learn.model import save_artifact
+
+    ds = load_dataset(args.dataset)
+    methods = list(METHODS) if args.method == "all" else [args.method]
+    horizons = None
+    if args.horizons:
+        try:
+            horizons = [int(h) for h in args.horizons.split(",")]
+        except ValueError:
+            raise SoftLoopError(f"--horizons takes comma-separated step counts, got {args.horizons!r}") from None
+    opts = _parse_options(args.option)
+    results = []
+    for m in methods:
+        model = fit(m, ds, **(opts if args.method != "all" else {}))
+        res = evaluate(model, ds, horizons=horizons, stride=args.stride)
+        res["state_source"] = model.meta.get("state_source", model.state_kind)
+        results.append(res)
+        if args.save_model:
+            save_artifact(model.to_artifact(), args.save_model)
+        if not args.json:
+            print(_table(res) + "\n")
+    if args.json:
+        print(json.dumps(results[0] if len(results) == 1 else results))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="softloop",
@@ -132,6 +209,38 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(fn=cmd_bench)
+
+    c = sub.add_parser("collect", help="motor babbling through the firmware into a dataset",
+                       description="Lockstep HIL runs whose pressure set-points babble (random targets over "
+                                   "random 1-5 s ramps); writes a dataset (.npz) with u, y and the full state.")
+    c.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
+    c.add_argument("--duration", type=float, default=30.0, metavar="S", help="simulated seconds per trial (default 30)")
+    c.add_argument("--trials", type=int, default=4, help="trials (default 4)")
+    c.add_argument("--val-trials", type=int, default=1, help="of which the last N are validation (default 1)")
+    c.add_argument("--sample-hz", type=float, default=100.0, help="dataset sample rate (default 100 Hz)")
+    c.add_argument("--max-fraction", type=float, default=1.0,
+                   help="babble up to this fraction of each chamber's set-point limit (default 1)")
+    c.add_argument("--link", default="serial-socket", help="emulator link (default serial-socket)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", type=Path, default=DEFAULT_OUT / "datasets" / "planar_arm_babble.npz", metavar="FILE",
+                   help="dataset file (.npz; default out/datasets/planar_arm_babble.npz)")
+    c.add_argument("--json", action="store_true", help="print a JSON summary")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.set_defaults(fn=cmd_collect)
+
+    e = sub.add_parser("evaluate", help="open-loop prediction error of a learned model, beside persistence and ARX",
+                       description="Fit METHOD on the training trials and report the RMSE of the Euclidean "
+                                   "output error on the validation trials at several horizons (default 1, 5, "
+                                   "10 steps and 1 s), with persistence and least-squares ARX on the same windows.")
+    e.add_argument("--dataset", required=True, type=Path, help="a .npz dataset (softloop collect) or the soft arm's .mat")
+    e.add_argument("--method", required=True, choices=["era", "dmdc", "opinf", "lopinf", "edmd", "all"],
+                   help="estimator, or all (a table for each)")
+    e.add_argument("--horizons", default=None, help="comma-separated horizons in steps (default 1,5,10 and 1 s)")
+    e.add_argument("--stride", type=int, default=1, help="use every Nth start point (default 1)")
+    e.add_argument("--option", action="append", metavar="KEY=VALUE", help="estimator option, e.g. r=6 (repeatable)")
+    e.add_argument("--save-model", type=Path, default=None, metavar="FILE", help="also write the model artifact (.npz)")
+    e.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.set_defaults(fn=cmd_evaluate)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
                        description="Planar arm, fw_emu in lockstep, HIL pressure run; prints where the "

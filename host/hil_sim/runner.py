@@ -51,6 +51,7 @@ class RunConfig:
     events: list = field(default_factory=list)
     progress: bool = False
     settle_band: float = 0.02
+    sample_hz: float | None = None  # also record (t, set-points, mocap, joint state) at this rate
 
 
 @dataclass
@@ -58,6 +59,7 @@ class RunResult:
     metrics: dict
     log: dict  # column name -> list
     telemetry: object
+    samples: list = field(default_factory=list)  # (t, set-points, mocap (x, z), q, qdot) at sample_hz
 
     def column(self, name):
         return self.log[name]
@@ -176,6 +178,12 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
             "tip_x", "tip_z", "mocap_x", "mocap_z", "state"]
     rows: list = []
     rows_append = rows.append
+    samples: list = []
+    sample_every = 0
+    if rc.sample_hz:
+        sample_every = int(round(1.0 / (rc.sample_hz * dt)))
+        if sample_every < 1 or abs(sample_every * dt * rc.sample_hz - 1.0) > 1e-6:
+            raise SoftLoopError(f"sample rate {rc.sample_hz} Hz must divide the {1 / dt:.0f} Hz tick")
     nan = float("nan")
     fw_vals = ((nan,) * n, (0.0,) * n, -1)
     cap_exceeded = 0
@@ -237,6 +245,9 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
                        tuple(tm.duty_pct.get(c, 0.0) for c in range(n)), state_code.get(tm.state, -1))
         if k % log_every == 0:
             rows_append((t, sp, p, fw_vals, tip, mocap))
+        if sample_every and k % sample_every == 0:
+            q, qd = sim.joint_state()
+            samples.append((t, list(sp), sim.mocap(), list(q), list(qd)))
         if bar is not None and k % 100 == 0:
             bar.update(0.1)
     wall = time.perf_counter() - wall0
@@ -277,7 +288,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         "fw_heartbeats": tm.heartbeats,
         "fw_heartbeat_gaps": tm.heartbeat_gaps,
     })
-    return RunResult(metrics=metrics, log=log, telemetry=tm)
+    return RunResult(metrics=metrics, log=log, telemetry=tm, samples=samples)
 
 
 def _moving_mean(x: list, w: int) -> list:
