@@ -39,6 +39,7 @@ demo: firmware
 bench: firmware
 	@mkdir -p out/bench
 	$(PY) -m host.cli bench hil --robot planar_arm --json | tee out/bench/hil.json
+	$(PY) -m host.cli bench learn --json | tee out/bench/learn.json
 
 clean:
 	rm -rf build out

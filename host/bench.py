@@ -63,3 +63,49 @@ def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, re
     out["goal_real_time_factor"] = 10.0
     out.update(tick_instructions())
     return out
+
+
+def synthetic_dataset(n: int = 300, m: int = 3, p: int = 2, samples: int = 10_000, seed: int = 0):
+    """A random stable n-state LTI driven by white noise: ``samples`` training snapshots of the
+    full state plus one short validation trial."""
+    import numpy as np
+
+    from host.learn.datasets import Dataset, Trial
+    from host.learn.lti import DiscreteLTI
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    A = Q @ np.diag(rng.uniform(0.5, 0.98, n)) @ Q.T
+    sys = DiscreteLTI(A, rng.standard_normal((n, m)) * 0.1, rng.standard_normal((p, n)) / np.sqrt(n),
+                      np.zeros((p, m)), 0.01)
+    trials = []
+    for name, N, split in (("train", samples + 1, "train"), ("val", 500, "val")):
+        u = rng.standard_normal((N, m))
+        x, y = sys.simulate(np.zeros(n), u)
+        trials.append(Trial(t=np.arange(N) * 0.01, u=u, y=y, x=x[:-1], name=name, split=split))
+    return Dataset(trials=trials, dt=0.01, robot=f"synthetic-{n}").validate()
+
+
+def bench_learn(repeats: int = 3) -> dict:
+    """Fit time of each method (default options) on the real arm's training trials and on
+    10,000 snapshots of a 300-dimensional state: best of ``repeats``, seconds."""
+    import time
+
+    from host.learn import METHODS, fit
+    from host.learn.datasets import load_dataset
+    from host.link.dbc import REPO_ROOT
+
+    arm_path = REPO_ROOT.parent / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+    sets = {"soft_arm_train": load_dataset(arm_path), "synthetic_300x10000": synthetic_dataset()}
+    out: dict = {"goal_fit_s": 2.0, "datasets": {}}
+    for label, ds in sets.items():
+        row = {"train_samples": sum(len(tr) for tr in ds.train), "state_dim": ds.trials[0].x.shape[1] if ds.has_state else None}
+        for method in METHODS:
+            best = float("inf")
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fit(method, ds)
+                best = min(best, time.perf_counter() - t0)
+            row[method] = best
+        out["datasets"][label] = row
+    return out

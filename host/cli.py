@@ -76,11 +76,15 @@ def _print_run(m: dict) -> None:
 
 
 def cmd_bench(args) -> int:
-    from host.bench import bench_hil
+    from host.bench import bench_hil  # noqa: F401 - also the learn bench below
 
     if args.what == "hil":
         links = [args.link] if args.link else ["serial-socket", "serial", "slcan"]
         res = bench_hil(args.robot, args.duration, links, seed=args.seed, repeats=args.repeats)
+    elif args.what == "learn":
+        from host.bench import bench_learn
+
+        res = bench_learn(repeats=args.repeats)
     else:  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown benchmark {args.what}")
     if args.json:
@@ -179,6 +183,46 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    if args.name != "rom-sweep":  # pragma: no cover - argparse restricts choices
+        raise SoftLoopError(f"unknown experiment {args.name}")
+    from host.learn.collect import collect
+    from host.learn.datasets import load_dataset, save_dataset
+    from host.learn.sweep import plot_sweep, rom_sweep, sweep_table
+    from host.hil_sim.runner import write_json
+
+    out = args.out or DEFAULT_OUT / f"rom-sweep-{args.robot}"
+    if args.dataset:
+        ds = load_dataset(args.dataset)
+    else:
+        print(f"rom-sweep: collecting {args.trials} babbling trials of {args.duration:.0f} s on {args.robot} "
+              "(give --dataset to reuse one)", file=sys.stderr)
+        ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=1,
+                     progress=not args.no_progress)
+        save_dataset(ds, out / "dataset.npz")
+    ranks = [int(r) for r in args.ranks.split(",")]
+    fractions = [float(f) for f in args.fractions.split(",")]
+    bar = None
+    if not args.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=(len(ranks) + len(fractions)) * 4, unit="fit", file=sys.stderr, leave=False)
+    res = rom_sweep(ds, ranks=ranks, fractions=fractions, fraction_rank=args.fraction_rank,
+                    progress=(lambda: bar.update(1)) if bar else None)
+    if bar:
+        bar.close()
+    res["dataset"] = str(args.dataset or out / "dataset.npz")
+    plot_sweep(res, out / "rom_sweep.png", f"ROM sweep on {ds.robot}")
+    res["plot"] = str(out / "rom_sweep.png")
+    write_json(res, out / "rom_sweep.json")
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(sweep_table(res))
+        print(f"\nplot: {res['plot']}\ntable: {out / 'rom_sweep.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="softloop",
@@ -200,7 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (JSON with --json)",
                        description="hil: real-time factor of the lockstep HIL run and callgrind "
                                    "instructions per firmware tick.")
-    b.add_argument("what", choices=["hil"], help="hil: lockstep HIL loop and firmware tick")
+    b.add_argument("what", choices=["hil", "learn"],
+                   help="hil: lockstep HIL loop and firmware tick; learn: fit time of each estimator")
     b.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
     b.add_argument("--duration", type=float, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
     b.add_argument("--link", default=None,
@@ -241,6 +286,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--save-model", type=Path, default=None, metavar="FILE", help="also write the model artifact (.npz)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.set_defaults(fn=cmd_evaluate)
+
+    x = sub.add_parser("experiment", help="rerun a paper's experiment and print its table",
+                       description="rom-sweep: prediction error against ROM dimension r and against the amount "
+                                   "of training data for ERA, DMDc, OpInf and LOpInf (the ROM paper's Fig. 4a/4b), "
+                                   "as a table (JSON with --json) and a PNG.")
+    x.add_argument("name", choices=["rom-sweep"], help="the experiment")
+    x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
+    x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
+    x.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds per collected trial (default 30)")
+    x.add_argument("--trials", type=int, default=4, help="collected trials, the last one for validation (default 4)")
+    x.add_argument("--ranks", default="2,4,6,8,10,12", help="ROM dimensions (default 2,4,6,8,10,12)")
+    x.add_argument("--fractions", default="0.1,0.25,0.5,1.0", help="fractions of the training data (default 0.1,0.25,0.5,1)")
+    x.add_argument("--fraction-rank", type=int, default=6, help="r used in the training-data sweep (default 6)")
+    x.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default out/rom-sweep-ROBOT)")
+    x.add_argument("--json", action="store_true", help="print the table as JSON")
+    x.add_argument("--no-progress", action="store_true", help="no progress bars")
+    x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
                        description="Planar arm, fw_emu in lockstep, HIL pressure run; prints where the "
