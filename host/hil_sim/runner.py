@@ -12,6 +12,7 @@ No wall-clock time enters the loop, so a run is reproducible for a given seed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -109,26 +110,34 @@ def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
         raise SoftLoopError(f"cannot inject a corrupted frame on a {transport} link")
 
 
-def import_pybullet_quietly() -> None:
-    """Import pybullet with its build-time banner kept off stdout (``--json`` owns stdout)."""
-    if "pybullet" in sys.modules:
-        return
+@contextlib.contextmanager
+def quiet_c_output():
+    """Keep pybullet's build banner (written by C code on connect) off the terminal."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
-        import pybullet  # noqa: F401
+        os.dup2(devnull, 2)
+        yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
+        try:  # C stdio may still hold it in a buffer: flush into /dev/null before restoring
+            import ctypes
+
+            ctypes.CDLL(None).fflush(None)
+        except OSError:
+            pass
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
 def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
     """Run one lockstep HIL pressure run and return its metrics and log."""
-    import_pybullet_quietly()
-    from host.hil_sim.planar_arm import PlanarArmSim
+    with quiet_c_output():  # pybullet's banner: queued at import, written at connect
+        from host.hil_sim.planar_arm import PlanarArmSim
     from host.hil_sim.robot_config import load_robot
 
     cfg = load_robot(rc.robot)
@@ -147,7 +156,8 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
         fw = FirmwareLink(bus, codec)
         for name, value in firmware_params(cfg).items():
             fw.set_param(name, value)
-        sim = PlanarArmSim(cfg, seed=rc.seed)
+        with quiet_c_output():
+            sim = PlanarArmSim(cfg, seed=rc.seed)
         return _loop(rc, cfg, sim, fw, bus, codec, spec.transport, log_every)
     finally:
         if bus is not None:
