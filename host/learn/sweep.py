@@ -14,7 +14,7 @@ from host.learn.evaluate import evaluate
 
 SWEEP_METHODS = ("era", "dmdc", "opinf", "lopinf")
 #: the option that sets each method's reduced dimension
-RANK_OPTION = {"era": "rank", "dmdc": "r", "opinf": "r", "lopinf": "r"}
+RANK_OPTION = {"era": "r", "dmdc": "r", "opinf": "r", "lopinf": "r"}
 
 
 def truncate(ds: Dataset, fraction: float) -> Dataset:
