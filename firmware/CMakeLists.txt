@@ -1,6 +1,12 @@
 # SoftLoop firmware: host build (fw_emu emulator + GoogleTest unit tests).
 # Cross builds for the boards use the toolchain files in cmake/ (see README).
 cmake_minimum_required(VERSION 3.20)
+# A relative toolchain file is taken from the repository root (as the README's commands give it).
+if(CMAKE_TOOLCHAIN_FILE AND NOT IS_ABSOLUTE "${CMAKE_TOOLCHAIN_FILE}"
+   AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/../${CMAKE_TOOLCHAIN_FILE}")
+  get_filename_component(CMAKE_TOOLCHAIN_FILE "${CMAKE_CURRENT_SOURCE_DIR}/../${CMAKE_TOOLCHAIN_FILE}" ABSOLUTE)
+  set(CMAKE_TOOLCHAIN_FILE "${CMAKE_TOOLCHAIN_FILE}" CACHE FILEPATH "toolchain file" FORCE)
+endif()
 project(softloop_firmware C CXX)
 
 set(CMAKE_C_STANDARD 99)
@@ -42,6 +48,12 @@ target_include_directories(sl_core PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/src")
 target_link_libraries(sl_core PUBLIC sl_dbc m)
 target_compile_options(sl_core PRIVATE ${SL_WARN} -Werror)
 add_dependencies(sl_core sl_dbc)
+
+# --- board images (cross builds): cmake/targets.cmake; the host-only parts below are skipped ---
+if(SL_TARGET)
+  include("${CMAKE_CURRENT_SOURCE_DIR}/cmake/targets.cmake")
+  return()
+endif()
 
 # --- host HAL and the emulator ---
 file(GLOB SL_HAL_HOST_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/src/hal/host/*.c")

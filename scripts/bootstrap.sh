@@ -43,7 +43,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   # the lock pins every package, dependencies included: install exactly it (--no-deps), so a
   # test-only peer with stale declared requirements (pykoopman) cannot pull in anything else
   .venv/bin/python -m pip install -q --no-deps -r requirements.lock
-  .venv/bin/python -m pip check >/dev/null 2>&1 || true
   .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
   echo "$want" > "$stamp"
 fi

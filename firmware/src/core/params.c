@@ -48,6 +48,14 @@ SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_CAP_PA_0_CHOICE == 16u, param_id_cap0
 SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_0_CHOICE == 24u, param_id_spm0);
 SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_7_CHOICE == SL_PARAM_COUNT - 1u, param_id_last);
 
+/* The sensor ADC's resolution of the image: 12 (host, STM32) unless the target says otherwise
+ * (the ATmega2560's ADC has 10 bits). The sensor band follows it: 5 % .. 95 % of full scale. */
+#ifndef SL_SENSOR_ADC_BITS_DEFAULT
+#define SL_SENSOR_ADC_BITS_DEFAULT 12u
+#endif
+#define SL_ADC_FULL_SCALE ((1UL << SL_SENSOR_ADC_BITS_DEFAULT) - 1UL)
+SL_STATIC_ASSERT(SL_SENSOR_ADC_BITS_DEFAULT >= 8u && SL_SENSOR_ADC_BITS_DEFAULT <= 16u, adc_bits_default);
+
 void sl_params_default(sl_params_t *p)
 {
     if (p == NULL) {
@@ -64,11 +72,11 @@ void sl_params_default(sl_params_t *p)
     p->pid_d_tau_s = 0.005f;
     p->heartbeat_timeout_ms = 300u;
     p->sensor_p_max_pa = 689476.0f; /* Honeywell SSCDANN100PGAA5: 0-100 psi */
-    p->sensor_adc_bits = 12u;
+    p->sensor_adc_bits = (uint8_t)SL_SENSOR_ADC_BITS_DEFAULT;
     p->sensor_v_min_frac = 0.1f;
     p->sensor_v_max_frac = 0.9f;
-    p->adc_min_counts = 204u;  /* floor(5 % of full scale) */
-    p->adc_max_counts = 3891u; /* ceil(95 % of full scale) */
+    p->adc_min_counts = (uint16_t)(SL_ADC_FULL_SCALE * 5UL / 100UL);          /* floor(5 %): 204 at 12 bits */
+    p->adc_max_counts = (uint16_t)((SL_ADC_FULL_SCALE * 95UL + 99UL) / 100UL); /* ceil(95 %): 3891 at 12 bits */
     p->telemetry_period_ms = 10u;
     for (unsigned c = 0; c < SL_MAX_CHAMBERS; ++c) {
         p->cap_pa[c] = 655000.0f;          /* 95 psi, below the sensor's 100 psi */
@@ -121,7 +129,7 @@ sl_err_t sl_params_check(const sl_params_t *p)
         }
     }
     if (p->adc_min_counts >= p->adc_max_counts ||
-        p->adc_max_counts > (uint16_t)((1u << p->sensor_adc_bits) - 1u)) {
+        p->adc_max_counts > (uint16_t)((1UL << p->sensor_adc_bits) - 1UL)) {
         return SL_ERR_RANGE;
     }
     if (p->sensor_v_min_frac >= p->sensor_v_max_frac) {
@@ -179,7 +187,7 @@ const char *sl_param_name(uint16_t id)
 
 float sl_params_counts_to_pa(const sl_params_t *p, uint16_t counts)
 {
-    const float full = (float)((1u << p->sensor_adc_bits) - 1u);
+    const float full = (float)((1UL << p->sensor_adc_bits) - 1UL);
     const float frac = (float)counts / full;
     return (frac - p->sensor_v_min_frac) / (p->sensor_v_max_frac - p->sensor_v_min_frac) *
            p->sensor_p_max_pa;
