@@ -97,15 +97,23 @@ def bench_learn(repeats: int = 3) -> dict:
 
     arm_path = REPO_ROOT.parent / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
     sets = {"soft_arm_train": load_dataset(arm_path), "synthetic_300x10000": synthetic_dataset()}
-    out: dict = {"goal_fit_s": 2.0, "datasets": {}}
+    # default options everywhere, except EDMD's degree-2 polynomial lift of a 300-dim state
+    # (45,451 observables for 10,000 snapshots: refused): RBF observables there
+    options = {"synthetic_300x10000": {"edmd": {"observables": "rbf"}}}
+    out: dict = {"goal_fit_s": 2.0, "repeats": repeats, "datasets": {}}
     for label, ds in sets.items():
-        row = {"train_samples": sum(len(tr) for tr in ds.train), "state_dim": ds.trials[0].x.shape[1] if ds.has_state else None}
+        row = {"train_samples": sum(len(tr) for tr in ds.train),
+               "state_dim": ds.trials[0].x.shape[1] if ds.has_state else None,
+               "options": options.get(label, {}), "fit_s": {}, "model_dim": {}}
         for method in METHODS:
+            opts = options.get(label, {}).get(method, {})
             best = float("inf")
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                fit(method, ds)
+                model = fit(method, ds, **opts)
                 best = min(best, time.perf_counter() - t0)
-            row[method] = best
+            row["fit_s"][method] = best
+            row["model_dim"][method] = model.lti.n
+        row["all_under_goal"] = all(v < out["goal_fit_s"] for v in row["fit_s"].values())
         out["datasets"][label] = row
     return out

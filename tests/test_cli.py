@@ -111,3 +111,47 @@ def test_fw_emu_serial_socket_prints_its_path_and_removes_it():
         proc.terminate()
         assert proc.wait(timeout=5) == 0
     assert not os.path.exists(path)
+
+
+ARM_MAT = REPO_ROOT.parent / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+
+
+def test_evaluate_json_on_the_real_arm():
+    p = run(["evaluate", "--dataset", str(ARM_MAT), "--method", "era", "--stride", "4", "--json"])
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert r["method"] == "era"
+    assert [h["steps"] for h in r["horizons"]] == [1, 5, 10, 12]  # 1, 5, 10 steps and 1 s at 12 Hz
+    for h in r["horizons"]:
+        assert set(h) == {"steps", "seconds", "rmse", "persistence_rmse", "arx_rmse"}
+        assert h["rmse"] < h["persistence_rmse"]
+    assert r["horizons"][3]["seconds"] == pytest.approx(1.0, abs=0.01)
+
+
+def test_evaluate_refuses_unknown_options_and_bad_datasets(tmp_path):
+    p = run(["evaluate", "--dataset", str(ARM_MAT), "--method", "dmdc", "--option", "rank=3"])
+    assert p.returncode == 2 and "dmdc has no option rank" in p.stderr and "Traceback" not in p.stderr
+    bad = tmp_path / "x.npz"
+    bad.write_bytes(b"not a zip")
+    p = run(["evaluate", "--dataset", str(bad), "--method", "era"])
+    assert p.returncode == 2 and "not a readable .npz dataset" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_collect_then_rom_sweep(tmp_path):
+    ds = tmp_path / "babble.npz"
+    p = run(["collect", "--robot", "planar_arm", "--duration", "6", "--trials", "3", "--out", str(ds),
+             "--json", "--no-progress"])
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
+    assert (info["train"], info["val"], info["samples"], info["states"]) == (2, 1, 1800, 20)
+    p = run(["experiment", "rom-sweep", "--dataset", str(ds), "--ranks", "2,6", "--fractions", "0.5,1.0",
+             "--fraction-rank", "4", "--out", str(tmp_path / "sweep"), "--json", "--no-progress"])
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert [row["r"] for row in r["by_rank"]] == [2, 6]
+    assert [row["fraction"] for row in r["by_data"]] == [0.5, 1.0]
+    assert r["by_data"][0]["train_samples"] == 600 and r["by_data"][1]["train_samples"] == 1200
+    for row in r["by_rank"] + r["by_data"]:
+        for m in ("era", "dmdc", "opinf", "lopinf"):
+            assert row[m] is None or row[m] > 0
+    assert (tmp_path / "sweep" / "rom_sweep.png").stat().st_size > 0
