@@ -153,5 +153,6 @@ def test_collect_then_rom_sweep(tmp_path):
     assert r["by_data"][0]["train_samples"] == 600 and r["by_data"][1]["train_samples"] == 1200
     for row in r["by_rank"] + r["by_data"]:
         for m in ("era", "dmdc", "opinf", "lopinf"):
-            assert row[m] is None or row[m] > 0
+            assert row[m] is not None and 0 < row[m] < 0.2, (row, r["failures"])  # metres, at 1 s
+    assert r["failures"] == []
     assert (tmp_path / "sweep" / "rom_sweep.png").stat().st_size > 0
