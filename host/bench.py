@@ -8,6 +8,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from host.learn.datasets import SOFT_ARM_MAT
 from host.link.emulator import find_fw_emu
 
 
@@ -95,7 +96,7 @@ def bench_learn(repeats: int = 3) -> dict:
     from host.learn.datasets import load_dataset
     from host.link.dbc import REPO_ROOT
 
-    arm_path = REPO_ROOT.parent / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+    arm_path = SOFT_ARM_MAT
     sets = {"soft_arm_train": load_dataset(arm_path), "synthetic_300x10000": synthetic_dataset()}
     # default options everywhere, except EDMD's degree-2 polynomial lift of a 300-dim state
     # (45,451 observables for 10,000 snapshots: refused): RBF observables there

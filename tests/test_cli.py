@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from host.learn.datasets import SOFT_ARM_MAT
 from host.link.dbc import REPO_ROOT
 from host.link.emulator import find_fw_emu
 
@@ -113,7 +114,7 @@ def test_fw_emu_serial_socket_prints_its_path_and_removes_it():
     assert not os.path.exists(path)
 
 
-ARM_MAT = REPO_ROOT.parent / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+ARM_MAT = SOFT_ARM_MAT
 
 
 def test_evaluate_json_on_the_real_arm():

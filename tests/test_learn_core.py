@@ -10,13 +10,13 @@ import scipy.io as sio
 
 from host.hil_sim.babble import Babble
 from host.learn.baselines import ARX, Persistence
-from host.learn.datasets import Dataset, Trial, load_dataset, save_dataset
+from host.learn.datasets import Dataset, Trial, load_dataset, save_dataset, SOFT_ARM_MAT
 from host.learn.errors import DataError, ModelError
 from host.learn.evaluate import default_horizons, evaluate
 from host.learn.lti import DiscreteLTI
 from host.learn.model import LinearModel, load_artifact, save_artifact
 
-ARM = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+ARM = SOFT_ARM_MAT
 
 
 def random_lti(n=4, m=2, p=2, seed=0, rho=0.9):

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from host.learn.baselines import ARX
-from host.learn.datasets import Dataset, Trial, load_dataset
+from host.learn.datasets import Dataset, Trial, load_dataset, SOFT_ARM_MAT
 from host.learn.edmd import EDMDModel, fit_edmd, poly_exponents
 from host.learn.errors import DataError, NotPersistentlyExcitingError
 from host.learn.evaluate import evaluate
 from host.learn.model import load_artifact, save_artifact
 from host.learn.snapshots import snapshot_pairs
 
-ARM = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+ARM = SOFT_ARM_MAT
 
 
 @pytest.fixture(scope="module")

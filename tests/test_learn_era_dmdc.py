@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host.learn.datasets import Dataset, Trial, load_dataset
+from host.learn.datasets import Dataset, Trial, load_dataset, SOFT_ARM_MAT
 from host.learn.dmdc import DMDc, dmdc_operators
 from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
 from host.learn.era import ERA, ERAModel, era_from_markov, okid_markov
@@ -15,7 +15,7 @@ from host.learn.evaluate import evaluate
 from host.learn.lti import DiscreteLTI
 from host.learn.model import load_artifact, save_artifact
 
-ARM = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+ARM = SOFT_ARM_MAT
 
 
 def random_lti(n=4, m=2, p=2, seed=0, rho=0.9, D=False):

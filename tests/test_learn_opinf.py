@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host.learn.datasets import Dataset, Trial, load_dataset
+from host.learn.datasets import Dataset, Trial, load_dataset, SOFT_ARM_MAT
 from host.learn.errors import DataError, NotPersistentlyExcitingError
 from host.learn.evaluate import evaluate
 from host.learn.lopinf import LagrangianModel, fit_lopinf
@@ -19,7 +19,7 @@ from host.learn.model import load_artifact, save_artifact
 from host.learn.opinf import fit_opinf
 from host.learn.snapshots import snapshot_pairs
 
-ARM = Path("/work/shared/datasets/bruder2021-soft-arm/softrobot_train-13_val-4.mat")
+ARM = SOFT_ARM_MAT
 
 
 # -- data ---------------------------------------------------------------------------------------
@@ -106,8 +106,6 @@ def chain_ds():
 
 @pytest.fixture(scope="module")
 def arm():
-    if not ARM.is_file():
-        pytest.skip(f"real arm dataset not found at {ARM}")
     return load_dataset(ARM)
 
 

@@ -25,6 +25,17 @@ from host.learn.errors import DataError
 FORMAT_VERSION = 1
 
 
+def shared_dir() -> Path:
+    """The project's shared folder (papers, datasets): $SOFTLOOP_SHARED, else ``../shared``
+    beside the repository."""
+    env = os.environ.get("SOFTLOOP_SHARED")
+    return Path(env) if env else Path(__file__).resolve().parents[3] / "shared"
+
+
+#: The real pneumatic soft arm (Bruder et al. 2021): 13 training and 4 validation trials.
+SOFT_ARM_MAT = shared_dir() / "datasets" / "bruder2021-soft-arm" / "softrobot_train-13_val-4.mat"
+
+
 @dataclass
 class Trial:
     """One recorded trial.
