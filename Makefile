@@ -5,7 +5,7 @@ PY := .venv/bin/python
 BUILD := build/host
 JOBS ?= $(shell nproc)
 
-.PHONY: all bootstrap firmware test test-firmware test-python check-generated demo bench clean help
+.PHONY: all bootstrap firmware test test-firmware test-python check-generated demo bench clean help targets
 
 all: firmware
 
@@ -40,6 +40,15 @@ bench: firmware
 	@mkdir -p out/bench
 	$(PY) -m host.cli bench hil --robot planar_arm --json | tee out/bench/hil.json
 	$(PY) -m host.cli bench learn --json | tee out/bench/learn.json
+
+targets: bootstrap
+	@for t in atmega2560:avr stm32f405:stm32f405; do \
+	  tgt=$${t%%:*}; tc=$${t##*:}; \
+	  cmake -S firmware -B build/$$tgt -G Ninja -DCMAKE_TOOLCHAIN_FILE=$(CURDIR)/firmware/cmake/toolchain-$$tc.cmake \
+	    -DSL_TARGET=$$tgt -DSL_PYTHON=$(CURDIR)/$(PY) >/dev/null && \
+	  cmake --build build/$$tgt -j $(JOBS) >/dev/null && \
+	  cmake --build build/$$tgt --target size | grep -v '^\[' || exit 1; \
+	done
 
 clean:
 	rm -rf build out

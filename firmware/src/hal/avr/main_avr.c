@@ -1,0 +1,141 @@
+/* SoftLoop firmware image for the ATmega2560: init, then the control loop.
+ *
+ * The Timer0 interrupt only raises a flag once per millisecond; fw_tick() runs here, in the main
+ * loop, as does the frame decoding of the bytes the USART0 interrupt has queued. So the
+ * portable firmware never runs in interrupt context and needs no locking.
+ *
+ * SENSOR_ADC_BITS: this part's ADC has 10 bits. The image is built with
+ * SL_SENSOR_ADC_BITS_DEFAULT=10 (cmake/targets.cmake), so sl_params_default() already gives
+ * SENSOR_ADC_BITS = 10 and the matching 5 % / 95 % sensor bands (ADC_MIN_COUNTS 51,
+ * ADC_MAX_COUNTS 972); main() checks that at boot and, failing that, sets them through
+ * PARAM_SET like a host would (sl_params_set, which refuses an inconsistent set).
+ *
+ * With -DSL_BENCH_TICKS=N the image instead runs N ticks in pressure mode with synthetic sensor
+ * readings, prints one JSON line on USART0 and stops (cli; sleep: simavr exits there). */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+#include <stdint.h>
+
+#include "../../core/firmware.h"
+#include "../hal.h"
+#include "hal_avr.h"
+#include "softloop_dbc.h"
+
+static void send_to_fw(uint16_t id, const uint8_t *data, int len)
+{
+    sl_msg_t m;
+    m.id = id;
+    m.len = (uint8_t)len;
+    for (int i = 0; i < len && i < (int)sizeof m.data; ++i) m.data[i] = data[i];
+    fw_on_message(&m);
+}
+
+static void param_set(uint16_t id, float value)
+{
+    struct softloop_dbc_param_set_t p;
+    uint8_t buf[8];
+    softloop_dbc_param_set_init(&p);
+    p.id = id;
+    p.value = value;
+    send_to_fw(SOFTLOOP_DBC_PARAM_SET_FRAME_ID, buf, softloop_dbc_param_set_pack(buf, &p, sizeof buf));
+}
+
+/* The ADC's resolution, should the image have been built without the 10-bit default. */
+static void ensure_adc_bits(void)
+{
+    const sl_params_t *p = &fw_state()->params;
+    if (p->sensor_adc_bits == HAL_AVR_ADC_BITS) {
+        return;
+    }
+    /* band first (it must fit 10 bits before the resolution may drop), then the resolution */
+    param_set(SOFTLOOP_DBC_PARAM_SET_ID_ADC_MIN_COUNTS_CHOICE, 51.0f);
+    param_set(SOFTLOOP_DBC_PARAM_SET_ID_ADC_MAX_COUNTS_CHOICE, 972.0f);
+    param_set(SOFTLOOP_DBC_PARAM_SET_ID_SENSOR_ADC_BITS_CHOICE, (float)HAL_AVR_ADC_BITS);
+}
+
+#ifdef SL_BENCH_TICKS
+static char *put_u32(char *o, uint32_t v)
+{
+    char tmp[10];
+    uint8_t n = 0;
+    do {
+        tmp[n++] = (char)('0' + (v % 10u));
+        v /= 10u;
+    } while (v != 0u);
+    while (n) *o++ = tmp[--n];
+    return o;
+}
+
+static char *put_s(char *o, const char *s)
+{
+    while (*s) *o++ = *s++;
+    return o;
+}
+
+static void run_bench(void)
+{
+    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
+    uint8_t buf[8];
+    send_to_fw(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, buf, softloop_dbc_mode_cmd_pack(buf, &mc, sizeof buf));
+    struct softloop_dbc_pressure_setpoint_t sp;
+    softloop_dbc_pressure_setpoint_init(&sp);
+    sp.group = 0;
+    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
+    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
+    send_to_fw(SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, buf,
+               softloop_dbc_pressure_setpoint_pack(buf, &sp, sizeof buf));
+    /* fw_emu's bench readings (410 + k % 200 of 12 bits) at 10 bits */
+    const uint32_t c0 = hal_cycle_count();
+    for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
+        hal_avr_bench_set_adc(0, (uint16_t)(103u + (k % 50u)));
+        hal_avr_bench_set_adc(1, (uint16_t)(103u + ((k * 7u) % 25u)));
+        fw_tick();
+    }
+    const uint32_t cycles = hal_cycle_count() - c0;
+    const sl_fw_state_t *s = fw_state();
+    static char line[160];
+    char *o = line;
+    o = put_s(o, "{\"target\": \"atmega2560\", \"ticks\": ");
+    o = put_u32(o, (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, ", \"state\": \"");
+    o = put_s(o, sl_state_name(s->sup.state));
+    o = put_s(o, "\", \"fault_bits\": ");
+    o = put_u32(o, s->sup.fault_bits);
+    o = put_s(o, ", \"adc_bits\": ");
+    o = put_u32(o, s->params.sensor_adc_bits);
+    o = put_s(o, ", \"adc_max_counts\": ");
+    o = put_u32(o, s->params.adc_max_counts);
+    o = put_s(o, ", \"pressure_pa_0\": ");
+    o = put_u32(o, (uint32_t)(s->pressure_pa[0] > 0.0f ? s->pressure_pa[0] : 0.0f));
+    o = put_s(o, ", \"cycles_per_tick\": ");
+    o = put_u32(o, cycles / (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, "}\n");
+    *o = '\0';
+    hal_avr_bench_puts(line);
+}
+#endif
+
+int main(void)
+{
+    hal_avr_init();
+    fw_init(SL_CLOCK_REALTIME);
+    ensure_adc_bits();
+#ifdef SL_BENCH_TICKS
+    run_bench();
+    for (volatile uint16_t i = 0; i < 2000u; ++i) {
+    } /* let the last byte leave the shift register */
+    cli();
+    SMCR = (uint8_t)(SLEEP_MODE_PWR_DOWN | (1u << SE)); /* set_sleep_mode + sleep_enable */
+    sleep_cpu();
+    for (;;) {
+    }
+#else
+    for (;;) {
+        hal_avr_poll_link();
+        if (hal_avr_take_tick()) {
+            fw_tick();
+        }
+    }
+#endif
+}

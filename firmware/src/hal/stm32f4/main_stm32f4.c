@@ -1,0 +1,156 @@
+/* SoftLoop firmware image for the STM32F405: init, then the control loop. SysTick only raises
+ * a flag; fw_tick() and the link decoding run here, so the portable firmware never runs in
+ * interrupt context. SENSOR_ADC_BITS keeps its default, 12 = ADC1's resolution.
+ *
+ * With -DSL_BENCH_TICKS=N the image runs N ticks in pressure mode with synthetic sensor
+ * readings (fw_emu --bench-ticks' workload), prints one JSON line over semihosting and exits
+ * with SYS_EXIT (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native). */
+#include <stdint.h>
+
+#include "../../core/firmware.h"
+#include "../hal.h"
+#include "hal_stm32f4.h"
+#include "softloop_dbc.h"
+
+#ifdef SL_BENCH_TICKS
+/* ---- semihosting (ARM "Semihosting for AArch32 and AArch64", bkpt 0xAB on M-profile) ---- */
+#define SYS_WRITE0 0x04u
+#define SYS_ELAPSED 0x30u
+#define SYS_EXIT 0x18u
+#define ADP_STOPPED_APPLICATION_EXIT 0x20026u
+#define ADP_STOPPED_RUNTIME_ERROR 0x20023u
+
+static uint32_t semihost(uint32_t op, const void *arg)
+{
+    register uint32_t r0 __asm__("r0") = op;
+    register const void *r1 __asm__("r1") = arg;
+    __asm__ volatile("bkpt 0xAB" : "+r"(r0) : "r"(r1) : "memory");
+    return r0;
+}
+
+static void semihost_exit(int ok)
+{
+    (void)semihost(SYS_EXIT, (const void *)(uintptr_t)(ok ? ADP_STOPPED_APPLICATION_EXIT : ADP_STOPPED_RUNTIME_ERROR));
+    for (;;) {
+    }
+}
+
+/* ns since start; QEMU 7.2 answers from the host's clock, not the virtual one. */
+static uint64_t semihost_elapsed(void)
+{
+    uint32_t t[2] = { 0u, 0u };
+    if (semihost(SYS_ELAPSED, t) != 0u) return 0u;
+    return ((uint64_t)t[1] << 32) | t[0];
+}
+
+void HardFault_Handler(void)
+{
+    (void)semihost(SYS_WRITE0, "{\"error\": \"HardFault\"}\n");
+    semihost_exit(0);
+}
+
+static char *put_u64(char *o, uint64_t v)
+{
+    char tmp[20];
+    unsigned n = 0;
+    do {
+        tmp[n++] = (char)('0' + (unsigned)(v % 10u));
+        v /= 10u;
+    } while (v != 0u);
+    while (n) *o++ = tmp[--n];
+    return o;
+}
+
+static char *put_s(char *o, const char *s)
+{
+    while (*s) *o++ = *s++;
+    return o;
+}
+
+static void send_to_fw(uint16_t id, const uint8_t *data, int len)
+{
+    sl_msg_t m;
+    m.id = id;
+    m.len = (uint8_t)len;
+    for (int i = 0; i < len && i < (int)sizeof m.data; ++i) m.data[i] = data[i];
+    fw_on_message(&m);
+}
+
+static void run_bench(void)
+{
+    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
+    uint8_t buf[8];
+    send_to_fw(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, buf, softloop_dbc_mode_cmd_pack(buf, &mc, sizeof buf));
+    struct softloop_dbc_pressure_setpoint_t sp;
+    softloop_dbc_pressure_setpoint_init(&sp);
+    sp.group = 0;
+    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
+    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
+    send_to_fw(SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, buf,
+               softloop_dbc_pressure_setpoint_pack(buf, &sp, sizeof buf));
+    /* Instruction counts in QEMU: with -icount shift=0 its virtual clock advances 1 ns per
+     * instruction, and SysTick counts that clock; a loop of a known instruction count gives the
+     * SysTick counts per instruction, whatever clock QEMU gives SysTick. */
+    const uint32_t calib_iters = 200000u; /* 2 instructions each: subs, bne */
+    uint32_t n = calib_iters;
+    const uint64_t q0 = hal_stm32_systick_count();
+    __asm__ volatile("1: subs %0, %0, #1\n\tbne 1b" : "+r"(n)::"cc");
+    const uint64_t q1 = hal_stm32_systick_count();
+    const uint32_t c0 = hal_cycle_count();
+    const uint64_t e0 = semihost_elapsed();
+    const uint64_t t0 = hal_stm32_systick_count();
+    for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
+        hal_stm32_bench_set_adc(0, (uint16_t)(410u + (k % 200u)));
+        hal_stm32_bench_set_adc(1, (uint16_t)(410u + ((k * 7u) % 100u)));
+        fw_tick();
+    }
+    const uint64_t t1 = hal_stm32_systick_count();
+    const uint64_t e1 = semihost_elapsed();
+    const uint32_t cycles = hal_cycle_count() - c0;
+    const uint64_t calib = q1 > q0 ? q1 - q0 : 1u;
+    const uint64_t insn_per_tick = ((t1 - t0) * 2u * calib_iters + calib * SL_BENCH_TICKS / 2u) /
+                                   (calib * (uint64_t)SL_BENCH_TICKS);
+    const sl_fw_state_t *s = fw_state();
+    static char line[256];
+    char *o = line;
+    o = put_s(o, "{\"target\": \"stm32f405\", \"ticks\": ");
+    o = put_u64(o, (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, ", \"state\": \"");
+    o = put_s(o, sl_state_name(s->sup.state));
+    o = put_s(o, "\", \"fault_bits\": ");
+    o = put_u64(o, s->sup.fault_bits);
+    o = put_s(o, ", \"adc_bits\": ");
+    o = put_u64(o, s->params.sensor_adc_bits);
+    o = put_s(o, ", \"pressure_pa_0\": ");
+    o = put_u64(o, (uint64_t)(s->pressure_pa[0] > 0.0f ? s->pressure_pa[0] : 0.0f));
+    o = put_s(o, ", \"sysclk_hz\": ");
+    o = put_u64(o, hal_stm32_clocks()->sysclk_hz);
+    o = put_s(o, ", \"dwt_cycles_per_tick\": ");
+    o = put_u64(o, cycles / (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, ", \"host_ns_per_tick\": ");
+    o = put_u64(o, (e1 - e0) / (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, ", \"systick_per_tick\": ");
+    o = put_u64(o, (t1 - t0) / (uint32_t)SL_BENCH_TICKS);
+    o = put_s(o, ", \"icount_insn_per_tick\": ");
+    o = put_u64(o, insn_per_tick);
+    o = put_s(o, "}\n");
+    *o = '\0';
+    (void)semihost(SYS_WRITE0, line);
+    semihost_exit(s->sup.state == SL_STATE_PRESSURE);
+}
+#endif
+
+int main(void)
+{
+    hal_stm32_init();
+    fw_init(SL_CLOCK_REALTIME);
+#ifdef SL_BENCH_TICKS
+    run_bench();
+#endif
+    for (;;) {
+        hal_stm32_poll_links();
+        if (hal_stm32_take_tick()) {
+            fw_tick();
+        }
+    }
+}
