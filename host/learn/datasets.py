@@ -147,13 +147,14 @@ class Dataset:
         return self
 
 
-def _atomic_savez(path: Path, arrays: dict) -> None:
+def atomic_savez(path: Path, arrays: dict, compressed: bool = True) -> None:
+    """Write ``arrays`` to ``path`` (.npz) whole or not at all: a temporary file renamed into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
+            (np.savez_compressed if compressed else np.savez)(f, **arrays)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -178,7 +179,7 @@ def save_dataset(ds: Dataset, path: str | Path) -> Path:
         arrays[f"y_{i}"] = tr.y
         if tr.x is not None:
             arrays[f"x_{i}"] = tr.x
-    _atomic_savez(path, arrays)
+    atomic_savez(path, arrays)
     return path
 
 

@@ -13,12 +13,11 @@ k where it has one. Models work on deviations from operating points ``u_ref``/``
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from host.learn.datasets import atomic_savez
 from host.learn.errors import ModelError
 from host.learn.lti import DiscreteLTI
 
@@ -94,16 +93,7 @@ def save_artifact(artifact: dict, path: str | Path) -> Path:
             raise ModelError(f"model array {k} has non-finite entries: not written")
         arrays[k] = a
     arrays["meta"] = np.array(json.dumps(artifact["meta"], default=float))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_savez(path, arrays, compressed=False)
     return path
 
 
