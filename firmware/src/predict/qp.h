@@ -1,0 +1,192 @@
+/* Fixed-size dense QP solver shared by every linear predictor (DeePC condensed, ROM-MPC,
+ * Koopman MPC).
+ *
+ *   minimise    1/2 z^T H z + q^T z
+ *   subject to  l  <= A z <= u        (m rows: rate limits, affine output bounds)
+ *               lb <=   z <= ub       (n box bounds)
+ *
+ * Algorithm: ADMM as in OSQP (Stellato et al. 2020), with the box rows stacked under A,
+ * C = [A; I] ((m+n) x n), a fixed rho and sigma, over-relaxation alpha. H and A are constant
+ * (the model's), so the KKT matrix K = H + sigma I + rho C^T C = H + (sigma+rho) I + rho A^T A
+ * (n x n, positive definite) is Cholesky-factored once by sl_qp_setup, in place in the
+ * workspace. Every iteration is then one right-hand side (O(mn)), two triangular solves
+ * (O(n^2)), one product C x (O(mn)), a projection and a dual update (O(m+n)).
+ * Termination (every check_termination iterations, O(n^2 + mn)): OSQP's residual test,
+ * r_prim = ||C x - zc||_inf <= eps_abs + eps_rel max(||C x||, ||zc||) and
+ * r_dual = ||H x + q + C^T y||_inf <= eps_abs + eps_rel max(||H x||, ||C^T y||, ||q||),
+ * and OSQP's certificates of primal infeasibility (on delta y) and dual infeasibility
+ * (on delta x). No data scaling (equilibration) and no rho adaptation: the factor is fixed.
+ *
+ * Sizes: SL_QP_N (variables) and SL_QP_M (rows of A) are the capacities every array is sized
+ * by. Defaults below; override with -DSL_QP_N=... -DSL_QP_M=..., or with a model header that
+ * defines them, given as -DSL_MODEL_HEADER="models/xxx.h" (included here, so that qp.c and
+ * its callers see the same sizes) or included before this file in every translation unit.
+ * The problem solved has n <= SL_QP_N, m <= SL_QP_M, given at setup (a model header normally
+ * gives n = SL_QP_N, m = SL_QP_M exactly). sl_qp_setup is a macro that passes the caller's
+ * view of the capacities, so that a caller compiled with other sizes than qp.c gets
+ * SL_ERR_SIZE instead of a silently mis-laid-out workspace.
+ *
+ * Matrices are dense, row-major, float32, with leading dimension n (not the capacity):
+ * H[i*n + j] (n x n, symmetric; asymmetry beyond 1e-5 relative is rejected), A[i*n + j]
+ * (m x n). The workspace keeps pointers to H and A (they are const model data, in flash on a
+ * board): they must outlive the workspace and never change; a different H or A needs a new
+ * sl_qp_setup. Bounds may be infinite (+-INFINITY, or any |value| >= SL_QP_INFTY).
+ *
+ * No allocation, no recursion, float arithmetic only (float32 on every target).
+ */
+#ifndef SL_QP_H
+#define SL_QP_H
+
+#if defined(SL_MODEL_HEADER)
+#include SL_MODEL_HEADER
+#endif
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "../core/sl_error.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#ifndef SL_QP_N
+#define SL_QP_N 45 /* variables (default: the DeePC horizon with one input) */
+#endif
+#ifndef SL_QP_M
+#define SL_QP_M 44 /* rows of A (default: the rate limits of that horizon) */
+#endif
+
+#define SL_QP_K (SL_QP_M + SL_QP_N)                  /* stacked constraint rows of C = [A; I] */
+#define SL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1)) / 2)   /* packed lower triangle of an n x n matrix */
+#define SL_QP_M_ALLOC ((SL_QP_M) > 0 ? (SL_QP_M) : 1) /* C99 has no zero-length arrays */
+#define SL_QP_INFTY 1.0e30f                          /* |bound| >= this counts as infinite */
+
+/* Solve status: what the solver achieved. Separate from the sl_err_t a call returns
+ * (an error means the call was refused and nothing was solved). */
+typedef enum {
+    SL_QP_UNSOLVED = 0,        /* not run, refused, or iterates became non-finite */
+    SL_QP_SOLVED,              /* residuals within eps_abs / eps_rel */
+    SL_QP_MAX_ITER_REACHED,    /* max_iter iterations without meeting the tolerances */
+    SL_QP_DEADLINE_REACHED,    /* cycle budget used up first */
+    SL_QP_PRIMAL_INFEASIBLE,   /* certificate: l <= A z <= u, lb <= z <= ub has no solution */
+    SL_QP_DUAL_INFEASIBLE,     /* certificate: the cost is unbounded below on the feasible set */
+    SL_QP_STATUS_COUNT
+} sl_qp_status_t;
+
+/* Cycle counter of the target (e.g. DWT->CYCCNT on a Cortex-M4, a timer on the AVR, a fake
+ * in tests). Wrap-around is fine: elapsed cycles are taken as an unsigned difference. */
+typedef uint32_t (*sl_qp_cycle_fn_t)(void);
+
+typedef struct {
+    uint32_t max_iter;          /* >= 1; iteration cap */
+    float eps_abs;              /* >= 0, finite; absolute tolerance on both residuals */
+    float eps_rel;              /* >= 0, finite; relative tolerance; eps_abs + eps_rel > 0 */
+    float eps_prim_inf;         /* > 0, finite; primal infeasibility certificate tolerance */
+    float eps_dual_inf;         /* > 0, finite; dual infeasibility certificate tolerance */
+    float rho;                  /* > 0, finite; ADMM penalty (fixed: it is in the factor) */
+    float sigma;                /* > 0, finite; primal regularisation (fixed: in the factor) */
+    float alpha;                /* in (0, 2); over-relaxation */
+    bool warm_start;            /* start from the previous solve's x, z, y */
+    uint32_t check_termination; /* check residuals every this many iterations; 0 = only at
+                                   max_iter / the deadline (no infeasibility detection) */
+    sl_qp_cycle_fn_t cycle_fn;  /* NULL = no deadline */
+    uint32_t max_cycles;        /* budget in cycle_fn's cycles per solve; checked before every
+                                   iteration (0: no iteration at all). The final residual
+                                   evaluation (about one iteration's cost) comes after. */
+} sl_qp_settings_t;
+
+/* Workspace: everything the solver owns, fixed-size. Treat as opaque; the shapes are given
+ * for the RAM budget. Index k < m is row k of A, k = m + j is the box row of z_j. */
+typedef struct {
+    uint32_t magic;              /* set by a successful setup */
+    uint32_t n;                  /* variables, 1..SL_QP_N */
+    uint32_t m;                  /* rows of A, 0..SL_QP_M */
+    sl_qp_settings_t settings;   /* validated copy */
+    const float *H;              /* (n x n) row-major, the caller's (model) data */
+    const float *A;              /* (m x n) row-major, the caller's (model) data; NULL if m = 0 */
+    float L[SL_QP_NTRI];         /* (n x n) packed lower Cholesky factor of
+                                    K = H + sigma I + rho A^T A + rho I, row i at i(i+1)/2;
+                                    the diagonal slots hold 1/L_ii */
+    float x[SL_QP_N];            /* (n) primal iterate */
+    float x_prev[SL_QP_N];       /* (n) previous x, for delta x */
+    float xt[SL_QP_N];           /* (n) KKT right-hand side, then x tilde; scratch */
+    float work[SL_QP_N];         /* (n) scratch: H x, C^T y */
+    float z[SL_QP_K];            /* (m+n) projected constraint iterate, in [l,u] x [lb,ub] */
+    float zt[SL_QP_K];           /* (m+n) z tilde = C x tilde; C x at checks */
+    float y[SL_QP_K];            /* (m+n) dual iterate */
+    float y_prev[SL_QP_K];       /* (m+n) previous y, for delta y */
+    bool have_iterate;           /* x, z, y hold a usable previous iterate (for warm start) */
+} sl_qp_workspace_t;
+
+typedef struct {
+    float z[SL_QP_N];            /* (n) primal solution, always within [lb, ub] */
+    float y[SL_QP_M_ALLOC];      /* (m) duals of l <= A z <= u (> 0: upper active, < 0: lower) */
+    float y_box[SL_QP_N];        /* (n) duals of lb <= z <= ub, same sign convention */
+} sl_qp_solution_t;
+
+typedef struct {
+    sl_qp_status_t status;
+    uint32_t iter;               /* ADMM iterations done */
+    float prim_res;              /* OSQP's ||C x - z||_inf of the returned iterate */
+    float dual_res;              /* ||H x + q + C^T y||_inf of the returned iterate */
+    float obj_val;               /* 1/2 x^T H x + q^T x (x before clipping to the box) */
+    uint32_t cycles;             /* cycles from entry to return (0 without cycle_fn) */
+} sl_qp_info_t;
+
+/* OSQP-like defaults: max_iter 1000, eps_abs = eps_rel = 1e-4, eps_prim_inf = eps_dual_inf =
+ * 1e-4, rho 0.1, sigma 1e-6, alpha 1.6, warm_start true, check_termination 10, no deadline.
+ * NULL: nothing. */
+void sl_qp_settings_default(sl_qp_settings_t *settings);
+
+/* Validates and stores H (n x n), A (m x n, may be NULL if m = 0) and the settings, checks
+ * that H is positive semidefinite (Cholesky of H + sigma I, with round-off slack), and factors
+ * K in place. Cost O(n^2 m + n^3), once.
+ * Errors: SL_ERR_NULL; SL_ERR_SIZE (n = 0, n > SL_QP_N, m > SL_QP_M, or the caller's
+ * capacities differ from qp.c's); SL_ERR_NONFINITE (in H, A or the settings' floats);
+ * SL_ERR_RANGE (settings out of range, H asymmetric, H not positive semidefinite
+ * (non-convex), K not positive definite). On an error found before the factorisation *ws is
+ * left as it was; a failed factorisation (the two RANGE cases above) leaves it not set up
+ * (solve then returns SL_ERR_STATE). */
+#define sl_qp_setup(ws, H, A, n, m, settings) \
+    sl_qp_setup_abi((ws), SL_QP_ABI_TAG, (H), (A), (n), (m), (settings))
+#define SL_QP_ABI_TAG ((((uint32_t)(SL_QP_N)) << 16) | (uint32_t)(SL_QP_M))
+sl_err_t sl_qp_setup_abi(sl_qp_workspace_t *ws, uint32_t abi_tag, const float *H, const float *A,
+                         uint32_t n, uint32_t m, const sl_qp_settings_t *settings);
+
+/* Replaces the settings of a set-up workspace. rho and sigma are in the factor and must stay
+ * as they were (SL_ERR_RANGE otherwise: call sl_qp_setup again). Same validation as setup;
+ * SL_ERR_STATE if ws was never set up. On error nothing changes. */
+sl_err_t sl_qp_update_settings(sl_qp_workspace_t *ws, const sl_qp_settings_t *settings);
+
+/* Sets the next solve's starting point (used when settings.warm_start is true): x = z0 (n),
+ * y = y0 (m) and y_box0 (n) (either dual pointer may be NULL: zeros), z = C x. Lets a
+ * receding-horizon caller shift the previous solution. Errors: SL_ERR_NULL (ws or z0),
+ * SL_ERR_STATE, SL_ERR_NONFINITE; on error nothing changes. */
+sl_err_t sl_qp_warm_start(sl_qp_workspace_t *ws, const float *z0, const float *y0,
+                          const float *y_box0);
+
+/* Forgets the previous iterate: the next solve starts cold (x = z = y = 0). */
+void sl_qp_reset_iterate(sl_qp_workspace_t *ws);
+
+/* Solves for this step's vectors: q (n), l and u (m; may be NULL if m = 0), lb and ub (n).
+ * Validation first: SL_ERR_NULL; SL_ERR_STATE (ws not set up); SL_ERR_NONFINITE (q not finite,
+ * or a NaN bound); SL_ERR_RANGE (l_i > u_i, lb_j > ub_j, a lower bound of +inf or an upper of
+ * -inf). On error the workspace and *sol are untouched and info->status = SL_QP_UNSOLVED.
+ * On SL_OK, info->status says what was achieved; *sol holds the returned iterate (finite,
+ * z clipped to [lb, ub]) for every status but PRIMAL/DUAL_INFEASIBLE, where it holds the last
+ * iterate, not a solution (and the next solve starts cold). The returned iterate is the latest
+ * one (ADMM's residuals are not monotone; the latest is the one a warm start continues).
+ * info may be NULL. */
+sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, const float *u,
+                     const float *lb, const float *ub, sl_qp_solution_t *sol, sl_qp_info_t *info);
+
+/* Name of a status (never NULL). */
+const char *sl_qp_status_str(sl_qp_status_t status);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
