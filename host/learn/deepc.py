@@ -1,0 +1,723 @@
+r"""DeePC (Data-EnablEd Predictive Control): data matrices, persistency check, SVD reduction and
+the condensed QP the firmware solves.
+
+Data (paper eqs. 3-5)
+---------------------
+The Hankel matrix of depth L of a signal w (T, q) is (eq. 3)::
+
+    H_L(w) = [w(0)   w(1)  ... w(T-L)  ]        (q L, T - L + 1)
+             [w(1)   w(2)  ... w(T-L+1)]        rows time-major: block i holds w(i + j)
+             [ ...                     ]
+             [w(L-1) w(L)  ... w(T-1)  ]
+
+With L = T_ini + N the data matrix is ``[U_p; U_f; Y_p; Y_f] = [H_L(u); H_L(y)]`` split after
+the first T_ini block rows of each. Several trials give a *mosaic* Hankel matrix: each trial's
+own Hankel matrix, columns concatenated; no column is a window across a trial boundary.
+
+Persistency of excitation: the fundamental lemma (also in its multi-trajectory form for mosaic
+Hankel matrices) needs the input Hankel matrix of depth L + n to have full row rank m (L + n),
+n the state dimension; :func:`check_persistency` refuses data that does not, with the numbers.
+
+SVD reduction (eqs. 11-12): ``H = W Sigma V^T``, ``H_bar = H V_1 = W_1 Sigma_1`` (q1, r) replaces
+H and g_bar (r,) replaces g; with r >= rank H the range, hence the behaviour, is unchanged.
+
+The DeePC problem (eqs. 9 / 13)
+-------------------------------
+With z_ini = [u_ini; y_ini] (T_ini (m + p)) and c columns of data (c = r when reduced)::
+
+    min_{g,u,y,s}  ||y - y_r||_Q^2 + ||u - u_r||_R^2 + lambda_y ||s||^2 + lambda_g ||g||^2
+    s.t.           U_p g = u_ini,  U_f g = u,  Y_p g = y_ini + s,  Y_f g = y,
+                   u_min <= u <= u_max,  |u_k - u_{k-1}| <= du_max (u_{-1} = u_prev),
+                   y_min <= y <= y_max
+
+u_r is an optional input reference (default 0, as in the paper); with it the input cost is an
+offset penalty ||u - u_r||_R^2, useful to track a reference whose steady input is known.
+:meth:`DeePC.solve_uncondensed` solves exactly this with OSQP (variables g, u, y, s).
+
+Condensation (derivation)
+-------------------------
+Eliminate y = Y_f g and s = Y_p g - y_ini. With A = [U_p; U_f] (m L, c) and b = [u_ini; u], the
+problem is  min_u min_g { g^T K g - 2 h^T g + (u - u_r)^T R (u - u_r) : A g = b } + const, where
+
+    K = Y_f^T Q Y_f + lambda_y Y_p^T Y_p + lambda_g I       (c, c), positive definite (lambda_g > 0)
+    h = Y_f^T Q y_r + lambda_y Y_p^T y_ini                  (c,)
+
+For fixed u the inner problem is an equality-constrained least squares; its KKT conditions
+2 K g - 2 h + A^T nu = 0, A g = b give, with S = A K^{-1} A^T (m L, m L; positive definite when A
+has full row rank m L, which the persistency check and r >= m L + n ensure),
+
+    g*(u) = K^{-1} h + K^{-1} A^T S^{-1} (b - A K^{-1} h)
+          = G_u u + G_ini z_ini + G_ref y_r                 (affine in u)
+
+    G_b = K^{-1} A^T S^{-1} = [G_bp | G_bf]   (columns for u_ini | u)
+    G_u = G_bf,   G_ini = [G_bp | lambda_y P Y_p^T],   G_ref = P Y_f^T Q,   P = K^{-1} - G_b A K^{-1}
+
+Substituting: K g* - h = A^T S^{-1} (b - A K^{-1} h) and A G_u = E_f (the selector of the u
+block of b), so G_u^T K G_u = E_f^T S^{-1} E_f and G_u^T (K g0 - h) = E_f^T S^{-1} (b0 - A K^{-1} h)
+with g0 = g*(0), b0 = [u_ini; 0]. Writing Si = S^{-1} with blocks (p | f) for (u_ini | u) rows /
+columns, the reduced cost is  1/2 u^T H u + u^T q + const  with
+
+    H      = 2 (Si_ff + R)                                  (N m, N m), symmetric positive definite
+    q      = F_ini z_ini + F_ref y_r + F_uref u_r
+    F_ini  = [2 Si_fp | -2 lambda_y W Y_p^T]                (N m, T_ini (m + p))
+    F_ref  = -2 W Y_f^T Q                                   (N m, N p)
+    F_uref = -2 R                                           (N m, N m)
+    W      = Si_f: A K^{-1}                                 (N m, c)
+
+and the prediction y = Y_f g*(u) = M u + M_ini z_ini + M_ref y_r (M = Y_f G_u, M_ini = Y_f G_ini,
+M_ref = Y_f G_ref). Note M_ref: with the slack and lambda_g the optimal g for a given u depends
+on the reference too (the inner problem trades the tracking error against the regularisers).
+u_prev enters only the bounds of the rate rows (the cost has no rate term, so no F_prev):
+
+    box:    u_min <= u <= u_max                         rows I                 (N m)
+    rate:   -du + e u_prev <= D u <= du + e u_prev      D = I - shift, e = [I_m; 0]   (N m)
+    output: y_min - M_ini z - M_ref y_r <= M u <= y_max - M_ini z - M_ref y_r      (N p)
+
+(the first rate row is unbounded when u_prev is not given). Minimising over g first is exact for
+box and rate limits, which involve u only: the condensed and the uncondensed problems have the
+same optimal u. Output bounds are imposed on y = Y_f g*(u); the uncondensed problem may pick
+any g with Y_f g in bounds. So with output bounds the condensed problem is a *restriction*
+(feasible for the uncondensed one, cost >= the uncondensed optimum), identical whenever no
+output bound is active at the uncondensed optimum.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from host.learn.datasets import Dataset, Trial
+from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
+
+__all__ = ["hankel", "mosaic_hankel", "check_persistency", "estimate_order", "deepc_data", "svd_reduce",
+           "DeePCData", "DeePC", "OSQP_SETTINGS", "OSQP_SETTINGS_UNCONDENSED"]
+
+#: OSQP settings of the condensed solve: tight tolerances and polishing
+OSQP_SETTINGS = dict(eps_abs=1e-10, eps_rel=1e-10, polishing=True, polish_refine_iter=10, max_iter=200000,
+                     verbose=False, warm_starting=True)
+#: OSQP settings of the uncondensed solve. Its equality rows [U_p; U_f; Y_p; Y_f] g = ... are
+#: (nearly) linearly dependent (rank (m L + n) of (m + p) L rows for LTI data), and ADMM stalls
+#: near 1e-8 ('solved inaccurate' after max_iter); at 1e-7 it stops in a few hundred iterations,
+#: and polishing (an exact solve of the KKT system on the detected active set, status_polish 1)
+#: then gives the solution to ~1e-11.
+OSQP_SETTINGS_UNCONDENSED = dict(OSQP_SETTINGS, eps_abs=1e-7, eps_rel=1e-7, max_iter=50000)
+
+
+# ----------------------------------------------------------------------------------------------
+# data matrices
+# ----------------------------------------------------------------------------------------------
+
+def _as_signal(w, name: str = "signal") -> np.ndarray:
+    w = np.asarray(w, dtype=float)
+    if w.ndim == 1:
+        w = w[:, None]
+    if w.ndim != 2:
+        raise DataError(f"{name} must be (samples, channels), got shape {w.shape}")
+    if not np.all(np.isfinite(w)):
+        k = int(np.argwhere(~np.isfinite(w))[0][0])
+        raise DataError(f"{name} has {int((~np.isfinite(w)).sum())} non-finite values (first at sample {k}); "
+                        "remove or repair them")
+    return w
+
+
+def hankel(w, L: int) -> np.ndarray:
+    """Hankel matrix of depth L (eq. 3).
+
+    Parameters
+    ----------
+    w : ndarray, shape (T, q) or (T,)
+    L : int, 1 <= L <= T
+
+    Returns
+    -------
+    ndarray, shape (q L, T - L + 1); block row i (rows i q .. i q + q - 1) holds w(i .. i + T - L)
+    """
+    w = _as_signal(w)
+    T, q = w.shape
+    L = int(L)
+    if L < 1 or L > T:
+        raise DataError(f"Hankel depth L={L} needs 1 <= L <= T (the signal has T={T} samples)")
+    cols = T - L + 1
+    # windows: (cols, L, q) -> rows (L q) time-major
+    idx = np.arange(L)[None, :] + np.arange(cols)[:, None]
+    return w[idx].reshape(cols, L * q).T.copy()
+
+
+def _trial_signals(trials) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(u, y) pairs from a Dataset (its training trials), a Trial, a list of Trials or of (u, y)."""
+    if isinstance(trials, Dataset):
+        trials = trials.train
+    if isinstance(trials, Trial) or (isinstance(trials, tuple) and len(trials) == 2
+                                     and not isinstance(trials[0], (Trial, tuple))):
+        trials = [trials]
+    out = []
+    for i, tr in enumerate(trials):
+        if isinstance(tr, Trial):
+            u, y = tr.u, tr.y
+        else:
+            try:
+                u, y = tr
+            except (TypeError, ValueError):
+                raise DataError(f"trial {i}: expected a Trial or a (u, y) pair, got {type(tr).__name__}") from None
+        u = _as_signal(u, f"trial {i}: u")
+        y = _as_signal(y, f"trial {i}: y")
+        if len(u) != len(y):
+            raise DataError(f"trial {i}: u has {len(u)} samples but y has {len(y)}")
+        if out and (u.shape[1], y.shape[1]) != (out[0][0].shape[1], out[0][1].shape[1]):
+            raise DataError(f"trial {i}: (inputs, outputs) = {(u.shape[1], y.shape[1])}, but trial 0 has "
+                            f"{(out[0][0].shape[1], out[0][1].shape[1])}")
+        out.append((u, y))
+    if not out:
+        raise DataError("no trials given")
+    return out
+
+
+def mosaic_hankel(signals, L: int) -> np.ndarray:
+    """Mosaic Hankel matrix: each signal's own depth-L Hankel matrix, columns concatenated.
+
+    Signals shorter than L contribute no column. Returns shape (q L, sum(T_i - L + 1)).
+    """
+    blocks = [hankel(w, L) for w in signals if len(w) >= L]
+    if not blocks:
+        raise DataError(f"no trial has the {L} samples a depth-{L} Hankel matrix needs")
+    return np.hstack(blocks)
+
+
+def check_persistency(u_trials, order: int, rtol: float | None = None) -> dict:
+    """Refuse inputs that are not persistently exciting of ``order`` (mosaic over trials).
+
+    The fundamental lemma needs order L + n (L = T_ini + N, n the state dimension): the input
+    (mosaic) Hankel matrix of that depth must have full row rank m * order.
+
+    Parameters
+    ----------
+    u_trials : list of ndarray (T_i, m), or one ndarray
+    order : int
+    rtol : float or None   singular values below rtol * s_max count as zero (None: numpy's
+                           default max(rows, cols) * eps)
+
+    Returns
+    -------
+    dict: rank, rank_needed, rows, columns, singular_values (descending)
+
+    Raises
+    ------
+    NotPersistentlyExcitingError  with the rank found, the rank needed and what to change; the
+                                  column count is checked before any matrix is built.
+    """
+    if isinstance(u_trials, np.ndarray):
+        u_trials = [u_trials]
+    us = [_as_signal(u, f"trial {i}: u") for i, u in enumerate(u_trials)]
+    if not us:
+        raise DataError("no input trials given")
+    m = us[0].shape[1]
+    order = int(order)
+    if order < 1:
+        raise DataError(f"persistency order must be >= 1, got {order}")
+    rows = m * order
+    lengths = [len(u) for u in us]
+    cols = sum(max(T - order + 1, 0) for T in lengths)
+    if cols < rows:
+        need_T = (m + 1) * order - 1
+        raise NotPersistentlyExcitingError(
+            f"too little data for persistency of excitation of order {order}: the input Hankel matrix of depth "
+            f"{order} would have {cols} columns but needs at least {rows} (= m * order = {m} * {order}) for "
+            f"rank {rows}; trial lengths {lengths}. Record longer trials (one trial needs T >= (m+1)*order - 1 "
+            f"= {need_T} samples), add trials, or lower T_ini / N (or the assumed state dimension)")
+    Hu = mosaic_hankel(us, order)
+    s = np.linalg.svd(Hu, compute_uv=False)
+    tol = (rtol if rtol is not None else max(Hu.shape) * np.finfo(float).eps) * (s[0] if s.size else 0.0)
+    rank = int(np.sum(s > tol)) if s.size and s[0] > 0 else 0
+    info = {"rank": rank, "rank_needed": rows, "rows": rows, "columns": cols, "singular_values": s}
+    if rank < rows:
+        const = [j for j in range(m) if all(np.ptp(u[:, j]) == 0 for u in us)]
+        hint = f" (input channel(s) {const} are constant)" if const else ""
+        raise NotPersistentlyExcitingError(
+            f"the inputs are not persistently exciting of order {order}{hint}: the {rows} x {cols} input Hankel "
+            f"matrix has rank {rank}, needs {rows} (= m * order = {m} * {order}). Use richer inputs (random "
+            "levels, steps, chirps on every channel), longer or more trials, or lower T_ini / N")
+    return info
+
+
+@dataclass
+class DeePCData:
+    """DeePC data matrices (columns = Hankel windows, or SVD directions when reduced).
+
+    Attributes
+    ----------
+    Up : (m T_ini, c)   Uf : (m N, c)   Yp : (p T_ini, c)   Yf : (p N, c)
+    T_ini, N, m, p : int
+    trial_columns : list of int   columns each trial contributed (before any reduction)
+    singular_values : ndarray or None   all singular values of [H_L(u); H_L(y)] (after svd_reduce)
+    r : int or None   columns kept by the SVD reduction
+    pe : dict or None   the persistency check's result
+    """
+
+    Up: np.ndarray
+    Uf: np.ndarray
+    Yp: np.ndarray
+    Yf: np.ndarray
+    T_ini: int
+    N: int
+    m: int
+    p: int
+    trial_columns: list = field(default_factory=list)
+    singular_values: np.ndarray | None = None
+    r: int | None = None
+    pe: dict | None = None
+
+    @property
+    def L(self) -> int:
+        return self.T_ini + self.N
+
+    @property
+    def columns(self) -> int:
+        return self.Up.shape[1]
+
+    @property
+    def H(self) -> np.ndarray:
+        """[U_p; U_f; Y_p; Y_f], shape ((m + p) L, c)."""
+        return np.vstack([self.Up, self.Uf, self.Yp, self.Yf])
+
+
+def deepc_data(trials, T_ini: int, N: int, n: int | None = None, check: bool = True) -> DeePCData:
+    """[U_p; U_f; Y_p; Y_f] from one or several trials (mosaic Hankel matrix, eq. 5).
+
+    Parameters
+    ----------
+    trials : Dataset (its training trials), Trial, list of Trial, or list of (u (T, m), y (T, p))
+    T_ini, N : int   past and future lengths, L = T_ini + N
+    n : int or None  state dimension for the persistency check of order L + n (None: order L, a
+                     necessary condition only; see :func:`estimate_order`)
+    check : bool     run :func:`check_persistency` (before the data matrix is built)
+    """
+    T_ini, N = int(T_ini), int(N)
+    if T_ini < 1 or N < 1:
+        raise DataError(f"T_ini and N must be >= 1 (got T_ini={T_ini}, N={N})")
+    if n is not None and int(n) < 0:
+        raise DataError(f"state dimension n must be >= 0, got {n}")
+    sig = _trial_signals(trials)
+    m, p = sig[0][0].shape[1], sig[0][1].shape[1]
+    L = T_ini + N
+    pe = None
+    if check:
+        pe = check_persistency([u for u, _ in sig], L + (int(n) if n is not None else 0))
+    used = [(u, y) for u, y in sig if len(u) >= L]
+    if not used:
+        raise DataError(f"no trial has the L = T_ini + N = {L} samples one Hankel column needs "
+                        f"(trial lengths {[len(u) for u, _ in sig]})")
+    Hu = mosaic_hankel([u for u, _ in used], L)
+    Hy = mosaic_hankel([y for _, y in used], L)
+    return DeePCData(Up=Hu[:m * T_ini], Uf=Hu[m * T_ini:], Yp=Hy[:p * T_ini], Yf=Hy[p * T_ini:],
+                     T_ini=T_ini, N=N, m=m, p=p,
+                     trial_columns=[max(len(u) - L + 1, 0) for u, _ in sig], pe=pe)
+
+
+def estimate_order(trials, L: int, rtol: float = 1e-8) -> int:
+    """State dimension from the data: rank([H_L(u); H_L(y)]) - m L (exact for noise-free LTI
+    data that is persistently exciting of order L + n; with noise it is an upper estimate)."""
+    sig = _trial_signals(trials)
+    m = sig[0][0].shape[1]
+    H = np.vstack([mosaic_hankel([u for u, _ in sig], L), mosaic_hankel([y for _, y in sig], L)])
+    s = np.linalg.svd(H, compute_uv=False)
+    return int(max(np.sum(s > rtol * s[0]) - m * L, 0))
+
+
+def svd_reduce(data: DeePCData, r: int) -> DeePCData:
+    """SVD reduction (eqs. 11-12): H_bar = H V_1 = W_1 Sigma_1, shape ((m + p) L, r).
+
+    r must satisfy 1 <= r <= min(rows, columns). The result carries all singular values of H.
+    """
+    H = data.H
+    rows, cols = H.shape
+    if isinstance(r, (bool, np.bool_)) or not isinstance(r, (int, np.integer)):
+        raise ModelError(f"r must be an integer, got {r!r}")
+    r = int(r)
+    if r < 1 or r > min(rows, cols):
+        raise ModelError(f"SVD reduction r={r} is out of range: the data matrix is {rows} x {cols}, so "
+                         f"1 <= r <= {min(rows, cols)}")
+    W, s, _ = np.linalg.svd(H, full_matrices=False)
+    Hb = W[:, :r] * s[:r]
+    mT, mL, pT = data.m * data.T_ini, data.m * data.L, data.p * data.T_ini
+    return DeePCData(Up=Hb[:mT], Uf=Hb[mT:mL], Yp=Hb[mL:mL + pT], Yf=Hb[mL + pT:], T_ini=data.T_ini, N=data.N,
+                     m=data.m, p=data.p, trial_columns=list(data.trial_columns), singular_values=s, r=r,
+                     pe=data.pe)
+
+
+# ----------------------------------------------------------------------------------------------
+# controller
+# ----------------------------------------------------------------------------------------------
+
+def _weight(W, k: int, horizon: int, name: str) -> np.ndarray:
+    """A weight as the full (horizon k, horizon k) matrix: scalar, (k,) diagonal, (k, k) per step
+    (block diagonal over the horizon) or the full matrix."""
+    W = np.asarray(W, dtype=float)
+    K = horizon * k
+    if W.ndim == 0:
+        Wf = float(W) * np.eye(K)
+    elif W.ndim == 1 and W.shape == (k,):
+        Wf = np.kron(np.eye(horizon), np.diag(W))
+    elif W.shape == (k, k):
+        Wf = np.kron(np.eye(horizon), W)
+    elif W.shape == (K, K):
+        Wf = W.copy()
+    else:
+        raise ModelError(f"{name} must be a scalar, ({k},), ({k}, {k}) or ({K}, {K}); got shape {W.shape}")
+    if not np.all(np.isfinite(Wf)):
+        raise ModelError(f"{name} has non-finite entries")
+    if not np.allclose(Wf, Wf.T, rtol=0, atol=1e-12 * max(1.0, np.abs(Wf).max())):
+        raise ModelError(f"{name} must be symmetric")
+    Wf = 0.5 * (Wf + Wf.T)
+    if np.linalg.eigvalsh(Wf).min() < -1e-12 * max(1.0, np.abs(Wf).max()):
+        raise ModelError(f"{name} must be positive semidefinite")
+    return Wf
+
+
+def _bound(b, k: int, horizon: int, name: str, default: float) -> np.ndarray:
+    if b is None:
+        return np.full(horizon * k, default)
+    b = np.asarray(b, dtype=float)
+    if b.ndim == 0:
+        b = np.full(k, float(b))
+    if b.shape == (k,):
+        b = np.tile(b, horizon)
+    if b.shape != (horizon * k,):
+        raise ModelError(f"{name} must be a scalar, ({k},) or ({horizon * k},); got shape {b.shape}")
+    if np.any(np.isnan(b)):
+        raise ModelError(f"{name} has NaN entries")
+    return b
+
+
+def _vec(v, k: int, horizon: int, name: str, allow_constant: bool = False) -> np.ndarray:
+    """A trajectory (horizon, k) or flat (horizon k,) (or (k,) constant) as a flat vector."""
+    v = np.asarray(v, dtype=float)
+    if allow_constant and v.shape == (k,) and horizon > 1:
+        v = np.tile(v, horizon)
+    if v.shape == (horizon, k):
+        v = v.reshape(-1)
+    if v.shape != (horizon * k,):
+        shapes = f"({horizon}, {k}) or ({horizon * k},)" + (f" or ({k},) constant" if allow_constant else "")
+        raise ModelError(f"{name} must have shape {shapes}; got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise DataError(f"{name} has non-finite entries")
+    return v
+
+
+#: OSQP statuses accepted as a solution (info["status"] tells which)
+_STATUS_SOLVED = ("solved", "solved inaccurate")
+
+
+class DeePC:
+    """Regularised DeePC (eqs. 9 / 13) with input box and rate limits and optional output bounds.
+
+    Parameters
+    ----------
+    data : DeePCData, or trials accepted by :func:`deepc_data` (built with ``T_ini``, ``N``)
+    T_ini, N : int
+    Q : weight on y - y_r: scalar, (p,), (p, p) per step or (N p, N p)
+    R : weight on u (- u_r): scalar, (m,), (m, m) per step or (N m, N m)
+    lambda_y, lambda_g : float > 0   slack and g regularisation weights
+    u_min, u_max : scalar, (m,) or (N m,); None = unbounded
+    y_min, y_max : optional output bounds, scalar, (p,) or (N p,)
+    du_max : optional rate limit |u_k - u_{k-1}| <= du_max, scalar or (m,) (u_{-1} = u_prev)
+    r : int or None   SVD reduction to r columns (eq. 12)
+
+    Attributes
+    ----------
+    data : DeePCData   the matrices used (reduced when r is given); ``data.singular_values``
+    c : int            columns of the data matrix (length of g or g_bar)
+    """
+
+    def __init__(self, data, T_ini: int, N: int, Q, R, lambda_y: float, lambda_g: float, u_min, u_max,
+                 y_min=None, y_max=None, du_max=None, r: int | None = None):
+        if not isinstance(data, DeePCData):
+            data = deepc_data(data, T_ini, N)
+        if (data.T_ini, data.N) != (int(T_ini), int(N)):
+            raise ModelError(f"the data matrices were built for T_ini={data.T_ini}, N={data.N}, not "
+                             f"T_ini={T_ini}, N={N}; rebuild them with deepc_data")
+        for nm, M in (("Up", data.Up), ("Uf", data.Uf), ("Yp", data.Yp), ("Yf", data.Yf)):
+            if not np.all(np.isfinite(M)):
+                raise DataError(f"data matrix {nm} has non-finite entries")
+        if r is not None:
+            data = svd_reduce(data, r)
+        self.data = data
+        self.T_ini, self.N, self.m, self.p = data.T_ini, data.N, data.m, data.p
+        m, p, Ti, Nh = self.m, self.p, self.T_ini, self.N
+        self.c = data.columns
+        for nm, lam in (("lambda_y", lambda_y), ("lambda_g", lambda_g)):
+            if not (np.isscalar(lam) and np.isfinite(lam) and lam > 0):
+                raise ModelError(f"{nm} must be a positive number (got {lam!r}); the paper uses lambda_y=1000, "
+                                 "lambda_g=300")
+        self.lambda_y, self.lambda_g = float(lambda_y), float(lambda_g)
+        self.Q = _weight(Q, p, Nh, "Q")
+        self.R = _weight(R, m, Nh, "R")
+        self.u_min = _bound(u_min, m, Nh, "u_min", -np.inf)
+        self.u_max = _bound(u_max, m, Nh, "u_max", np.inf)
+        if np.any(self.u_min > self.u_max):
+            j = int(np.argmax(self.u_min > self.u_max))
+            raise ModelError(f"infeasible input bounds: u_min > u_max at entry {j} ({self.u_min[j]} > "
+                             f"{self.u_max[j]})")
+        self.has_y_bounds = y_min is not None or y_max is not None
+        self.y_min = _bound(y_min, p, Nh, "y_min", -np.inf)
+        self.y_max = _bound(y_max, p, Nh, "y_max", np.inf)
+        if np.any(self.y_min > self.y_max):
+            j = int(np.argmax(self.y_min > self.y_max))
+            raise ModelError(f"infeasible output bounds: y_min > y_max at entry {j} ({self.y_min[j]} > "
+                             f"{self.y_max[j]})")
+        self.du_max = None
+        if du_max is not None:
+            d = np.asarray(du_max, dtype=float)
+            d = np.full(m, float(d)) if d.ndim == 0 else d
+            if d.shape != (m,) or np.any(np.isnan(d)) or np.any(d < 0):
+                raise ModelError(f"du_max must be a non-negative scalar or ({m},); got {du_max!r}")
+            self.du_max = np.tile(d, Nh)
+        # u must be freely assignable: [U_p; U_f] of full row rank m L
+        A = np.vstack([data.Up, data.Uf])
+        sA = np.linalg.svd(A, compute_uv=False)
+        rankA = int(np.sum(sA > max(A.shape) * np.finfo(float).eps * sA[0])) if sA.size and sA[0] > 0 else 0
+        if rankA < m * data.L:
+            raise ModelError(f"[U_p; U_f] has rank {rankA} < m L = {m * data.L}: not every input sequence is "
+                             f"representable ({self.c} data columns{', r=' + str(data.r) if data.r else ''}); use "
+                             "more / richer data or a larger r (r >= m L + n)")
+        self._cond = None
+        self._osqp_u = None
+        self._osqp_c = None
+
+    # -------------------------------------------------------------------------------- inputs
+    def _args(self, u_ini, y_ini, y_ref, u_prev, u_ref):
+        m, p, Ti, Nh = self.m, self.p, self.T_ini, self.N
+        ui = _vec(u_ini, m, Ti, "u_ini")
+        yi = _vec(y_ini, p, Ti, "y_ini")
+        yr = _vec(y_ref, p, Nh, "y_ref", allow_constant=True)
+        ur = np.zeros(Nh * m) if u_ref is None else _vec(u_ref, m, Nh, "u_ref", allow_constant=True)
+        up = None
+        if u_prev is not None:
+            up = np.asarray(u_prev, dtype=float).reshape(-1)
+            if up.shape != (m,):
+                raise ModelError(f"u_prev must have shape ({m},); got {np.shape(u_prev)}")
+            if not np.all(np.isfinite(up)):
+                raise DataError("u_prev has non-finite entries")
+        return ui, yi, yr, up, ur
+
+    def _rate_bounds(self, up):
+        m, Nh = self.m, self.N
+        e = np.zeros(Nh * m)
+        lo, hi = -self.du_max.copy(), self.du_max.copy()
+        if up is None:
+            lo[:m], hi[:m] = -np.inf, np.inf
+        else:
+            e[:m] = up
+        return lo + e, hi + e
+
+    def _rate_matrix(self) -> sp.csc_matrix:
+        Nm = self.N * self.m
+        return (sp.eye(Nm) - sp.eye(Nm, k=-self.m)).tocsc()
+
+    def cost(self, g, u, y_ini, y_ref, u_ref=None) -> float:
+        """The DeePC cost of (g, u) with y = Y_f g and sigma_y = Y_p g - y_ini (flat vectors)."""
+        d = self.data
+        ur = np.zeros_like(u) if u_ref is None else u_ref
+        ey, s, eu = d.Yf @ g - y_ref, d.Yp @ g - y_ini, u - ur
+        return float(ey @ self.Q @ ey + eu @ self.R @ eu + self.lambda_y * s @ s + self.lambda_g * g @ g)
+
+    @staticmethod
+    def _status_check(res, which: str):
+        st = res.info.status
+        if st not in _STATUS_SOLVED:
+            raise ModelError(f"{which} DeePC QP not solved: OSQP status '{st}' after {res.info.iter} iterations "
+                             "(infeasible bounds / rate limits for this u_prev, or too few iterations)")
+
+    # ------------------------------------------------------------------------- uncondensed
+    def _setup_uncondensed(self):
+        import osqp
+
+        d, m, p, Ti, Nh, c = self.data, self.m, self.p, self.T_ini, self.N, self.c
+        Nm, Np, Tp, Tm = Nh * m, Nh * p, Ti * p, Ti * m
+        nx = c + Nm + Np + Tp                                 # x = [g, u, y, sigma]
+        P = sp.block_diag([2 * self.lambda_g * sp.eye(c), 2 * sp.csc_matrix(self.R), 2 * sp.csc_matrix(self.Q),
+                           2 * self.lambda_y * sp.eye(Tp)], format="csc")
+        Z = lambda r, k: sp.csc_matrix((r, k))  # noqa: E731
+        rows = [sp.hstack([sp.csc_matrix(d.Up), Z(Tm, Nm), Z(Tm, Np), Z(Tm, Tp)]),          # U_p g = u_ini
+                sp.hstack([sp.csc_matrix(d.Uf), -sp.eye(Nm), Z(Nm, Np), Z(Nm, Tp)]),         # U_f g - u = 0
+                sp.hstack([sp.csc_matrix(d.Yp), Z(Tp, Nm), Z(Tp, Np), -sp.eye(Tp)]),         # Y_p g - s = y_ini
+                sp.hstack([sp.csc_matrix(d.Yf), Z(Np, Nm), -sp.eye(Np), Z(Np, Tp)]),         # Y_f g - y = 0
+                sp.hstack([Z(Nm, c), sp.eye(Nm), Z(Nm, Np), Z(Nm, Tp)])]                     # box on u
+        if self.du_max is not None:
+            rows.append(sp.hstack([Z(Nm, c), self._rate_matrix(), Z(Nm, Np), Z(Nm, Tp)]))
+        if self.has_y_bounds:
+            rows.append(sp.hstack([Z(Np, c), Z(Np, Nm), sp.eye(Np), Z(Np, Tp)]))
+        Aq = sp.vstack(rows, format="csc")
+        l, u = self._uncondensed_bounds(np.zeros(Tm), np.zeros(Tp), None)
+        solver = osqp.OSQP()
+        solver.setup(P=sp.triu(P, format="csc"), q=np.zeros(nx), A=Aq, l=l, u=u, **OSQP_SETTINGS_UNCONDENSED)
+        self._osqp_u = solver
+
+    def _uncondensed_bounds(self, ui, yi, up):
+        Nm, Np = self.N * self.m, self.N * self.p
+        l = [ui, np.zeros(Nm), yi, np.zeros(Np), self.u_min]
+        u = [ui, np.zeros(Nm), yi, np.zeros(Np), self.u_max]
+        if self.du_max is not None:
+            lo, hi = self._rate_bounds(up)
+            l.append(lo)
+            u.append(hi)
+        if self.has_y_bounds:
+            l.append(self.y_min)
+            u.append(self.y_max)
+        return np.concatenate(l), np.concatenate(u)
+
+    def solve_uncondensed(self, u_ini, y_ini, y_ref, u_prev=None, u_ref=None):
+        """The paper's DeePC QP (eq. 9 / 13) in (g, u, y, sigma_y), solved with OSQP.
+
+        Parameters
+        ----------
+        u_ini : (T_ini, m) or (T_ini m,)   past inputs, oldest first
+        y_ini : (T_ini, p) or (T_ini p,)   past outputs
+        y_ref : (N, p), (N p,) or (p,) constant
+        u_prev : (m,) or None              last applied input (first rate-limit row)
+        u_ref : (N, m), (N m,), (m,) or None   optional input reference of the R term
+
+        Returns
+        -------
+        u : ndarray (N, m)
+        info : dict with g (c,), y (N, p) predicted, sigma_y (T_ini, p), cost, status, iter,
+               solve_time (s, wall clock of the OSQP call), status_polish
+        """
+        ui, yi, yr, up, ur = self._args(u_ini, y_ini, y_ref, u_prev, u_ref)
+        if self._osqp_u is None:
+            self._setup_uncondensed()
+        c, Nm, Np = self.c, self.N * self.m, self.N * self.p
+        q = np.concatenate([np.zeros(c), -2 * self.R @ ur, -2 * self.Q @ yr, np.zeros(self.T_ini * self.p)])
+        l, u = self._uncondensed_bounds(ui, yi, up)
+        self._osqp_u.update(q=q, l=l, u=u)
+        t0 = time.perf_counter()
+        res = self._osqp_u.solve(raise_error=False)
+        dt = time.perf_counter() - t0
+        self._status_check(res, "uncondensed")
+        x = res.x
+        g, uu, yy, s = x[:c], x[c:c + Nm], x[c + Nm:c + Nm + Np], x[c + Nm + Np:]
+        return uu.reshape(self.N, self.m), {
+            "g": g, "y": yy.reshape(self.N, self.p), "sigma_y": s.reshape(self.T_ini, self.p),
+            "cost": self.cost(g, uu, yi, yr, ur), "status": res.info.status, "iter": res.info.iter,
+            "status_polish": res.info.status_polish, "solve_time": dt}
+
+    # ---------------------------------------------------------------------------- condensed
+    def condense(self) -> dict:
+        """The condensed QP in the future inputs u (N m) only (derivation in the module docstring).
+
+        Returns
+        -------
+        dict (cached) with
+            H (N m, N m)            Hessian, 1/2 u^T H u; symmetric positive definite (checked)
+            F_ini (N m, T_ini (m+p)), F_ref (N m, N p), F_uref (N m, N m)
+                                    q = F_ini [u_ini; y_ini] + F_ref y_ref + F_uref u_ref
+            M (N p, N m), M_ini (N p, T_ini (m+p)), M_ref (N p, N p)
+                                    predicted y = M u + M_ini z_ini + M_ref y_ref
+            G_u (c, N m), G_ini (c, T_ini (m+p)), G_ref (c, N p)
+                                    optimal g = G_u u + G_ini z_ini + G_ref y_ref
+            D (N m, N m)            rate rows u_k - u_{k-1} (u_{-1} from u_prev in the bounds)
+            u_min, u_max (N m,), du_max (N m,) or None, y_min, y_max (N p,)
+            A_con (n_con, N m)      stacked [I; D (if du_max); M (if output bounds)]
+            eig_H (min, max), cond_H
+        """
+        if self._cond is not None:
+            return self._cond
+        d, m, p, Ti, Nh, c = self.data, self.m, self.p, self.T_ini, self.N, self.c
+        Tm, Nm = Ti * m, Nh * m
+        A = np.vstack([d.Up, d.Uf])                                              # (m L, c)
+        K = d.Yf.T @ self.Q @ d.Yf + self.lambda_y * d.Yp.T @ d.Yp + self.lambda_g * np.eye(c)
+        Kc = sla.cho_factor(K)
+        KiAt = sla.cho_solve(Kc, A.T)                                            # (c, m L)
+        S = A @ KiAt
+        S = 0.5 * (S + S.T)
+        try:
+            Sc = sla.cho_factor(S)
+        except np.linalg.LinAlgError:
+            raise ModelError("S = A K^-1 A^T is not positive definite: [U_p; U_f] is rank deficient; use richer "
+                             "data or a larger r") from None
+        Si = sla.cho_solve(Sc, np.eye(m * d.L))
+        Si = 0.5 * (Si + Si.T)
+        G_b = KiAt @ Si                                                          # (c, m L)
+        E_y = self.lambda_y * d.Yp.T                                             # (c, T_ini p)
+        E_r = d.Yf.T @ self.Q                                                    # (c, N p)
+        KiE = sla.cho_solve(Kc, np.hstack([E_y, E_r]))
+        PE = KiE - G_b @ (A @ KiE)                                               # P [E_y, E_r]
+        G_u = G_b[:, Tm:]
+        G_ini = np.hstack([G_b[:, :Tm], PE[:, :Ti * p]])
+        G_ref = PE[:, Ti * p:]
+        W = Si[Tm:, :] @ KiAt.T                                                  # (N m, c) = Si_f: A K^-1
+        H = 2 * (Si[Tm:, Tm:] + self.R)
+        H = 0.5 * (H + H.T)
+        F_ini = np.hstack([2 * Si[Tm:, :Tm], -2 * W @ E_y])
+        F_ref = -2 * W @ E_r
+        F_uref = -2 * self.R
+        ev = np.linalg.eigvalsh(H)
+        if not ev[0] > 0:
+            raise ModelError(f"condensed Hessian is not positive definite (smallest eigenvalue {ev[0]:.3e})")
+        M, M_ini, M_ref = d.Yf @ G_u, d.Yf @ G_ini, d.Yf @ G_ref
+        D = self._rate_matrix().toarray()
+        blocks = [np.eye(Nm)] + ([D] if self.du_max is not None else []) + ([M] if self.has_y_bounds else [])
+        self._cond = {"H": H, "F_ini": F_ini, "F_ref": F_ref, "F_uref": F_uref, "M": M, "M_ini": M_ini,
+                      "M_ref": M_ref, "G_u": G_u, "G_ini": G_ini, "G_ref": G_ref, "D": D,
+                      "u_min": self.u_min, "u_max": self.u_max, "du_max": self.du_max, "y_min": self.y_min,
+                      "y_max": self.y_max, "A_con": np.vstack(blocks), "eig_H": (float(ev[0]), float(ev[-1])),
+                      "cond_H": float(ev[-1] / ev[0])}
+        return self._cond
+
+    def condensed_qp(self, u_ini, y_ini, y_ref, u_prev=None, u_ref=None) -> dict:
+        """The condensed QP's vectors for one step: q (N m,), l, u (n_con,) (A = condense()['A_con'])."""
+        ui, yi, yr, up, ur = self._args(u_ini, y_ini, y_ref, u_prev, u_ref)
+        return self._condensed_vectors(ui, yi, yr, up, ur)
+
+    def _condensed_vectors(self, ui, yi, yr, up, ur):
+        C = self.condense()
+        z = np.concatenate([ui, yi])
+        q = C["F_ini"] @ z + C["F_ref"] @ yr + C["F_uref"] @ ur
+        lo, hi = [self.u_min], [self.u_max]
+        if self.du_max is not None:
+            a, b = self._rate_bounds(up)
+            lo.append(a)
+            hi.append(b)
+        if self.has_y_bounds:
+            y0 = C["M_ini"] @ z + C["M_ref"] @ yr
+            lo.append(self.y_min - y0)
+            hi.append(self.y_max - y0)
+        return {"q": q, "l": np.concatenate(lo), "u": np.concatenate(hi), "z_ini": z}
+
+    def solve_condensed(self, u_ini, y_ini, y_ref, u_prev=None, u_ref=None):
+        """The condensed QP (in u only) solved with OSQP; same arguments and returns as
+        :meth:`solve_uncondensed` (g, y and sigma_y recovered from the affine maps)."""
+        import osqp
+
+        ui, yi, yr, up, ur = self._args(u_ini, y_ini, y_ref, u_prev, u_ref)
+        C = self.condense()
+        v = self._condensed_vectors(ui, yi, yr, up, ur)
+        if self._osqp_c is None:
+            self._osqp_c = osqp.OSQP()
+            self._osqp_c.setup(P=sp.triu(sp.csc_matrix(C["H"]), format="csc"), q=v["q"],
+                               A=sp.csc_matrix(C["A_con"]), l=v["l"], u=v["u"], **OSQP_SETTINGS)
+        else:
+            self._osqp_c.update(q=v["q"], l=v["l"], u=v["u"])
+        t0 = time.perf_counter()
+        res = self._osqp_c.solve(raise_error=False)
+        dt = time.perf_counter() - t0
+        self._status_check(res, "condensed")
+        uu = res.x.copy()
+        g = C["G_u"] @ uu + C["G_ini"] @ v["z_ini"] + C["G_ref"] @ yr
+        return uu.reshape(self.N, self.m), {
+            "g": g, "y": (self.data.Yf @ g).reshape(self.N, self.p),
+            "sigma_y": (self.data.Yp @ g - yi).reshape(self.T_ini, self.p),
+            "cost": self.cost(g, uu, yi, yr, ur), "status": res.info.status, "iter": res.info.iter,
+            "status_polish": res.info.status_polish, "solve_time": dt}
+
+    def condensed_nbytes(self, dtype=np.float32) -> dict:
+        """Bytes of H and the maps the firmware needs (H, F_ini, F_ref, M, M_ini, M_ref) in ``dtype``."""
+        C = self.condense()
+        item = np.dtype(dtype).itemsize
+        sizes = {k: int(C[k].size * item) for k in ("H", "F_ini", "F_ref", "F_uref", "M", "M_ini", "M_ref")}
+        sizes["total_cost"] = sizes["H"] + sizes["F_ini"] + sizes["F_ref"]
+        sizes["total_with_output_maps"] = sizes["total_cost"] + sizes["M"] + sizes["M_ini"] + sizes["M_ref"]
+        return sizes

@@ -1,0 +1,381 @@
+"""DeePC: Hankel / mosaic data, the fundamental lemma, persistency check, SVD reduction, and the
+condensed QP against the paper's uncondensed one (OSQP both), tracking on a known LTI, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from host.learn.datasets import Dataset, Trial
+from host.learn.deepc import (DeePC, check_persistency, deepc_data, estimate_order, hankel,
+                              svd_reduce)
+from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
+from host.learn.lti import DiscreteLTI
+
+N_STATE, M_IN, P_OUT = 4, 1, 2
+T_INI, N_HOR = 6, 10
+L = T_INI + N_HOR
+
+
+@pytest.fixture(scope="module")
+def lti():
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((N_STATE, N_STATE))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    return DiscreteLTI(A, rng.standard_normal((N_STATE, M_IN)), rng.standard_normal((P_OUT, N_STATE)),
+                       np.zeros((P_OUT, M_IN)), 0.1)
+
+
+def record(sys, T, seed, noise=0.0, x0_scale=0.0):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((T, sys.m))
+    _, y = sys.simulate(x0_scale * rng.standard_normal(sys.n), u)
+    return u, y + noise * rng.standard_normal(y.shape)
+
+
+@pytest.fixture(scope="module")
+def data_clean(lti):
+    return deepc_data([record(lti, 300, 1)], T_INI, N_HOR, n=N_STATE)
+
+
+@pytest.fixture(scope="module")
+def data_noisy(lti):
+    return deepc_data([record(lti, 300, 2, noise=0.02)], T_INI, N_HOR, n=N_STATE)
+
+
+def stacked(u, y):
+    """A length-L trajectory in the layout of [U_p; U_f; Y_p; Y_f] (time-major blocks)."""
+    return np.concatenate([u.reshape(-1), y.reshape(-1)])
+
+
+# ---------------------------------------------------------------------------------- (a) Hankel
+
+def test_hankel_shape_and_entries():
+    T, q, Ld = 9, 2, 4
+    w = np.arange(T * q, dtype=float).reshape(T, q)
+    H = hankel(w, Ld)
+    assert H.shape == (q * Ld, T - Ld + 1)
+    for i in range(Ld):
+        for j in range(T - Ld + 1):
+            np.testing.assert_array_equal(H[i * q:(i + 1) * q, j], w[i + j])
+    assert hankel(np.arange(5.0), 5).shape == (5, 1)
+    with pytest.raises(DataError, match="1 <= L <= T"):
+        hankel(w, T + 1)
+
+
+def test_mosaic_over_trials_never_crosses_a_boundary(lti):
+    t1, t2 = record(lti, 40, 3), record(lti, 25, 4)
+    d = deepc_data([t1, t2], 2, 3, check=False)
+    Ld = 5
+    assert d.trial_columns == [40 - Ld + 1, 25 - Ld + 1]
+    assert d.columns == 36 + 21
+    assert d.Up.shape == (2, 57) and d.Uf.shape == (3, 57) and d.Yp.shape == (4, 57) and d.Yf.shape == (6, 57)
+    H = d.H
+    want = np.hstack([np.vstack([hankel(t[0], Ld), hankel(t[1], Ld)]) for t in (t1, t2)])
+    np.testing.assert_array_equal(H, want)
+    # the windows that would cross the boundary of the concatenated signal are absent
+    uc, yc = np.vstack([t1[0], t2[0]]), np.vstack([t1[1], t2[1]])
+    Hc = np.vstack([hankel(uc, Ld), hankel(yc, Ld)])
+    assert Hc.shape[1] == d.columns + Ld - 1
+    for j in range(40 - Ld + 1, 40):
+        assert np.min(np.abs(H - Hc[:, [j]]).max(axis=0)) > 1e-6
+    # a Dataset and Trials give the same matrices (training split only)
+    ds = Dataset([Trial(np.arange(40.0), *t1), Trial(np.arange(25.0), *t2),
+                  Trial(np.arange(30.0), *record(lti, 30, 5), split="val")], dt=0.1)
+    np.testing.assert_array_equal(deepc_data(ds, 2, 3, check=False).H, H)
+
+
+# ------------------------------------------------------------------------- (b) fundamental lemma
+
+@pytest.mark.parametrize("mosaic", [False, True])
+def test_fundamental_lemma_every_trajectory_in_range(lti, mosaic):
+    if mosaic:  # five trials, each too short to be persistently exciting alone
+        trials = [record(lti, 30, 10 + i, x0_scale=1.0) for i in range(5)]
+        with pytest.raises(NotPersistentlyExcitingError):
+            check_persistency([trials[0][0]], L + N_STATE)
+    else:
+        trials = [record(lti, 200, 10)]
+    d = deepc_data(trials, T_INI, N_HOR, n=N_STATE)
+    H = d.H
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        u = rng.standard_normal((L, M_IN))
+        _, y = lti.simulate(rng.standard_normal(N_STATE), u)
+        w = stacked(u, y)
+        g, *_ = np.linalg.lstsq(H, w, rcond=None)
+        assert np.linalg.norm(H @ g - w) <= 1e-10 * np.linalg.norm(w)
+    # an input/output pair that is not a trajectory is not in the range
+    w_bad = w + 1e-2 * rng.standard_normal(w.shape)
+    g, *_ = np.linalg.lstsq(H, w_bad, rcond=None)
+    assert np.linalg.norm(H @ g - w_bad) > 1e-4 * np.linalg.norm(w_bad)
+    assert np.linalg.matrix_rank(H) == M_IN * L + N_STATE
+    assert estimate_order(trials, L) == N_STATE
+
+
+# ------------------------------------------------------------------------------- (c) PE check
+
+def test_pe_refuses_constant_input():
+    u = np.ones((300, 1))
+    with pytest.raises(NotPersistentlyExcitingError, match=r"constant.*has rank 1, needs 20") as e:
+        check_persistency([u], 20)
+    assert "richer inputs" in str(e.value) and "lower T_ini / N" in str(e.value)
+    with pytest.raises(NotPersistentlyExcitingError, match="rank 1, needs 20"):
+        deepc_data([(u, np.zeros((300, 2)))], T_INI, N_HOR, n=N_STATE)
+
+
+def test_pe_refuses_too_short_data_before_building(lti):
+    u, y = record(lti, 30, 1)
+    order = L + N_STATE  # 20: needs 20 columns, 30 samples give 11
+    with pytest.raises(NotPersistentlyExcitingError, match=r"would have 11 columns but needs at least 20") as e:
+        check_persistency([u], order)
+    assert "T >= (m+1)*order - 1 = 39" in str(e.value) and "lower T_ini / N" in str(e.value)
+    info = check_persistency([record(lti, 39, 1)[0]], order)
+    assert info["rank"] == info["rank_needed"] == 20 and info["columns"] == 20
+    with pytest.raises(NotPersistentlyExcitingError, match="needs at least 20"):
+        deepc_data([(u, y)], T_INI, N_HOR, n=N_STATE)
+
+
+def test_pe_low_rank_periodic_input():
+    u = np.tile([[1.0], [-1.0], [0.5]], (100, 1))      # period 3: rank 3
+    with pytest.raises(NotPersistentlyExcitingError, match="has rank 3, needs 8"):
+        check_persistency(u, 8)
+
+
+# -------------------------------------------------------------------------------- SVD reduction
+
+def test_svd_reduce_keeps_range_and_reports_singular_values(lti, data_clean):
+    rank = M_IN * L + N_STATE
+    d = svd_reduce(data_clean, rank)
+    assert d.columns == rank and d.r == rank
+    s = d.singular_values
+    assert s.shape == (min(data_clean.H.shape),) and np.all(np.diff(s) <= 0)
+    assert s[rank - 1] > 1e-6 * s[0] and s[rank] < 1e-10 * s[0]        # the n + m L gap
+    np.testing.assert_allclose(d.H, data_clean.H @ np.linalg.svd(data_clean.H)[2][:rank].T, atol=1e-9 * s[0])
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal((L, 1))
+    _, y = lti.simulate(rng.standard_normal(N_STATE), u)
+    w = stacked(u, y)
+    gb, *_ = np.linalg.lstsq(d.H, w, rcond=None)
+    assert np.linalg.norm(d.H @ gb - w) <= 1e-10 * np.linalg.norm(w)
+    rows, cols = data_clean.H.shape
+    for bad in (0, min(rows, cols) + 1, 2.5):
+        with pytest.raises(ModelError, match="r"):
+            svd_reduce(data_clean, bad)
+
+
+# --------------------------------------------------------------- (d) condensed == uncondensed
+
+def _active(u, u_min, u_max, du, u_prev, tol=1e-7):
+    u = u.reshape(-1)
+    box = bool(np.any(u <= u_min + tol) or np.any(u >= u_max - tol))
+    du_seq = np.diff(np.concatenate([[u_prev] if u_prev is not None else [], u]))
+    rate = bool(np.any(np.abs(du_seq) >= du - tol)) if du_seq.size else False
+    if u_prev is None:
+        rate = bool(np.any(np.abs(np.diff(u)) >= du - tol))
+    return box, rate
+
+
+@pytest.mark.parametrize("which", ["clean", "noisy"])
+@pytest.mark.parametrize("r", [None, 30])
+def test_condensed_equals_uncondensed(lti, data_clean, data_noisy, which, r):
+    data = data_clean if which == "clean" else data_noisy
+    u_lo, u_hi, du = -0.5, 0.5, 0.3
+    # noisy data make H full row rank: with a small lambda_g, g would absorb the perturbation of
+    # y_ini instead of the slack, so lambda_g is larger there
+    lam_g = 1e-2 if which == "clean" else 1.0
+    ctl = DeePC(data, T_INI, N_HOR, Q=np.diag([1.0, 0.5]), R=0.1, lambda_y=1e3, lambda_g=lam_g, u_min=u_lo,
+                u_max=u_hi, du_max=du, r=r)
+    assert ctl.c == (30 if r else data.columns) and ctl.c < data.columns or r is None
+    C = ctl.condense()
+    H = C["H"]
+    assert H.shape == (N_HOR, N_HOR) and np.allclose(H, H.T) and np.linalg.eigvalsh(H).min() > 0
+    rng = np.random.default_rng(100)
+    draws, worst, n_box, n_rate, n_any = 60, 0.0, 0, 0, 0
+    slack = {False: [], True: []}
+    for k in range(draws):
+        x0 = rng.standard_normal(N_STATE)
+        u_ini = rng.uniform(u_lo, u_hi, (T_INI, 1))
+        _, y_ini = lti.simulate(x0, u_ini)
+        perturbed = k % 2 == 1
+        if perturbed:
+            y_ini = y_ini + 0.2 * rng.standard_normal(y_ini.shape)
+        y_ref = rng.uniform(0.2, 1.5) * rng.standard_normal((N_HOR, P_OUT))
+        u_prev = None if k % 5 == 4 else u_ini[-1]
+        u1, i1 = ctl.solve_uncondensed(u_ini, y_ini, y_ref, u_prev=u_prev)
+        u2, i2 = ctl.solve_condensed(u_ini, y_ini, y_ref, u_prev=u_prev)
+        assert i1["status"] in ("solved", "solved inaccurate") and i2["status"] == "solved"
+        assert u1.shape == u2.shape == (N_HOR, M_IN)
+        worst = max(worst, float(np.abs(u1 - u2).max()))
+        assert i2["cost"] == pytest.approx(i1["cost"], rel=1e-7, abs=1e-9)
+        box, rate = _active(u1, u_lo, u_hi, du, None if u_prev is None else float(u_prev[0]))
+        n_box += box
+        n_rate += rate
+        n_any += box or rate
+        slack[perturbed].append(float(np.linalg.norm(i1["sigma_y"])))
+    print(f"\n[{which}, r={r}] max |u_condensed - u_uncondensed| over {draws} draws = {worst:.2e}; "
+          f"active: box {n_box}, rate {n_rate}, any {n_any}; median |sigma_y| consistent "
+          f"{np.median(slack[False]):.1e}, perturbed {np.median(slack[True]):.1e}")
+    assert worst <= 1e-6, f"max |u_condensed - u_uncondensed| = {worst:.2e}"
+    assert n_any / draws >= 0.2 and n_box >= 1 and n_rate >= 1, (n_box, n_rate, n_any)
+    # the perturbed y_ini make the slack active: it takes (a part of) the perturbation
+    assert np.median(slack[True]) >= 3 * np.median(slack[False]) and np.median(slack[True]) > 1e-3
+
+
+def test_condensed_maps_against_a_direct_kkt_solve(lti, data_noisy):
+    """No bounds: the condensed optimum -H^-1 q and the maps for g, y equal the closed-form optimum
+    of the full equality-constrained QP (numpy KKT solve), an oracle independent of OSQP."""
+    ctl = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=100.0, lambda_g=0.5, u_min=None, u_max=None)
+    C = ctl.condense()
+    d, c = ctl.data, ctl.c
+    rng = np.random.default_rng(5)
+    u_ini, y_ini, y_ref, u_ref = (rng.standard_normal(k) for k in (T_INI, 2 * T_INI, 2 * N_HOR, N_HOR))
+    z = np.concatenate([u_ini, y_ini])
+    u_c = -np.linalg.solve(C["H"], C["F_ini"] @ z + C["F_ref"] @ y_ref + C["F_uref"] @ u_ref)
+    # full KKT in x = [g, u]: min g'Kg - 2h'g + (u-ur)'R(u-ur)  s.t. Up g = u_ini, Uf g - u = 0
+    K = d.Yf.T @ d.Yf + 100.0 * d.Yp.T @ d.Yp + 0.5 * np.eye(c)
+    h = d.Yf.T @ y_ref + 100.0 * d.Yp.T @ y_ini
+    P = np.block([[2 * K, np.zeros((c, N_HOR))], [np.zeros((N_HOR, c)), 2 * ctl.R]])
+    qv = np.concatenate([-2 * h, -2 * ctl.R @ u_ref])
+    Aeq = np.block([[d.Up, np.zeros((T_INI, N_HOR))], [d.Uf, -np.eye(N_HOR)]])
+    beq = np.concatenate([u_ini, np.zeros(N_HOR)])
+    kkt = np.block([[P, Aeq.T], [Aeq, np.zeros((Aeq.shape[0], Aeq.shape[0]))]])
+    sol = np.linalg.solve(kkt, np.concatenate([-qv, beq]))
+    g_ref, u_ref_sol = sol[:c], sol[c:c + N_HOR]
+    np.testing.assert_allclose(u_c, u_ref_sol, atol=1e-9)
+    g = C["G_u"] @ u_c + C["G_ini"] @ z + C["G_ref"] @ y_ref
+    np.testing.assert_allclose(g, g_ref, atol=1e-9 * max(1, np.abs(g_ref).max()))
+    np.testing.assert_allclose(C["M"] @ u_c + C["M_ini"] @ z + C["M_ref"] @ y_ref, d.Yf @ g_ref, atol=1e-8)
+    np.testing.assert_allclose(d.Up @ g, u_ini, atol=1e-9)        # U_p g = u_ini holds for any u
+    u_o, info = ctl.solve_condensed(u_ini, y_ini, y_ref, u_ref=u_ref)
+    np.testing.assert_allclose(u_o.ravel(), u_c, atol=1e-8)
+
+
+def test_output_bounds_condensed_is_a_feasible_restriction(lti, data_noisy):
+    """Output bounds act on y = Y_f g*(u): the condensed solution is feasible for the paper's
+    problem and costs at least its optimum; without active output bounds the two coincide."""
+    rng = np.random.default_rng(11)
+    x0 = rng.standard_normal(N_STATE)
+    u_ini = rng.uniform(-0.5, 0.5, (T_INI, 1))
+    _, y_ini = lti.simulate(x0, u_ini)
+    y_ref = np.tile([1.5, -1.0], (N_HOR, 1))
+    free = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2)
+    _, i0 = free.solve_uncondensed(u_ini, y_ini, y_ref)
+    # cuts the free optimum; a deeper cut (0.2) leaves the uncondensed problem feasible (g moves in
+    # directions of the noisy data that u does not see) but the condensed one infeasible
+    y_hi = float(np.max(i0["y"][:, 0])) - 0.05
+    ctl = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2,
+                y_min=[-10, -10], y_max=[y_hi, 10])
+    u1, i1 = ctl.solve_uncondensed(u_ini, y_ini, y_ref)
+    u2, i2 = ctl.solve_condensed(u_ini, y_ini, y_ref)
+    assert np.max(i1["y"][:, 0]) == pytest.approx(y_hi, abs=1e-6)           # active in the paper's QP
+    assert np.max(i2["y"][:, 0]) <= y_hi + 1e-7                              # condensed y within bounds
+    assert i2["cost"] >= i1["cost"] - 1e-8
+    loose = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2,
+                  y_min=-100, y_max=100)
+    ua, _ = loose.solve_uncondensed(u_ini, y_ini, y_ref)
+    ub, _ = loose.solve_condensed(u_ini, y_ini, y_ref)
+    assert np.abs(ua - ub).max() <= 1e-6
+
+
+# ------------------------------------------------------------------------------ (e) tracking
+
+def test_prediction_matches_the_system(lti, data_clean):
+    ctl = DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=1e-3, lambda_y=1e6, lambda_g=1e-6, u_min=-1, u_max=1)
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        x0 = rng.standard_normal(N_STATE)
+        u_ini = rng.uniform(-1, 1, (T_INI, 1))
+        _, y_ini = lti.simulate(x0, u_ini)
+        y_ref = rng.standard_normal((N_HOR, P_OUT))
+        for solve in (ctl.solve_condensed, ctl.solve_uncondensed):
+            u, info = solve(u_ini, y_ini, y_ref)
+            _, y_sys = lti.simulate(x0, np.vstack([u_ini, u]))
+            scale = max(1.0, np.abs(y_sys).max())
+            assert np.abs(info["y"] - y_sys[T_INI:]).max() <= 1e-4 * scale
+            assert np.abs(info["sigma_y"]).max() <= 1e-4
+
+
+def test_receding_horizon_tracks_a_constant_reference(lti, data_clean):
+    ctl = DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=1e-6, lambda_y=1e5, lambda_g=1e-5, u_min=-1, u_max=1,
+                du_max=0.2)
+    u_s = 0.4                                                          # a feasible steady input
+    G1 = lti.C @ np.linalg.solve(np.eye(N_STATE) - lti.A, lti.B) + lti.D
+    y_s = (G1 * u_s).ravel()
+    rng = np.random.default_rng(3)
+    x = np.zeros(N_STATE)
+    us, ys = [], []
+    for _ in range(T_INI):                                             # a random start-up window
+        u = rng.uniform(-0.2, 0.2, 1)
+        ys.append(lti.C @ x + lti.D @ u)
+        us.append(u)
+        x = lti.A @ x + lti.B @ u
+    for _ in range(60):
+        u_opt, _ = ctl.solve_condensed(np.array(us[-T_INI:]), np.array(ys[-T_INI:]), y_s, u_prev=us[-1])
+        u = u_opt[0]
+        assert -1 - 1e-8 <= u[0] <= 1 + 1e-8 and abs(u[0] - us[-1][0]) <= 0.2 + 1e-8
+        ys.append(lti.C @ x + lti.D @ u)
+        us.append(u)
+        x = lti.A @ x + lti.B @ u
+    err = np.abs(np.array(ys[-10:]) - y_s).max()
+    assert err <= 1e-3 * max(1.0, np.abs(y_s).max()), err
+
+
+# ---------------------------------------------------------------------------- (f) bad input
+
+def test_bad_input_refused(data_clean):
+    ctl = DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1)
+    ui, yi, yr = np.zeros((T_INI, 1)), np.zeros((T_INI, 2)), np.zeros((N_HOR, 2))
+    with pytest.raises(ModelError, match=r"u_ini must have shape \(6, 1\) or \(6,\)"):
+        ctl.solve_condensed(np.zeros(5), yi, yr)
+    with pytest.raises(ModelError, match="y_ini must have shape"):
+        ctl.solve_uncondensed(ui, np.zeros((T_INI, 3)), yr)
+    with pytest.raises(ModelError, match="y_ref must have shape"):
+        ctl.solve_condensed(ui, yi, np.zeros((N_HOR + 1, 2)))
+    with pytest.raises(ModelError, match="u_prev"):
+        ctl.solve_condensed(ui, yi, yr, u_prev=[0.0, 1.0])
+    bad = yi.copy()
+    bad[2, 1] = np.nan
+    for solve in (ctl.solve_condensed, ctl.solve_uncondensed):
+        with pytest.raises(DataError, match="non-finite"):
+            solve(ui, bad, yr)
+    with pytest.raises(ModelError, match=r"r=\d+ is out of range"):
+        DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1, r=10 ** 4)
+    with pytest.raises(ModelError, match="rank .* < m L = 16"):                   # r too small for any u
+        DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1, r=10)
+    with pytest.raises(ModelError, match="infeasible input bounds: u_min > u_max"):
+        DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=1, u_max=-1)
+    with pytest.raises(ModelError, match="infeasible output bounds"):
+        DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1,
+              y_min=1.0, y_max=0.0)
+    with pytest.raises(ModelError, match="lambda_g must be a positive number"):
+        DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=0.0, u_min=-1, u_max=1)
+    with pytest.raises(ModelError, match="Q must be"):
+        DeePC(data_clean, T_INI, N_HOR, Q=np.eye(3), R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1)
+    with pytest.raises(ModelError, match="T_ini=6, N=10"):
+        DeePC(data_clean, 5, 10, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1)
+    with pytest.raises(DataError, match="non-finite"):
+        deepc_data([(np.full((50, 1), np.nan), np.zeros((50, 2)))], T_INI, N_HOR)
+    with pytest.raises(DataError, match="u has 50 samples but y has 49"):
+        deepc_data([(np.zeros((50, 1)), np.zeros((49, 2)))], T_INI, N_HOR)
+    # rate limit that the last applied input makes infeasible: a status error, not a crash
+    rc = DeePC(data_clean, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-1, u_max=1,
+               du_max=0.1)
+    with pytest.raises(ModelError, match="primal infeasible"):
+        rc.solve_condensed(ui, yi, yr, u_prev=[3.0])
+
+
+# ------------------------------------------------------------------------------ paper's size
+
+def test_paper_size_condensed_matrices(lti):
+    """T_ini = 30, N = 45, m = 1, p = 2, r = 200 (section IV-C): the firmware's matrices."""
+    u, y = record(lti, 1200, 9, noise=0.01)
+    d = deepc_data([(90 * (u - u.min()) / np.ptp(u), y)], 30, 45, n=N_STATE)
+    ctl = DeePC(d, 30, 45, Q=0.1, R=1e-5, lambda_y=1000, lambda_g=300, u_min=0, u_max=90, r=200)
+    C = ctl.condense()
+    assert ctl.c == 200 and d.H.shape == (225, 1126)
+    assert C["H"].shape == (45, 45) and C["eig_H"][0] > 0
+    assert C["F_ini"].shape == (45, 90) and C["F_ref"].shape == (45, 90)
+    assert C["M"].shape == (90, 45) and C["M_ini"].shape == (90, 90) and C["M_ref"].shape == (90, 90)
+    nb = ctl.condensed_nbytes()
+    assert nb["H"] == 45 * 45 * 4 == 8100
+    assert nb["total_cost"] == (45 * 45 + 2 * 45 * 90) * 4 == 40500
