@@ -5,7 +5,7 @@ PY := .venv/bin/python
 BUILD := build/host
 JOBS ?= $(shell nproc)
 
-.PHONY: all bootstrap firmware test test-firmware test-python check-generated demo bench clean help targets
+.PHONY: all bootstrap firmware test test-firmware test-python check-generated models demo bench clean help targets
 
 all: firmware
 
@@ -30,6 +30,10 @@ test-python: firmware
 
 check-generated: bootstrap
 	$(PY) protocol/vectors/make_vectors.py --check
+	$(PY) -m host.codegen.default --out firmware/src/models/default_deepc.h --check
+
+models: bootstrap
+	$(PY) -m host.codegen.default --out firmware/src/models/default_deepc.h
 
 test: test-firmware check-generated test-python
 

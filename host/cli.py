@@ -223,6 +223,72 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def _floats(text, name):
+    """'0.1' or '1,0.5' -> a float or a list of floats (one per channel)."""
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise SoftLoopError(f"--{name} takes a number or comma-separated numbers (one per channel), got {text!r}") from None
+    return vals[0] if len(vals) == 1 else vals
+
+
+def cmd_train(args) -> int:
+    from host.codegen.deepc_artifact import train_deepc
+    from host.learn.datasets import load_dataset
+    from host.learn.model import save_artifact
+
+    if args.method != "deepc":  # pragma: no cover - argparse restricts choices
+        raise SoftLoopError(f"unknown training method {args.method}")
+    ds = load_dataset(args.dataset)
+    r = "auto" if args.r is None else args.r
+    outputs = [o for o in args.outputs.split(",") if o.strip()] if args.outputs else None
+    art, ctl = train_deepc(ds, T_ini=args.t_ini, N=args.horizon, r=r, lambda_y=args.lambda_y,
+                           lambda_g=args.lambda_g, Q=_floats(args.q, "q"), R=_floats(args.r_weight, "r-weight"),
+                           u_min=_floats(args.u_min, "u-min"), u_max=_floats(args.u_max, "u-max"),
+                           du_max=_floats(args.du_max, "du-max"), outputs=outputs, n=args.n)
+    path = save_artifact(art, args.out)
+    meta = art["meta"]
+    info = {"model": str(path), "kind": "deepc", "dataset": str(args.dataset), "hash": meta["hash"],
+            "nu": meta["nu"], "ny": meta["ny"], "t_ini": meta["t_ini"], "horizon": meta["horizon"],
+            "qp_n": meta["qp_n"], "qp_m": meta["qp_m"], "columns": meta["columns"],
+            "hankel_columns": meta["hankel_columns"], "train_trials": meta["train_trials"],
+            "outputs": meta["output_names"], "units": meta["units"], "settings": meta["settings"],
+            "eig_H": meta["eig_H"], "cond_H": meta["cond_H"]}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        st = meta["settings"]
+        red = f"r {st['r']}" if st["r"] else "no SVD reduction"
+        print(f"wrote {path}: DeePC from {meta['train_trials']} training trials ({meta['hankel_columns']} Hankel "
+              f"columns, {red}), T_ini {meta['t_ini']}, N {meta['horizon']}, outputs {meta['output_names']}; "
+              f"QP {meta['qp_n']} variables, {meta['qp_m']} rate rows; H eigenvalues "
+              f"{meta['eig_H'][0]:.3g} .. {meta['eig_H'][1]:.3g}; hash {meta['hash']}")
+    return 0
+
+
+def cmd_codegen(args) -> int:
+    from host.codegen.header import write_header
+    from host.learn.model import load_artifact
+
+    art = load_artifact(args.model)
+    name = args.name or args.out.stem
+    summary = write_header(art, args.out, source=args.model.name, name=name)
+    summary["model"] = str(args.model)
+    summary["name"] = name
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        d = summary["dims"]
+        print(f"wrote {args.out}: {summary['kind']} model {name}, hash {summary['hash']}, NU {d['nu']}, NY {d['ny']}, "
+              f"T_ini {d['t_ini']}, N {d['horizon']}, QP {d['qp_n']} x {d['qp_n']}, {d['qp_m']} rate rows")
+        for k, b in summary["bytes"].items():
+            print(f"  {k}: {b} bytes")
+        print(f"  total: {summary['total_bytes']} bytes of float32 arrays")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="softloop",
@@ -286,6 +352,43 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--save-model", type=Path, default=None, metavar="FILE", help="also write the model artifact (.npz)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.set_defaults(fn=cmd_evaluate)
+
+    t = sub.add_parser("train", help="train a predictive model from a dataset into a model artifact (.npz)",
+                       description="deepc: DeePC data (mosaic Hankel matrices) from the training trials, optional SVD "
+                                   "reduction, the condensed QP in the future inputs, written as an artifact for "
+                                   "softloop codegen. Defaults are the DeePC paper's (section IV-C): T_ini 30, N 45, "
+                                   "r 200, lambda_y 1000, lambda_g 300, Q 0.1, R 1e-5; the weights act in the "
+                                   "dataset's units. Input bounds default to the training inputs' range.")
+    t.add_argument("method", choices=["deepc"], help="what to train")
+    t.add_argument("--dataset", required=True, type=Path, help="a .npz dataset (softloop collect) or the soft arm's .mat")
+    t.add_argument("--t-ini", type=int, default=30, help="past samples T_ini (default 30)")
+    t.add_argument("--horizon", type=int, default=45, help="prediction horizon N in samples (default 45)")
+    t.add_argument("--r", type=int, default=None,
+                   help="SVD reduction to r columns; 0: none (default: 200 when the data matrix allows it, else none)")
+    t.add_argument("--lambda-y", type=float, default=1000.0, help="slack weight lambda_y (default 1000)")
+    t.add_argument("--lambda-g", type=float, default=300.0, help="g regularisation lambda_g (default 300)")
+    t.add_argument("--q", default="0.1", help="output weight Q: one value or one per output (default 0.1)")
+    t.add_argument("--r-weight", default="1e-5", help="input weight R: one value or one per input (default 1e-5)")
+    t.add_argument("--u-min", default=None, help="input lower bound(s) (default: the training inputs' minimum)")
+    t.add_argument("--u-max", default=None, help="input upper bound(s) (default: the training inputs' maximum)")
+    t.add_argument("--du-max", default=None, help="rate limit |u(k) - u(k-1)| per step (default: none)")
+    t.add_argument("--outputs", default=None, help="comma-separated output names or indices (default: all)")
+    t.add_argument("--n", type=int, default=None,
+                   help="state dimension for the persistency check of order T_ini + N + n (default: order T_ini + N)")
+    t.add_argument("--out", required=True, type=Path, metavar="FILE", help="model artifact to write (.npz)")
+    t.add_argument("--json", action="store_true", help="print a JSON summary")
+    t.set_defaults(fn=cmd_train)
+
+    g = sub.add_parser("codegen", help="model artifact -> firmware model header (C99, fixed sizes, hash)",
+                       description="Write the model header the firmware's predict/ code includes: dimension macros, "
+                                   "float32 arrays (const; PROGMEM on AVR), units, the FNV-1a content hash, the "
+                                   "generator version. Refuses non-finite, mis-sized or unstable models and a "
+                                   "Hessian that is not symmetric positive definite; writes atomically.")
+    g.add_argument("model", type=Path, help="model artifact (.npz, softloop train)")
+    g.add_argument("--out", required=True, type=Path, metavar="HEADER", help="header to write (.h)")
+    g.add_argument("--name", default=None, help="model name in the header's comment (default: the header's file stem)")
+    g.add_argument("--json", action="store_true", help="print a JSON summary")
+    g.set_defaults(fn=cmd_codegen)
 
     x = sub.add_parser("experiment", help="rerun a paper's experiment and print its table",
                        description="rom-sweep: prediction error against ROM dimension r and against the amount "

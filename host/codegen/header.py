@@ -1,0 +1,394 @@
+"""Model artifact -> the firmware's model header (the contract of firmware/src/predict/).
+
+The header is plain C99: dimension macros, a content hash, the generator version, the units and
+the float32 arrays of the condensed DeePC QP (``const``; ``PROGMEM`` on AVR)::
+
+    minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref
+    z_ini = [u_ini; y_ini] (time-major, T_ini (NU + NY)),  y_ref (time-major, N NY),
+    U = u(t) .. u(t+N-1) (time-major, N NU)
+    box   u_min <= u(t+i) <= u_max,
+    rate  A_con U in [-du_max, du_max] per row, the first NU rows shifted by +u_prev
+
+Arrays, in header (and hash) order, with their shapes:
+
+    H      (QP_N, QP_N)           symmetric positive definite
+    F_ini  (QP_N, T_ini (NU+NY))
+    F_ref  (QP_N, N NY)
+    A_con  (QP_M, QP_N)           omitted when QP_M == 0 (no rate limit)
+    u_min, u_max, du_max (NU,)    du_max 1e30 when unbounded
+
+``SL_MODEL_HASH`` is FNV-1a 32-bit over the little-endian bytes of the dimensions NU, NY, NX,
+T_INI, HORIZON, QP_N, QP_M as uint32, then every array as float32 in the order above.
+
+Floats are printed with 9 significant digits (``%.9g``), so float32 values round-trip exactly;
+a value that ``%.9g`` prints without a '.' or an exponent gets ``.0`` (``1`` -> ``1.0f``), since
+``1f`` is not a C floating constant.
+
+Refusals (:class:`CodegenError`, naming the array or the dimension): non-finite values, arrays
+missing or mis-sized for the dimensions in the artifact's meta, a Hessian that is not symmetric
+positive definite (in double, and in float32 as the firmware factors it), an unknown kind, a
+hash in the meta that does not match the arrays, and kind ``rom_mpc`` (an unstable observer,
+rho(A - L C) >= 1, is refused first; ROM-MPC headers are not generated yet).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from host.learn.errors import ModelError
+
+__all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "CodegenError", "fnv1a32", "model_hash",
+           "format_float", "check_observer", "validate_artifact", "render_header", "write_header",
+           "parse_header_arrays", "parse_header_macros"]
+
+#: SL_MODEL_GENERATOR_VERSION (the softloop version that writes the header)
+GENERATOR_VERSION = "0.1.0"
+#: the contract's arrays, in header and hash order
+CONTRACT_ARRAYS = ("H", "F_ini", "F_ref", "A_con", "u_min", "u_max", "du_max")
+#: the dimension macros hashed, in order (meta keys are the lower-case names)
+DIM_KEYS = ("nu", "ny", "nx", "t_ini", "horizon", "qp_n", "qp_m")
+#: the DBC's MODEL_INFO.KIND value table
+KIND_CODES = {"deepc": 1, "rom_mpc": 2}
+#: a bound at or beyond this magnitude is infinite for the firmware (SL_QP_INFTY)
+INFTY = 1.0e30
+
+_FNV_OFFSET, _FNV_PRIME = 0x811C9DC5, 0x01000193
+
+
+class CodegenError(ModelError):
+    """The artifact cannot become a header: the message names the array or dimension to fix."""
+
+
+# ----------------------------------------------------------------------------------------- hash
+
+def fnv1a32(data: bytes) -> int:
+    """FNV-1a, 32 bit (offset basis 0x811C9DC5, prime 0x01000193)."""
+    h = _FNV_OFFSET
+    for b in data:
+        h = ((h ^ b) * _FNV_PRIME) & 0xFFFFFFFF
+    return h
+
+
+def _hash_bytes(dims: dict, arrays32: dict) -> bytes:
+    parts = [np.array([dims[k] for k in DIM_KEYS], dtype="<u4").tobytes()]
+    for k in CONTRACT_ARRAYS:
+        if k == "A_con" and dims["qp_m"] == 0:
+            continue
+        parts.append(np.ascontiguousarray(arrays32[k], dtype="<f4").tobytes())
+    return b"".join(parts)
+
+
+def model_hash(dims: dict, arrays: dict) -> int:
+    """SL_MODEL_HASH of the dimensions (meta keys ``DIM_KEYS``) and the contract's arrays, taken
+    as float32 (row-major)."""
+    a32 = {k: np.asarray(arrays[k], dtype=np.float32) for k in CONTRACT_ARRAYS
+           if not (k == "A_con" and dims["qp_m"] == 0)}
+    return fnv1a32(_hash_bytes(dims, a32))
+
+
+# ------------------------------------------------------------------------------------ checking
+
+def check_observer(A, C, L, name: str = "observer") -> float:
+    """Spectral radius of A - L C; refuses (CodegenError) an unstable observer (>= 1).
+
+    A (n, n), C (p, n), L (n, p).
+    """
+    A, C, L = (np.asarray(v, dtype=float) for v in (A, C, L))
+    n = A.shape[0] if A.ndim == 2 else -1
+    if A.shape != (n, n) or C.ndim != 2 or C.shape[1] != n or L.shape != (n, C.shape[0]):
+        raise CodegenError(f"{name}: A {A.shape}, C {C.shape}, L {L.shape} do not fit (need A (n, n), "
+                           "C (p, n), L (n, p))")
+    for k, v in (("A", A), ("C", C), ("L", L)):
+        if not np.all(np.isfinite(v)):
+            raise CodegenError(f"{name}: array {k} has non-finite entries")
+    rho = float(np.max(np.abs(np.linalg.eigvals(A - L @ C)))) if n > 0 else 0.0
+    if rho >= 1.0:
+        raise CodegenError(f"unstable observer: the spectral radius of A - L C is {rho:.6g} >= 1 (the estimate "
+                           "would diverge); place the observer poles inside the unit circle")
+    return rho
+
+
+def _dim(meta: dict, key: str) -> int:
+    v = meta.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < 0:
+        raise CodegenError(f"dimension '{key}' in the artifact's meta must be a non-negative integer, got {v!r}")
+    return int(v)
+
+
+def _check_finite(arrays: dict) -> None:
+    for k, v in arrays.items():
+        a = np.asarray(v)
+        if a.dtype.kind in "fc":
+            bad = ~np.isfinite(a)
+            if bad.any():
+                idx = tuple(int(i) for i in np.argwhere(bad)[0])
+                raise CodegenError(f"array {k} has {int(bad.sum())} non-finite value(s) (NaN or Inf; first at "
+                                   f"index {idx}): not generated")
+
+
+def validate_artifact(artifact: dict) -> tuple[dict, dict]:
+    """Check an artifact ({"arrays", "meta"}) against the contract.
+
+    Returns
+    -------
+    dims : dict   DIM_KEYS -> int
+    arrays32 : dict   the contract's arrays as float32, shaped as in the header (A_con absent when
+                      qp_m == 0)
+
+    Raises
+    ------
+    CodegenError   naming the array or dimension
+    """
+    meta, arrays = artifact.get("meta", {}), artifact.get("arrays", {})
+    kind = meta.get("kind")
+    if kind not in KIND_CODES:
+        raise CodegenError(f"unknown model kind {kind!r}: codegen writes headers for kind 'deepc' "
+                           "(ROM-MPC, kind 'rom_mpc', is not generated yet)")
+    _check_finite(arrays)
+    if kind == "rom_mpc":
+        if "L" in arrays:
+            for k in ("A", "C"):
+                if k not in arrays:
+                    raise CodegenError(f"rom_mpc artifact with an observer gain L has no array {k}")
+            check_observer(arrays["A"], arrays["C"], arrays["L"])
+        raise CodegenError("ROM-MPC headers are not generated yet (kind 'rom_mpc'); only kind 'deepc' is")
+    dims = {k: _dim(meta, k) for k in DIM_KEYS}
+    nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
+    for k in ("nu", "ny", "t_ini", "horizon", "qp_n"):
+        if dims[k] < 1:
+            raise CodegenError(f"dimension '{k}' must be >= 1, got {dims[k]}")
+    if nx != 0:
+        raise CodegenError(f"dimension 'nx' must be 0 for a DeePC model (it has no state), got {nx}")
+    if qn != nh * nu:
+        raise CodegenError(f"dimension 'qp_n' = {qn} must equal horizon * nu = {nh} * {nu} = {nh * nu}")
+    if qm not in (0, nh * nu):
+        raise CodegenError(f"dimension 'qp_m' = {qm} must be 0 (no rate limit) or horizon * nu = {nh * nu} "
+                           "(one rate row per input and step)")
+    dt = meta.get("dt")
+    if not isinstance(dt, (int, float)) or isinstance(dt, bool) or not np.isfinite(dt) or dt <= 0:
+        raise CodegenError(f"'dt' in the artifact's meta must be a positive number of seconds, got {dt!r}")
+    shapes = {"H": (qn, qn), "F_ini": (qn, ti * (nu + ny)), "F_ref": (qn, nh * ny), "A_con": (qm, qn),
+              "u_min": (nu,), "u_max": (nu,), "du_max": (nu,)}
+    out = {}
+    for k in CONTRACT_ARRAYS:
+        if k == "A_con" and qm == 0:
+            if k in arrays and np.asarray(arrays[k]).size != 0:
+                raise CodegenError(f"array A_con has shape {np.shape(arrays[k])} but qp_m = 0 (no rate limit); "
+                                   "it must be absent or empty")
+            continue
+        if k not in arrays:
+            raise CodegenError(f"array {k} is missing (expected shape {shapes[k]})")
+        a = np.asarray(arrays[k])
+        if a.dtype.kind not in "fiu":
+            raise CodegenError(f"array {k} must be real numbers, got dtype {a.dtype}")
+        if a.shape != shapes[k]:
+            want = " x ".join(str(s) for s in shapes[k])
+            raise CodegenError(f"array {k} has shape {a.shape} but the dimensions in meta need ({want}) "
+                               f"(nu={nu}, ny={ny}, t_ini={ti}, horizon={nh}, qp_n={qn}, qp_m={qm})")
+        a32 = np.ascontiguousarray(a, dtype=np.float32)
+        if not np.all(np.isfinite(a32)):
+            raise CodegenError(f"array {k} overflows float32 (|value| > 3.4e38)")
+        out[k] = a32
+    H = out["H"].astype(float)
+    asym = float(np.max(np.abs(H - H.T)))
+    scale = float(np.max(np.abs(H))) or 1.0
+    if asym > 1e-6 * scale:
+        i, j = np.unravel_index(int(np.argmax(np.abs(H - H.T))), H.shape)
+        raise CodegenError(f"Hessian H is not symmetric: |H[{i},{j}] - H[{j},{i}]| = {asym:.3e} "
+                           f"(max |H| {scale:.3e})")
+    ev = np.linalg.eigvalsh(0.5 * (H + H.T))
+    if not ev[0] > 0:
+        raise CodegenError(f"Hessian H is not positive definite: smallest eigenvalue {ev[0]:.6g} (largest "
+                           f"{ev[-1]:.6g}); increase R or lambda_g")
+    try:
+        np.linalg.cholesky(out["H"])          # float32, as the firmware factors it
+    except np.linalg.LinAlgError:
+        raise CodegenError(f"Hessian H is not positive definite in float32 (eigenvalues {ev[0]:.3e} .. "
+                           f"{ev[-1]:.3e}, condition {ev[-1] / ev[0]:.3e}): too ill-conditioned for the "
+                           "firmware; increase R or lambda_g") from None
+    lo, hi = out["u_min"], out["u_max"]
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise CodegenError(f"u_min > u_max for input {j} ({lo[j]} > {hi[j]})")
+    if np.any(out["du_max"] < 0):
+        j = int(np.argmax(out["du_max"] < 0))
+        raise CodegenError(f"du_max is negative for input {j} ({out['du_max'][j]})")
+    h = model_hash(dims, out)
+    if meta.get("hash") is not None:
+        try:
+            mh = int(str(meta["hash"]), 16)
+        except ValueError:
+            raise CodegenError(f"'hash' in the artifact's meta is not hexadecimal: {meta['hash']!r}") from None
+        if mh != h:
+            raise CodegenError(f"the artifact's meta hash 0x{mh:08X} does not match its arrays (0x{h:08X}): the "
+                               "arrays or dimensions were changed after training; retrain or drop 'hash'")
+    return dims, out
+
+
+# ------------------------------------------------------------------------------------- writing
+
+def format_float(x) -> str:
+    """A float32 value as a C float constant with 9 significant digits (round-trips exactly)."""
+    x = np.float32(x)
+    if not np.isfinite(x):
+        raise CodegenError(f"cannot print non-finite value {x}")
+    s = "%.9g" % float(x)
+    if not any(c in s for c in ".eE"):
+        s += ".0"
+    return s + "f"
+
+
+def _c_string(s: str) -> str:
+    s = "".join(c if 32 <= ord(c) < 127 else "?" for c in str(s))
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _comment(s) -> str:
+    return "".join(c if 32 <= ord(c) < 127 else "?" for c in str(s)).replace("*/", "* /")
+
+
+def _array_lines(name: str, size_expr: str, a: np.ndarray, note: str) -> list[str]:
+    a = np.asarray(a, dtype=np.float32)
+    rows = a.reshape(a.shape[0], -1) if a.ndim == 2 else a.reshape(1, -1)
+    lines = [f"static SL_MODEL_CONST float sl_model_{name}[{size_expr}] = {{"]
+    per_line = 8
+    for i, row in enumerate(rows):
+        vals = [format_float(v) for v in row]
+        for j in range(0, len(vals), per_line):
+            prefix = f"    /* [{i}] */ " if (a.ndim == 2 and j == 0) else "    "
+            lines.append(prefix + ", ".join(vals[j:j + per_line]) + ",")
+    lines.append("};" + (f" /* {note} */" if note else ""))
+    return lines
+
+
+def _fmt_setting(v) -> str:
+    if isinstance(v, float):
+        return "%.6g" % v
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt_setting(x) for x in v) + "]"
+    return str(v)
+
+
+def render_header(artifact: dict, source: str, name: str | None = None) -> tuple[str, dict]:
+    """The header text and a summary (hash, dims, bytes per array in float32, total).
+
+    ``source`` is the artifact's file name for the first comment line; ``name`` an optional model
+    name for the comment (the C names are fixed by the contract).
+    """
+    dims, a = validate_artifact(artifact)
+    meta = artifact["meta"]
+    h = model_hash(dims, a)
+    units = meta.get("units") or {}
+    u_units, y_units, t_units = units.get("u", ""), units.get("y", ""), units.get("t", "s")
+    settings = dict(meta.get("settings") or {})
+    L = [f"/* Generated by softloop codegen {GENERATOR_VERSION} from {_comment(Path(str(source)).name)}; "
+         "do not edit."]
+    if name:
+        L.append(f" * model: {_comment(name)}")
+    L.append(f" * method: {_comment(meta.get('method', meta['kind']))}")
+    for k, v in settings.items():
+        if v is None and k != "r":
+            continue
+        if v is None:
+            v = "none"
+        L.append(f" * {_comment(k)} {_comment(_fmt_setting(v))}")
+    L.append(f" * units: u in {_comment(u_units)}, y in {_comment(y_units)}, dt in {_comment(t_units)} */")
+    kind_macro = "SL_MODEL_KIND_DEEPC" if meta["kind"] == "deepc" else "SL_MODEL_KIND_ROM_MPC"
+    nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
+    L += [
+        "#ifndef SL_MODEL_HEADER_GUARD",
+        "#define SL_MODEL_HEADER_GUARD",
+        f'#define SL_MODEL_GENERATOR_VERSION "{GENERATOR_VERSION}"',
+        "#define SL_MODEL_KIND_DEEPC 1u      /* matches the DBC's MODEL_INFO.KIND value table (DEEPC = 1, "
+        "ROM_MPC = 2) */",
+        "#define SL_MODEL_KIND_ROM_MPC 2u",
+        f"#define SL_MODEL_KIND {kind_macro}",
+        f"#define SL_MODEL_HASH 0x{h:08X}u   /* FNV-1a 32-bit over the little-endian bytes of: the dimension "
+        "macros' values as uint32 in the order NU, NY, NX, T_INI, HORIZON, QP_N, QP_M, then every array below "
+        "as float32 in the order listed */",
+        f"#define SL_MODEL_NU {nu}u              /* inputs m */",
+        f"#define SL_MODEL_NY {ny}u              /* outputs p */",
+        f"#define SL_MODEL_NX {nx}u              /* model state (0 for DeePC) */",
+        f"#define SL_MODEL_T_INI {ti}u",
+        f"#define SL_MODEL_HORIZON {nh}u",
+        f"#define SL_MODEL_DT_S {format_float(meta['dt'])}",
+        "#define SL_MODEL_NZ_INI (SL_MODEL_T_INI * (SL_MODEL_NU + SL_MODEL_NY))",
+        f"#define SL_QP_N {qn}u                 /* = HORIZON * NU (independent inputs) */",
+        f"#define SL_QP_M {qm}u                 /* rate-limit rows (0 when there is no rate limit) */",
+        f"#define SL_MODEL_U_UNITS {_c_string(u_units)}",
+        f"#define SL_MODEL_Y_UNITS {_c_string(y_units)}",
+        "#if defined(__AVR__)",
+        "#include <avr/pgmspace.h>",
+        "#define SL_MODEL_CONST const PROGMEM",
+        "#else",
+        "#define SL_MODEL_CONST const",
+        "#endif",
+        "/* QP solved every predictive step (DeePC condensed; see host/learn/deepc.py):",
+        " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref",
+        " *   z_ini = [u_ini; y_ini]: u_ini = u(t-T_ini) .. u(t-1) stacked time-major (T_ini*NU), then",
+        " *           y_ini = y(t-T_ini) .. y(t-1) stacked time-major (T_ini*NY)",
+        " *   y_ref = y_ref(t) .. y_ref(t+N-1), time-major (N*NY)",
+        " *   U = u(t) .. u(t+N-1), time-major (N*NU); u(t) is applied",
+        " *   box:  u_min <= u(t+i) <= u_max for every i",
+        " *   rate: A_con U in [-du_max, du_max] per row, the first NU rows shifted by +u_prev",
+        " *         (A_con row i*NU+j is u_j(t+i) - u_j(t+i-1); u(t-1) = u_prev enters only through the shift) */",
+    ]
+    L += _array_lines("H", "SL_QP_N * SL_QP_N", a["H"], "row-major, symmetric positive definite")
+    L += _array_lines("F_ini", "SL_QP_N * SL_MODEL_NZ_INI", a["F_ini"], "row-major")
+    L += _array_lines("F_ref", "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY", a["F_ref"], "row-major")
+    if qm > 0:
+        L += _array_lines("A_con", "SL_QP_M * SL_QP_N", a["A_con"], "row-major")
+    L += _array_lines("u_min", "SL_MODEL_NU", a["u_min"], "")
+    L += _array_lines("u_max", "SL_MODEL_NU", a["u_max"], "")
+    L += _array_lines("du_max", "SL_MODEL_NU", a["du_max"], "large (1e30f) when unbounded")
+    L.append("#endif")
+    sizes = {k: int(v.size * 4) for k, v in a.items()}
+    summary = {"kind": meta["kind"], "method": meta.get("method", meta["kind"]), "hash": f"0x{h:08X}",
+               "dims": dims, "dt": float(meta["dt"]), "bytes": sizes, "total_bytes": int(sum(sizes.values())),
+               "generator_version": GENERATOR_VERSION}
+    return "\n".join(L) + "\n", summary
+
+
+def write_header(artifact: dict, out: str | Path, source: str, name: str | None = None) -> dict:
+    """Render and write the header atomically (temporary file + os.replace); returns the summary
+    with ``header`` (the path) added. Nothing is written when the artifact is refused."""
+    text, summary = render_header(artifact, source, name)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as f:
+            f.write(text)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    summary["header"] = str(out)
+    return summary
+
+
+# ------------------------------------------------------------------------------ reading back
+
+_ARRAY_RE = re.compile(r"static\s+SL_MODEL_CONST\s+float\s+sl_model_(\w+)\s*\[[^\]]*\]\s*=\s*\{(.*?)\};", re.S)
+_MACRO_RE = re.compile(r"^#define[ \t]+(\w+)(?:[ \t]+(.*?))?[ \t]*(?:/\*.*)?$", re.M)
+
+
+def parse_header_arrays(text: str) -> dict:
+    """The float arrays of a generated header, as flat float32 arrays (for tests and --check)."""
+    out = {}
+    for name, body in _ARRAY_RE.findall(text):
+        body = re.sub(r"/\*.*?\*/", "", body, flags=re.S)
+        vals = [v.strip() for v in body.split(",") if v.strip()]
+        out[name] = np.array([float(v.rstrip("fF")) for v in vals], dtype=np.float32)
+    return out
+
+
+def parse_header_macros(text: str) -> dict:
+    """``#define NAME VALUE`` pairs of a generated header (values as text, comments removed)."""
+    return {k: v for k, v in _MACRO_RE.findall(text)}
