@@ -1,0 +1,409 @@
+/* DeePC, condensed: past windows, the QP's vectors from the model header's maps, one solve per
+ * step with a shifted warm start, and a held safe input on failure. See deepc.h.
+ *
+ * Shapes (model header): NU inputs, NY outputs, T_INI past samples, N = HORIZON,
+ * n = SL_QP_N = N NU variables U = u(t) .. u(t+N-1), m = SL_QP_M rate rows (N NU, or 0).
+ *   H      (n x n)              sl_model_H, row-major
+ *   F_ini  (n x T_INI (NU+NY))  sl_model_F_ini
+ *   F_ref  (n x N NY)           sl_model_F_ref
+ *   A_con  (m x n)              sl_model_A_con (row i NU + j: u_j(t+i) - u_j(t+i-1))
+ */
+#include "deepc.h"
+
+#if !defined(SL_DEEPC_ENABLED)
+
+bool sl_deepc_available(void) { return false; }
+
+#else /* a DeePC model header */
+
+#if defined(__AVR__)
+#error "DeePC on the AVR is not supported: the model header puts H, F_ini, F_ref and A_con in PROGMEM, but qp.c and deepc.c read them through plain pointers, and RAM copies do not fit (about 48 kB for the paper's T_ini 30, N 45, against 8 kB of SRAM). Build the model for the STM32F405 or the host."
+#endif
+
+#include <math.h>
+#include <string.h>
+
+#include "../core/sl_assert.h"
+
+#define DEEPC_MAGIC 0x44504331u /* "DPC1" */
+
+#define DC_NU ((size_t)SL_MODEL_NU)
+#define DC_NY ((size_t)SL_MODEL_NY)
+#define DC_TINI ((size_t)SL_MODEL_T_INI)
+#define DC_N ((size_t)SL_MODEL_HORIZON)
+#define DC_NZ ((size_t)SL_MODEL_NZ_INI)
+#define DC_NREF ((size_t)(SL_MODEL_HORIZON * SL_MODEL_NY))
+#define DC_QN ((size_t)SL_QP_N)
+#define DC_QM ((size_t)SL_QP_M)
+
+SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NY >= 1 && SL_MODEL_T_INI >= 1 &&
+                     SL_MODEL_HORIZON >= 1,
+                 deepc_dims_positive);
+SL_STATIC_ASSERT(SL_QP_N == SL_MODEL_HORIZON * SL_MODEL_NU, deepc_qp_n_is_horizon_times_nu);
+SL_STATIC_ASSERT(SL_QP_M == 0 || SL_QP_M == SL_QP_N, deepc_qp_m_is_rate_rows_or_zero);
+SL_STATIC_ASSERT(SL_MODEL_NZ_INI == SL_MODEL_T_INI * (SL_MODEL_NU + SL_MODEL_NY), deepc_nz_ini);
+/* size_t is 16 bits on small targets: keep the largest map's index small. */
+SL_STATIC_ASSERT((long)SL_QP_N * (long)(SL_MODEL_NZ_INI) <= 32767L &&
+                     (long)SL_QP_N * (long)(SL_MODEL_HORIZON * SL_MODEL_NY) <= 32767L,
+                 deepc_maps_fit_16bit_index);
+
+bool sl_deepc_available(void) { return true; }
+
+static float dc_clampf(float v, float lo, float hi) { return (v < lo) ? lo : ((v > hi) ? hi : v); }
+static bool dc_finite_all(const float *v, size_t len)
+{
+    size_t i;
+    for (i = 0; i < len; ++i) {
+        if (!isfinite(v[i])) {
+            return false;
+        }
+    }
+    return true;
+}
+
+/* ------------------------------------------------------------------------ model hash -- */
+
+static uint32_t dc_fnv_byte(uint32_t h, uint8_t b) { return (h ^ (uint32_t)b) * 16777619u; }
+static uint32_t dc_fnv_u32(uint32_t h, uint32_t v)
+{
+    h = dc_fnv_byte(h, (uint8_t)(v & 0xFFu));
+    h = dc_fnv_byte(h, (uint8_t)((v >> 8) & 0xFFu));
+    h = dc_fnv_byte(h, (uint8_t)((v >> 16) & 0xFFu));
+    return dc_fnv_byte(h, (uint8_t)((v >> 24) & 0xFFu));
+}
+static uint32_t dc_fnv_floats(uint32_t h, const float *v, size_t len)
+{
+    size_t i;
+    for (i = 0; i < len; ++i) {
+        uint32_t bits;
+        memcpy(&bits, &v[i], sizeof bits); /* IEEE binary32 on every target */
+        h = dc_fnv_u32(h, bits);
+    }
+    return h;
+}
+
+uint32_t sl_deepc_model_hash(void)
+{
+    uint32_t h = 2166136261u;
+    h = dc_fnv_u32(h, (uint32_t)SL_MODEL_NU);
+    h = dc_fnv_u32(h, (uint32_t)SL_MODEL_NY);
+    h = dc_fnv_u32(h, (uint32_t)SL_MODEL_NX);
+    h = dc_fnv_u32(h, (uint32_t)SL_MODEL_T_INI);
+    h = dc_fnv_u32(h, (uint32_t)SL_MODEL_HORIZON);
+    h = dc_fnv_u32(h, (uint32_t)SL_QP_N);
+    h = dc_fnv_u32(h, (uint32_t)SL_QP_M);
+    h = dc_fnv_floats(h, sl_model_H, DC_QN * DC_QN);
+    h = dc_fnv_floats(h, sl_model_F_ini, DC_QN * DC_NZ);
+    h = dc_fnv_floats(h, sl_model_F_ref, DC_QN * DC_NREF);
+#if SL_QP_M > 0
+    h = dc_fnv_floats(h, sl_model_A_con, DC_QM * DC_QN);
+#endif
+    h = dc_fnv_floats(h, sl_model_u_min, DC_NU);
+    h = dc_fnv_floats(h, sl_model_u_max, DC_NU);
+    h = dc_fnv_floats(h, sl_model_du_max, DC_NU);
+    return h;
+}
+
+/* ------------------------------------------------------------------------------ setup -- */
+
+void sl_deepc_settings_default(sl_deepc_settings_t *settings)
+{
+    if (settings == NULL) {
+        return;
+    }
+    float tr = 0.0f;
+    size_t i;
+    sl_qp_settings_default(&settings->qp);
+    /* No data scaling in qp.c: take rho on H's scale (its mean diagonal), not OSQP's 0.1 for
+     * scaled data. On the test model (H eigenvalues 0.2 .. 21.7) that is 5x to 30x fewer
+     * iterations than rho 0.1. */
+    for (i = 0; i < DC_QN; ++i) {
+        tr += sl_model_H[i * DC_QN + i];
+    }
+    tr /= (float)DC_QN;
+    settings->qp.rho = (isfinite(tr) && tr > 1.0e-3f) ? tr : 0.1f;
+    settings->qp.eps_abs = 1.0e-5f;
+    settings->qp.eps_rel = 1.0e-5f;
+    settings->qp.max_iter = 1000u;
+    settings->shift_warm_start = true;
+}
+
+static sl_err_t deepc_check_model(void)
+{
+    size_t j;
+    if (!dc_finite_all(sl_model_F_ini, DC_QN * DC_NZ) || !dc_finite_all(sl_model_F_ref, DC_QN * DC_NREF) ||
+        !dc_finite_all(sl_model_u_min, DC_NU) || !dc_finite_all(sl_model_u_max, DC_NU)) {
+        return SL_ERR_NONFINITE;
+    }
+    for (j = 0; j < DC_NU; ++j) {
+        if (isnan(sl_model_du_max[j])) {
+            return SL_ERR_NONFINITE;
+        }
+        if (sl_model_u_min[j] > sl_model_u_max[j] || !(sl_model_du_max[j] >= 0.0f)) {
+            return SL_ERR_RANGE;
+        }
+    }
+    if (sl_deepc_model_hash() != (uint32_t)SL_MODEL_HASH) {
+        return SL_ERR_RANGE;
+    }
+    return SL_OK;
+}
+
+void sl_deepc_reset(sl_deepc_workspace_t *ws)
+{
+    if (ws == NULL) {
+        return;
+    }
+    memset(ws->u_hist, 0, sizeof ws->u_hist);
+    memset(ws->y_hist, 0, sizeof ws->y_hist);
+    ws->head = 0u;
+    ws->count = 0u;
+    memset(ws->u_safe, 0, sizeof ws->u_safe);
+    ws->have_safe = false;
+    ws->have_shift = false;
+    if (ws->magic == DEEPC_MAGIC) {
+        sl_qp_reset_iterate(&ws->qp);
+    }
+}
+
+sl_err_t sl_deepc_init(sl_deepc_workspace_t *ws, const sl_deepc_settings_t *settings)
+{
+    sl_err_t err;
+    size_t i;
+    if (ws == NULL || settings == NULL) {
+        return SL_ERR_NULL;
+    }
+    ws->magic = 0u;
+    err = deepc_check_model();
+    if (err != SL_OK) {
+        return err;
+    }
+#if SL_QP_M > 0
+    err = sl_qp_setup(&ws->qp, sl_model_H, sl_model_A_con, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M,
+                      &settings->qp);
+#else
+    err = sl_qp_setup(&ws->qp, sl_model_H, NULL, (uint32_t)SL_QP_N, 0u, &settings->qp);
+#endif
+    if (err != SL_OK) {
+        return err;
+    }
+    ws->settings = *settings;
+    /* The box is the model's, the same every step. */
+    for (i = 0; i < DC_QN; ++i) {
+        ws->lb[i] = sl_model_u_min[i % DC_NU];
+        ws->ub[i] = sl_model_u_max[i % DC_NU];
+    }
+    memset(&ws->sol, 0, sizeof ws->sol);
+    ws->magic = DEEPC_MAGIC;
+    sl_deepc_reset(ws);
+    return SL_OK;
+}
+
+sl_err_t sl_deepc_update_settings(sl_deepc_workspace_t *ws, const sl_deepc_settings_t *settings)
+{
+    sl_err_t err;
+    if (ws == NULL || settings == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (ws->magic != DEEPC_MAGIC) {
+        return SL_ERR_STATE;
+    }
+    err = sl_qp_update_settings(&ws->qp, &settings->qp);
+    if (err == SL_OK) {
+        ws->settings = *settings;
+    }
+    return err;
+}
+
+/* ------------------------------------------------------------------- past windows -- */
+
+sl_err_t sl_deepc_push(sl_deepc_workspace_t *ws, const float *u_applied, const float *y_measured)
+{
+    size_t j;
+    const size_t slot = (ws != NULL) ? (size_t)ws->head : 0u;
+    if (ws == NULL || u_applied == NULL || y_measured == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (ws->magic != DEEPC_MAGIC) {
+        return SL_ERR_STATE;
+    }
+    for (j = 0; j < DC_NU; ++j) {
+        ws->u_hist[slot * DC_NU + j] = u_applied[j];
+    }
+    for (j = 0; j < DC_NY; ++j) {
+        ws->y_hist[slot * DC_NY + j] = y_measured[j];
+    }
+    ws->head = (uint32_t)((slot + 1u) % DC_TINI);
+    if (ws->count < (uint32_t)SL_MODEL_T_INI) {
+        ++ws->count;
+    }
+    return (dc_finite_all(u_applied, DC_NU) && dc_finite_all(y_measured, DC_NY)) ? SL_OK
+                                                                           : SL_ERR_NONFINITE;
+}
+
+bool sl_deepc_ready(const sl_deepc_workspace_t *ws)
+{
+    return ws != NULL && ws->magic == DEEPC_MAGIC && ws->count >= (uint32_t)SL_MODEL_T_INI;
+}
+
+/* z_ini (T_INI (NU + NY)) = [u_ini; y_ini] from the rings, oldest first (the ring is full, so
+ * the oldest sample sits at head). */
+static void deepc_gather_ini(sl_deepc_workspace_t *ws)
+{
+    size_t k;
+    size_t j;
+    for (k = 0; k < DC_TINI; ++k) {
+        const size_t s = ((size_t)ws->head + k) % DC_TINI;
+        for (j = 0; j < DC_NU; ++j) {
+            ws->z_ini[k * DC_NU + j] = ws->u_hist[s * DC_NU + j];
+        }
+        for (j = 0; j < DC_NY; ++j) {
+            ws->z_ini[DC_TINI * DC_NU + k * DC_NY + j] = ws->y_hist[s * DC_NY + j];
+        }
+    }
+}
+
+/* ---------------------------------------------------------------------- QP vectors -- */
+
+/* Linear term: q (n) = F_ini z_ini (n x NZ, NZ) + F_ref y_ref (n x N NY, N NY). */
+static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
+{
+    size_t i;
+    size_t k;
+    for (i = 0; i < DC_QN; ++i) {
+        const float *fi = sl_model_F_ini + i * DC_NZ;
+        const float *fr = sl_model_F_ref + i * DC_NREF;
+        float s = 0.0f;
+        for (k = 0; k < DC_NZ; ++k) {
+            s += fi[k] * z_ini[k];
+        }
+        for (k = 0; k < DC_NREF; ++k) {
+            s += fr[k] * y_ref[k];
+        }
+        q[i] = s;
+    }
+}
+
+/* Rate rows' bounds: l, u (m) = -+du_max tiled, rows 0..NU-1 shifted by +u_prev (NU).
+ * An unbounded rate (du_max >= SL_QP_INFTY) gives infinite bounds. */
+static void deepc_rate_bounds(sl_deepc_workspace_t *ws, const float *u_prev)
+{
+    size_t i;
+    for (i = 0; i < DC_QM; ++i) {
+        const size_t j = i % DC_NU;
+        const float d = sl_model_du_max[j];
+        if (d >= SL_QP_INFTY) {
+            ws->l[i] = -INFINITY;
+            ws->u[i] = INFINITY;
+        } else {
+            const float shift = (i < DC_NU) ? u_prev[j] : 0.0f;
+            ws->l[i] = shift - d;
+            ws->u[i] = shift + d;
+        }
+    }
+}
+
+/* Warm start: the previous solution shifted one step, z_warm (n) = [U(NU..n-1), U(n-NU..n-1)],
+ * the duals (m, n) likewise. */
+static void deepc_shift_warm_start(sl_deepc_workspace_t *ws)
+{
+    size_t i;
+    for (i = 0; i < DC_QN; ++i) {
+        const size_t src = (i + DC_NU < DC_QN) ? i + DC_NU : i;
+        ws->z_warm[i] = ws->sol.z[src];
+        ws->ybox_warm[i] = ws->sol.y_box[src];
+    }
+    for (i = 0; i < DC_QM; ++i) {
+        const size_t src = (i + DC_NU < DC_QM) ? i + DC_NU : i;
+        ws->y_warm[i] = ws->sol.y[src];
+    }
+    if (sl_qp_warm_start(&ws->qp, ws->z_warm, (DC_QM > 0u) ? ws->y_warm : NULL, ws->ybox_warm) !=
+        SL_OK) {
+        sl_qp_reset_iterate(&ws->qp);
+    }
+}
+
+/* The last safe input into u_out (NU): the previous u_out, else u_prev clamped to the box, else
+ * the box clamp of 0. */
+static void deepc_hold(const sl_deepc_workspace_t *ws, const float *u_prev, float *u_out)
+{
+    size_t j;
+    for (j = 0; j < DC_NU; ++j) {
+        if (ws->have_safe) {
+            u_out[j] = ws->u_safe[j];
+        } else {
+            const float v = (u_prev != NULL && isfinite(u_prev[j])) ? u_prev[j] : 0.0f;
+            u_out[j] = dc_clampf(v, sl_model_u_min[j], sl_model_u_max[j]);
+        }
+    }
+}
+
+/* ----------------------------------------------------------------------------- step -- */
+
+static void deepc_info_refused(sl_deepc_info_t *info)
+{
+    if (info != NULL) {
+        memset(&info->qp, 0, sizeof info->qp);
+        info->qp.status = SL_QP_UNSOLVED;
+        info->qp.prim_res = INFINITY;
+        info->qp.dual_res = INFINITY;
+        info->held = true;
+    }
+}
+
+sl_err_t sl_deepc_step(sl_deepc_workspace_t *ws, const float *y_ref, const float *u_prev,
+                       float *u_out, sl_deepc_info_t *info)
+{
+    sl_qp_info_t qi;
+    sl_err_t err;
+    size_t j;
+
+    deepc_info_refused(info);
+    if (ws == NULL || y_ref == NULL || u_prev == NULL || u_out == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (ws->magic != DEEPC_MAGIC || ws->count < (uint32_t)SL_MODEL_T_INI) {
+        if (ws->magic == DEEPC_MAGIC) {
+            deepc_hold(ws, u_prev, u_out);
+        }
+        return SL_ERR_STATE;
+    }
+    if (!dc_finite_all(y_ref, DC_NREF) || !dc_finite_all(u_prev, DC_NU) ||
+        !dc_finite_all(ws->u_hist, DC_TINI * DC_NU) || !dc_finite_all(ws->y_hist, DC_TINI * DC_NY)) {
+        deepc_hold(ws, u_prev, u_out);
+        return SL_ERR_NONFINITE;
+    }
+
+    deepc_gather_ini(ws);
+    deepc_linear_cost(ws->z_ini, y_ref, ws->q);
+    deepc_rate_bounds(ws, u_prev);
+    if (ws->settings.shift_warm_start && ws->settings.qp.warm_start && ws->have_shift) {
+        deepc_shift_warm_start(ws);
+    }
+    err = sl_qp_solve(&ws->qp, ws->q, ws->l, ws->u, ws->lb, ws->ub, &ws->sol, &qi);
+    if (info != NULL) {
+        info->qp = qi;
+    }
+    if (err != SL_OK) {
+        ws->have_shift = false;
+        deepc_hold(ws, u_prev, u_out);
+        return err;
+    }
+    ws->have_shift = qi.status != SL_QP_UNSOLVED && qi.status != SL_QP_PRIMAL_INFEASIBLE &&
+                     qi.status != SL_QP_DUAL_INFEASIBLE;
+    if (qi.status != SL_QP_SOLVED) {
+        deepc_hold(ws, u_prev, u_out);
+        return SL_OK;
+    }
+    for (j = 0; j < DC_NU; ++j) {
+        u_out[j] = dc_clampf(ws->sol.z[j], sl_model_u_min[j], sl_model_u_max[j]);
+        ws->u_safe[j] = u_out[j];
+    }
+    ws->have_safe = true;
+    if (info != NULL) {
+        info->held = false;
+    }
+    return SL_OK;
+}
+
+#endif /* SL_DEEPC_ENABLED */
