@@ -21,13 +21,34 @@ def run(args, **kw):
     return subprocess.run(SOFTLOOP + args, capture_output=True, text=True, cwd=REPO_ROOT, timeout=300, **kw)
 
 
-@pytest.mark.parametrize("args", [[], ["run"], ["bench"], ["demo"]])
-def test_help_is_there_for_every_command(args):
+def _subcommands():
+    import argparse
+
+    from host.cli import build_parser
+
+    p = build_parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return sorted(sub.choices)
+
+
+def test_every_subcommand_is_listed_and_has_help():
+    subs = _subcommands()
+    assert {"run", "bench", "demo", "collect", "evaluate", "experiment", "train", "codegen"} <= set(subs)
+    top = run(["--help"])
+    assert top.returncode == 0
+    for s in subs:
+        assert s in top.stdout
+        p = run([s, "--help"])
+        assert p.returncode == 0, (s, p.stderr)
+        assert f"usage: softloop {s}" in p.stdout
+
+
+@pytest.mark.parametrize("args", [["run"], ["bench"], ["demo"]])
+def test_help_names_the_options(args):
     p = run(args + ["--help"])
     assert p.returncode == 0, p.stderr
-    assert "usage: softloop" in p.stdout
-    for word in {(): ["run", "bench", "demo"], ("run",): ["--link", "--duration", "--setpoints", "--json"],
-                 ("bench",): ["hil", "--json"], ("demo",): ["--out"]}[tuple(args)]:
+    for word in {("run",): ["--link", "--duration", "--setpoints", "--json"],
+                 ("bench",): ["hil", "learn", "--json"], ("demo",): ["--out"]}[tuple(args)]:
         assert word in p.stdout
 
 
