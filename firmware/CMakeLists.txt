@@ -49,6 +49,42 @@ target_link_libraries(sl_core PUBLIC sl_dbc m)
 target_compile_options(sl_core PRIVATE ${SL_WARN} -Werror)
 add_dependencies(sl_core sl_dbc)
 
+# --- the model header built into this image (softloop codegen; `softloop flash` sets it) ---
+# -DSL_MODEL_HEADER=path/to/model.h (relative: to the repository root). sl_core gets
+# SL_MODEL_HEADER="\"<absolute path>\"" (qp.h and deepc.c `#include SL_MODEL_HEADER`; core/firmware.c
+# checks it with models/model_check.h and reports it in MODEL_INFO). A model image is a different
+# image: it gets its own build dir (softloop flash: build/emu-<hash>, build/<target>-<hash>) and
+# never replaces the default ones (build/host, build/atmega2560, build/stm32f405).
+set(SL_MODEL_HEADER "" CACHE FILEPATH "model header (softloop codegen) built into this image; empty: none")
+if(SL_MODEL_HEADER)
+  get_filename_component(SL_MODEL_HEADER_ABS "${SL_MODEL_HEADER}" ABSOLUTE BASE_DIR "${SL_REPO_ROOT}")
+  if(NOT EXISTS "${SL_MODEL_HEADER_ABS}")
+    message(FATAL_ERROR "SL_MODEL_HEADER: no such file: ${SL_MODEL_HEADER_ABS}")
+  endif()
+  get_filename_component(sl_bin "${CMAKE_CURRENT_BINARY_DIR}" ABSOLUTE)
+  foreach(sl_default host atmega2560 stm32f405)
+    if(sl_bin STREQUAL "${SL_REPO_ROOT}/build/${sl_default}")
+      unset(SL_MODEL_HEADER CACHE) # leave that dir's cache as it was
+      message(FATAL_ERROR "SL_MODEL_HEADER: build/${sl_default} is the image without a model; build a "
+                          "model image in its own dir (softloop flash uses build/emu-<hash>, build/<target>-<hash>)")
+    endif()
+  endforeach()
+  target_compile_definitions(sl_core PRIVATE "SL_MODEL_HEADER=\"${SL_MODEL_HEADER_ABS}\"")
+  # The content hash and the arrays' element counts, checked before anything compiles (the
+  # preprocessor cannot hash; model_check.h checks the dimension macros and declared sizes).
+  add_custom_command(
+    OUTPUT "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp"
+    COMMAND "${CMAKE_COMMAND}" -E env "PYTHONPATH=${SL_REPO_ROOT}"
+            "${SL_PYTHON}" -m host.codegen.flash check "${SL_MODEL_HEADER_ABS}"
+    COMMAND "${CMAKE_COMMAND}" -E touch "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp"
+    DEPENDS "${SL_MODEL_HEADER_ABS}" "${SL_REPO_ROOT}/host/codegen/flash.py"
+    COMMENT "softloop flash check: model header ${SL_MODEL_HEADER_ABS}"
+    VERBATIM)
+  add_custom_target(sl_model_check DEPENDS "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp")
+  add_dependencies(sl_core sl_model_check)
+  message(STATUS "model header: ${SL_MODEL_HEADER_ABS}")
+endif()
+
 # --- board images (cross builds): cmake/targets.cmake; the host-only parts below are skipped ---
 if(SL_TARGET)
   include("${CMAKE_CURRENT_SOURCE_DIR}/cmake/targets.cmake")
@@ -73,7 +109,9 @@ endif()
 
 # --- unit tests: GoogleTest (Debian's googletest), Eigen as numeric oracle ---
 option(SL_BUILD_TESTS "Build the GoogleTest unit tests" ON)
-if(SL_BUILD_TESTS)
+# The unit tests are written against the image without a model (BootsToIdleAndReportsNoModel;
+# test_deepc_fw.cpp compiles its own model): a model image builds fw_emu only.
+if(SL_BUILD_TESTS AND NOT SL_MODEL_HEADER)
   enable_testing()
   find_package(GTest REQUIRED)
   find_package(Eigen3 3.3 REQUIRED NO_MODULE)

@@ -289,6 +289,18 @@ def cmd_codegen(args) -> int:
     return 0
 
 
+def cmd_flash(args) -> int:
+    from host.codegen.flash import flash, format_summary
+
+    summary = flash(args.target, args.header, build_dir=args.build_dir,
+                    log=None if args.json else (lambda s: print(s, flush=True)))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="softloop",
@@ -389,6 +401,22 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--name", default=None, help="model name in the header's comment (default: the header's file stem)")
     g.add_argument("--json", action="store_true", help="print a JSON summary")
     g.set_defaults(fn=cmd_codegen)
+
+    f = sub.add_parser("flash", help="build a firmware image with a model header; program an attached board",
+                       description="Check the model header (macros, array sizes, hash), build the image with it "
+                                   "and, for a board, print the size report and program it: emu builds fw_emu in "
+                                   "build/emu-<hash>/ (use it with SOFTLOOP_FW_EMU=...); atmega2560 and stm32f405 "
+                                   "build in build/<target>-<hash>/ and run avrdude (a /dev/ttyACM* or "
+                                   "/dev/ttyUSB* port) or openocd (an ST-Link) when a board is attached, else "
+                                   "print the command and say 'no board attached'. DeePC models do not fit the "
+                                   "ATmega2560.")
+    f.add_argument("--target", required=True, choices=["emu", "atmega2560", "stm32f405"], help="what to build")
+    f.add_argument("--header", required=True, type=Path, metavar="HEADER", help="model header (softloop codegen)")
+    f.add_argument("--build-dir", type=Path, default=None, metavar="DIR",
+                   help="build dir (default build/<target>-<hash>; never build/host or build/<target>)")
+    f.add_argument("--json", action="store_true",
+                   help="print a JSON summary (target, image, sizes, hash, command, ran, ...)")
+    f.set_defaults(fn=cmd_flash)
 
     x = sub.add_parser("experiment", help="rerun a paper's experiment and print its table",
                        description="rom-sweep: prediction error against ROM dimension r and against the amount "

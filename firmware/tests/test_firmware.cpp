@@ -95,10 +95,31 @@ protected:
 TEST_F(Firmware, BootsToIdleAndReportsNoModel) {
     EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
     auto mi = sent_with_id(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID);
-    ASSERT_EQ(mi.size(), 1u);
+    ASSERT_EQ(mi.size(), 1u);  // at boot (then every 1000 ticks: RepeatsModelInfoEvery1000Ticks)
     softloop_dbc_model_info_t s{};
     ASSERT_EQ(softloop_dbc_model_info_unpack(&s, mi[0].data, mi[0].len), 0);
     EXPECT_EQ(s.kind, SOFTLOOP_DBC_MODEL_INFO_KIND_NONE_CHOICE);
+}
+
+TEST_F(Firmware, RepeatsModelInfoEvery1000Ticks) {
+    // once at boot, then every 1000 ms (ticks 1000, 2000, ...) so that a host connecting later
+    // learns the model
+    auto count = [] { return sent_with_id(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID).size(); };
+    ASSERT_EQ(count(), 1u);
+    for (int i = 0; i < 999; ++i) hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(count(), 1u);  // tick 999: not yet
+    hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(count(), 2u);  // tick 1000
+    for (int i = 0; i < 999; ++i) hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(count(), 2u);
+    hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(count(), 3u);  // tick 2000
+    EXPECT_EQ(fw_state()->tick, 2000u);
+    for (const auto &m : sent_with_id(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID)) {
+        softloop_dbc_model_info_t s{};
+        ASSERT_EQ(softloop_dbc_model_info_unpack(&s, m.data, m.len), 0);
+        EXPECT_EQ(s.kind, SOFTLOOP_DBC_MODEL_INFO_KIND_NONE_CHOICE);  // this image has no model
+    }
 }
 
 TEST_F(Firmware, DropsUnknownIdsWrongLengthsAndOutOfRangeValues) {

@@ -170,6 +170,73 @@ class FirmwareLink:
         elif name == "MODEL_INFO":
             tm.model = {k.lower(): int(v) for k, v in s.items()}
 
+    def require_model(self, meta_or_hash, timeout: float = 3.0) -> dict:
+        """Wait for MODEL_INFO and check that the firmware runs the expected model.
+
+        Parameters
+        ----------
+        meta_or_hash : int, str or dict
+            The expected SL_MODEL_HASH (int, or text such as ``"0x3E986345"``), or a dict with
+            ``hash`` and optionally ``nu``, ``ny``, ``nx`` (an artifact's meta, the summary of
+            ``softloop codegen`` / ``softloop flash`` with its ``dims``, or a
+            :class:`~host.codegen.flash.ModelHeader`'s ``summary()``).
+        timeout : float
+            Wall seconds to wait for a MODEL_INFO (the firmware sends one at boot and every
+            1000 ms), when none has been received yet.
+
+        Returns
+        -------
+        dict
+            The MODEL_INFO signals (``kind``, ``nu``, ``ny``, ``nx``, ``hash``).
+
+        Raises
+        ------
+        LinkError
+            No MODEL_INFO within ``timeout``; the firmware reports no model (KIND NONE); or its
+            hash or dimensions differ from the expected ones (the message names both).
+        """
+        want = self._expected_model(meta_or_hash)
+        deadline = time.monotonic() + timeout
+        while not self.tm.model:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkError(f"no MODEL_INFO from the firmware within {timeout} s (expected model "
+                                f"{_fmt_model(want)})")
+            msg = self.bus.recv(timeout=min(remaining, 0.1))
+            if msg is not None:
+                self.handle(msg)
+        got = dict(self.tm.model)
+        if got.get("kind", 0) == 0:
+            raise LinkError(f"the firmware reports no model (MODEL_INFO KIND NONE), expected {_fmt_model(want)}: "
+                            "build and flash the image with that header (softloop flash)")
+        diff = [k for k in ("hash", "nu", "ny", "nx") if k in want and int(got.get(k, -1)) != want[k]]
+        if diff:
+            raise LinkError(f"the firmware runs model {_fmt_model(got)}, expected {_fmt_model(want)} "
+                            f"(differ: {', '.join(diff)}): flash the image built with the expected header")
+        return got
+
+    @staticmethod
+    def _expected_model(meta_or_hash) -> dict:
+        def as_hash(v) -> int:
+            if isinstance(v, str):
+                try:
+                    return int(v, 16)  # hashes are written in hex, with or without 0x
+                except ValueError:
+                    raise LinkError(f"expected model hash {v!r} is not a number") from None
+            return int(v)
+
+        if isinstance(meta_or_hash, dict):
+            m = meta_or_hash
+            if m.get("hash") is None:
+                raise LinkError(f"expected model has no 'hash': {sorted(m)}")
+            want = {"hash": as_hash(m["hash"])}
+            dims = m.get("dims") if isinstance(m.get("dims"), dict) else m
+            for k in ("nu", "ny", "nx"):
+                if dims.get(k) is not None:
+                    want[k] = int(dims[k])
+            return want
+        return {"hash": as_hash(meta_or_hash)}
+
     def drain(self, timeout: float = 0.0) -> int:
         """Handle every message already received; returns how many."""
         n = 0
@@ -237,3 +304,10 @@ class FirmwareLink:
             self.retransmits += 1
         raise LockstepTimeout(
             f"the firmware did not answer HIL tick {tick} within {timeout} s ({retries} retries)")
+
+
+def _fmt_model(m: dict) -> str:
+    """``hash 0x3E986345 (NU 1, NY 2, NX 0)`` for an expected or reported model."""
+    h = m.get("hash")
+    dims = ", ".join(f"{k.upper()} {m[k]}" for k in ("nu", "ny", "nx") if k in m)
+    return (f"hash 0x{int(h):08X}" if h is not None else "hash ?") + (f" ({dims})" if dims else "")

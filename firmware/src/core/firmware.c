@@ -12,8 +12,13 @@
 #include "sl_assert.h"
 #include "softloop_dbc.h"
 
+#if defined(SL_MODEL_HEADER)
+#include "../models/model_check.h" /* includes SL_MODEL_HEADER; stops a mis-sized header */
+#endif
+
 #define HEARTBEAT_PERIOD_MS 100u
 #define LINK_STATUS_PERIOD_MS 1000u
+#define MODEL_INFO_PERIOD_MS 1000u /* and once at boot: a host that connects later learns it */
 #define HIL_ADC_PER_FRAME 3u
 #define HIL_VALVES_PER_FRAME 2u
 #define TELEMETRY_PER_FRAME 2u
@@ -26,7 +31,7 @@ static bool g_hil_active;
 static bool g_hil_have_tick;
 static uint16_t g_hil_tick;
 static uint8_t g_hb_seq;
-static sl_job_t g_jobs[3];
+static sl_job_t g_jobs[4];
 
 /* ------------------------------------------------------------------ sending */
 
@@ -142,13 +147,33 @@ static void send_fault(void)
     send(SOFTLOOP_DBC_FAULT_FRAME_ID, buf, softloop_dbc_fault_pack(buf, &f, sizeof buf));
 }
 
+#if defined(SL_MODEL_HEADER)
+SL_STATIC_ASSERT(SOFTLOOP_DBC_MODEL_INFO_KIND_DEEPC_CHOICE == SL_MODEL_KIND_DEEPC &&
+                     SOFTLOOP_DBC_MODEL_INFO_KIND_ROM_MPC_CHOICE == SL_MODEL_KIND_ROM_MPC,
+                 model_kind_table_in_sync);
+#endif
+
 static void send_model_info(void)
 {
     struct softloop_dbc_model_info_t mi;
     uint8_t buf[8];
     softloop_dbc_model_info_init(&mi);
+#if defined(SL_MODEL_HEADER)
+    mi.kind = (uint8_t)SL_MODEL_KIND; /* the model this image was built with */
+    mi.nu = (uint8_t)SL_MODEL_NU;
+    mi.ny = (uint8_t)SL_MODEL_NY;
+    mi.nx = (uint8_t)SL_MODEL_NX;
+    mi.hash = (uint32_t)SL_MODEL_HASH;
+#else
     mi.kind = SOFTLOOP_DBC_MODEL_INFO_KIND_NONE_CHOICE; /* no predictive model in this image */
+#endif
     send(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID, buf, softloop_dbc_model_info_pack(buf, &mi, sizeof buf));
+}
+
+static void send_model_info_job(uint32_t tick)
+{
+    (void)tick;
+    send_model_info();
 }
 
 static void send_param_value(uint16_t id, sl_param_status_t status)
@@ -203,6 +228,7 @@ static void apply_params(void)
     g_jobs[0] = (sl_job_t){ "telemetry", 1u, 0u, send_telemetry };
     g_jobs[1] = (sl_job_t){ "fw_heartbeat", HEARTBEAT_PERIOD_MS, 0u, send_fw_heartbeat };
     g_jobs[2] = (sl_job_t){ "link_status", LINK_STATUS_PERIOD_MS, 500u, send_link_status };
+    g_jobs[3] = (sl_job_t){ "model_info", MODEL_INFO_PERIOD_MS, 0u, send_model_info_job };
 }
 
 static void sup_event(sl_event_t ev)

@@ -1,0 +1,75 @@
+/* Compile-time checks of a model header against the header contract (the dimension macros, the
+ * KIND, and the arrays' sizes), included by core/firmware.c when SL_MODEL_HEADER is defined.
+ * A header whose macros or arrays disagree stops the build here, with a message naming the
+ * mismatch. The content hash (SL_MODEL_HASH) cannot be recomputed by the preprocessor: the
+ * build checks it before compiling (python -m host.codegen.flash check, run by CMake), and
+ * sl_deepc_init checks it again on the target (sl_deepc_model_hash). */
+#ifndef SL_MODEL_CHECK_H
+#define SL_MODEL_CHECK_H
+
+#if !defined(SL_MODEL_HEADER)
+#error "model_check.h: SL_MODEL_HEADER is not defined"
+#endif
+#include SL_MODEL_HEADER
+#include "../core/sl_assert.h"
+
+/* --- every macro MODEL_INFO reports and the solver is sized by ---------------------------- */
+#if !defined(SL_MODEL_HASH)
+#error "model header: SL_MODEL_HASH is not defined (not a header written by softloop codegen?)"
+#endif
+#if !defined(SL_MODEL_KIND) || !defined(SL_MODEL_KIND_DEEPC) || !defined(SL_MODEL_KIND_ROM_MPC)
+#error "model header: SL_MODEL_KIND, SL_MODEL_KIND_DEEPC or SL_MODEL_KIND_ROM_MPC is not defined"
+#endif
+#if !defined(SL_MODEL_NU) || !defined(SL_MODEL_NY) || !defined(SL_MODEL_NX)
+#error "model header: SL_MODEL_NU, SL_MODEL_NY or SL_MODEL_NX is not defined"
+#endif
+#if !defined(SL_QP_N) || !defined(SL_QP_M)
+#error "model header: SL_QP_N or SL_QP_M is not defined"
+#endif
+#if SL_MODEL_KIND_DEEPC != 1 || SL_MODEL_KIND_ROM_MPC != 2
+#error "model header: SL_MODEL_KIND_DEEPC / SL_MODEL_KIND_ROM_MPC differ from the DBC's MODEL_INFO.KIND table (DEEPC 1, ROM_MPC 2)"
+#endif
+#if SL_MODEL_KIND != SL_MODEL_KIND_DEEPC && SL_MODEL_KIND != SL_MODEL_KIND_ROM_MPC
+#error "model header: SL_MODEL_KIND is neither SL_MODEL_KIND_DEEPC nor SL_MODEL_KIND_ROM_MPC"
+#endif
+#if SL_MODEL_NU < 1 || SL_MODEL_NU > 255 || SL_MODEL_NY < 1 || SL_MODEL_NY > 255 || SL_MODEL_NX > 255
+#error "model header: SL_MODEL_NU and SL_MODEL_NY must be 1..255 and SL_MODEL_NX 0..255 (MODEL_INFO's 8-bit fields)"
+#endif
+#if SL_QP_N < 1
+#error "model header: SL_QP_N must be >= 1"
+#endif
+
+/* --- DeePC: the condensed QP's shape (host/learn/deepc.py) -------------------------------- */
+#if SL_MODEL_KIND == SL_MODEL_KIND_DEEPC
+#if !defined(SL_MODEL_T_INI) || !defined(SL_MODEL_HORIZON) || !defined(SL_MODEL_NZ_INI)
+#error "model header: SL_MODEL_T_INI, SL_MODEL_HORIZON or SL_MODEL_NZ_INI is not defined"
+#endif
+#if SL_MODEL_NX != 0
+#error "model header: SL_MODEL_NX must be 0 for a DeePC model"
+#endif
+#if SL_QP_N != SL_MODEL_HORIZON * SL_MODEL_NU
+#error "model header: SL_QP_N != SL_MODEL_HORIZON * SL_MODEL_NU (the QP's variables are the N future inputs)"
+#endif
+#if SL_QP_M != 0 && SL_QP_M != SL_MODEL_HORIZON * SL_MODEL_NU
+#error "model header: SL_QP_M is neither 0 nor SL_MODEL_HORIZON * SL_MODEL_NU (one rate row per future input)"
+#endif
+#if SL_MODEL_NZ_INI != SL_MODEL_T_INI * (SL_MODEL_NU + SL_MODEL_NY)
+#error "model header: SL_MODEL_NZ_INI != SL_MODEL_T_INI * (SL_MODEL_NU + SL_MODEL_NY)"
+#endif
+/* The arrays' declared sizes (a header that declares a literal size other than the macros'). */
+SL_STATIC_ASSERT(sizeof(sl_model_H) == sizeof(float) * SL_QP_N * SL_QP_N,
+                 model_header_sl_model_H_is_not_SL_QP_N_x_SL_QP_N);
+SL_STATIC_ASSERT(sizeof(sl_model_F_ini) == sizeof(float) * SL_QP_N * SL_MODEL_NZ_INI,
+                 model_header_sl_model_F_ini_is_not_SL_QP_N_x_SL_MODEL_NZ_INI);
+SL_STATIC_ASSERT(sizeof(sl_model_F_ref) == sizeof(float) * SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY,
+                 model_header_sl_model_F_ref_is_not_SL_QP_N_x_HORIZON_NY);
+#if SL_QP_M > 0
+SL_STATIC_ASSERT(sizeof(sl_model_A_con) == sizeof(float) * SL_QP_M * SL_QP_N,
+                 model_header_sl_model_A_con_is_not_SL_QP_M_x_SL_QP_N);
+#endif
+SL_STATIC_ASSERT(sizeof(sl_model_u_min) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_min_is_not_SL_MODEL_NU);
+SL_STATIC_ASSERT(sizeof(sl_model_u_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_max_is_not_SL_MODEL_NU);
+SL_STATIC_ASSERT(sizeof(sl_model_du_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_du_max_is_not_SL_MODEL_NU);
+#endif
+
+#endif

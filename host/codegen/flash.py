@@ -1,0 +1,426 @@
+"""softloop flash: build a firmware image with a model header, and program a board with it.
+
+Targets:
+
+``emu``
+    fw_emu (the firmware built for the host) with the header, in ``build/emu-<hash>/`` (the
+    hash is the header's SL_MODEL_HASH, 8 lower-case hex digits). ``build/host`` (the image
+    without a model, ``make firmware``) is never touched; point ``SOFTLOOP_FW_EMU`` at the new
+    binary to use it.
+``atmega2560`` / ``stm32f405``
+    The board image in ``build/<target>-<hash>/`` (cross toolchains in firmware/cmake/), its size
+    report, then: with a board attached, avrdude (AVR, wiring bootloader on /dev/ttyACM* or
+    /dev/ttyUSB*) or openocd (ST-Link, USB 0483:3748 / 0483:374b in ``lsusb``); without one the
+    command it would run, and "no board attached". A DeePC model does not fit the ATmega2560:
+    that build fails by design (firmware/cmake/targets.cmake and predict/deepc.c stop it).
+
+Before anything is configured the header is checked (:func:`read_header`): every macro the
+firmware needs must parse, the arrays' declared sizes and element counts must match the
+dimension macros, and for a DeePC header SL_MODEL_HASH must be the FNV-1a hash of its dims and
+arrays (the header contract, host/codegen/header.py). The firmware build runs the same check
+(``python -m host.codegen.flash check HEADER``, from firmware/CMakeLists.txt), and
+firmware/src/models/model_check.h checks the macros and sizes again at compile time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from host.codegen.header import CONTRACT_ARRAYS, DIM_KEYS, KIND_CODES, model_hash
+from host.errors import SoftLoopError
+
+__all__ = ["TARGETS", "AVR_DEEPC_MSG", "FlashError", "ModelHeader", "read_header", "default_build_dir",
+           "find_avr_port", "find_stlink", "program_command", "flash", "main"]
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+FIRMWARE_DIR = REPO_ROOT / "firmware"
+TARGETS = ("emu", "atmega2560", "stm32f405")
+#: the image-less default build dirs, never reused for a model image
+DEFAULT_BUILD_DIRS = ("host", "atmega2560", "stm32f405")
+KIND_NAMES = {v: k for k, v in KIND_CODES.items()}
+AVR_DEEPC_MSG = ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM); "
+                 "use stm32f405 or a ROM-MPC model")
+#: ST-Link V2 and V2-1 USB ids
+STLINK_USB_IDS = ("0483:3748", "0483:374b")
+_TOOLCHAINS = {"atmega2560": "toolchain-avr.cmake", "stm32f405": "toolchain-stm32f405.cmake"}
+
+
+class FlashError(SoftLoopError):
+    """A model header that does not parse or does not match itself, a failed build, or a failed
+    programming run."""
+
+
+# ------------------------------------------------------------------------------ the header
+
+_DEFINE_RE = re.compile(r"^[ \t]*#[ \t]*define[ \t]+(\w+)(?:[ \t]+(.*?))?[ \t]*$", re.M)
+_ARRAY_RE = re.compile(r"static\s+SL_MODEL_CONST\s+float\s+sl_model_(\w+)\s*\[([^\]]*)\]\s*=\s*\{(.*?)\}\s*;", re.S)
+_INT_EXPR_RE = re.compile(r"[0-9xXa-fA-F\s+*/()-]+")
+#: the macros every model header defines (the contract), as (name, dims key)
+_DIM_MACROS = (("SL_MODEL_NU", "nu"), ("SL_MODEL_NY", "ny"), ("SL_MODEL_NX", "nx"),
+               ("SL_MODEL_T_INI", "t_ini"), ("SL_MODEL_HORIZON", "horizon"),
+               ("SL_QP_N", "qp_n"), ("SL_QP_M", "qp_m"))
+
+
+@dataclass
+class ModelHeader:
+    """What a model header says about itself (its macros and arrays)."""
+
+    path: Path
+    kind: int
+    hash: int
+    dims: dict  # DIM_KEYS and nz_ini -> int
+    arrays: dict = field(default_factory=dict)  # name (H, F_ini, ...) -> float32 array
+
+    @property
+    def kind_name(self) -> str:
+        return KIND_NAMES.get(self.kind, f"kind {self.kind}")
+
+    @property
+    def hash_hex(self) -> str:
+        return f"0x{self.hash:08X}"
+
+    def summary(self) -> dict:
+        return {"header": str(self.path), "kind": self.kind_name, "hash": self.hash_hex, "dims": dict(self.dims)}
+
+
+def _strip_comments(text: str) -> str:
+    text = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+    return re.sub(r"//[^\n]*", "", text)
+
+
+def _macros(text: str) -> dict:
+    out = {}
+    for name, value in _DEFINE_RE.findall(_strip_comments(text)):
+        out.setdefault(name, (value or "").strip())
+    return out
+
+
+def _int_value(macros: dict, name: str, depth: int = 0):
+    """The integer a macro expands to (literals with u/l suffixes, other macros, + - * / and
+    parentheses), or None when it is not defined or not such an expression."""
+    if name not in macros or depth > 8:
+        return None
+    expr = macros[name]
+    for ident in set(re.findall(r"\b[A-Za-z_]\w*\b", expr)):
+        if re.fullmatch(r"[uUlL]+", ident):
+            continue
+        v = _int_value(macros, ident, depth + 1)
+        if v is None:
+            return None
+        expr = re.sub(rf"\b{ident}\b", str(v), expr)
+    expr = re.sub(r"\b(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\b", r"\1", expr)
+    if not expr.strip() or not _INT_EXPR_RE.fullmatch(expr):
+        return None
+    try:
+        v = eval(expr.replace("/", "//"), {"__builtins__": {}}, {})  # noqa: S307 - digits and + - * / ( ) only
+    except Exception:  # noqa: BLE001 - not an integer expression
+        return None
+    return int(v) if isinstance(v, int) else None
+
+
+def _array_floats(body: str) -> np.ndarray:
+    vals = [v.strip() for v in _strip_comments(body).split(",") if v.strip()]
+    return np.array([float(v.rstrip("fF")) for v in vals], dtype=np.float32)
+
+
+def read_header(path: str | os.PathLike) -> ModelHeader:
+    """Parse and check a model header.
+
+    Raises
+    ------
+    FlashError
+        A macro the firmware needs is missing or not an integer (naming it); an array's declared
+        size or element count differs from what its dimension macros give, or the dimension
+        macros disagree with each other (naming the array, both numbers and the macros); or a
+        DeePC header's SL_MODEL_HASH differs from the hash of its dims and arrays (both hashes).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise FlashError(f"cannot read model header {path}: {e.strerror}") from None
+    macros = _macros(text)
+    missing = [n for n in ("SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI")
+               if n not in macros]
+    bad = [n for n in ("SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI")
+           if n in macros and _int_value(macros, n) is None]
+    if missing or bad:
+        parts = []
+        if missing:
+            parts.append("no " + ", ".join(missing))
+        if bad:
+            parts.append("not an integer: " + ", ".join(f"{n} ({macros[n]!r})" for n in bad))
+        raise FlashError(f"model header {path} does not parse ({'; '.join(parts)}): "
+                         "write it with `softloop codegen`")
+    dims = {key: _int_value(macros, m) for m, key in _DIM_MACROS}
+    dims["nz_ini"] = _int_value(macros, "SL_MODEL_NZ_INI")
+    kind = _int_value(macros, "SL_MODEL_KIND")
+    h = _int_value(macros, "SL_MODEL_HASH")
+    hdr = ModelHeader(path=path, kind=kind, hash=h, dims=dims)
+
+    problems = []
+    if kind not in KIND_NAMES:
+        problems.append(f"SL_MODEL_KIND = {kind} is neither DEEPC (1) nor ROM_MPC (2)")
+    if not 0 <= h <= 0xFFFFFFFF:
+        problems.append(f"SL_MODEL_HASH = {macros['SL_MODEL_HASH']} is not a 32-bit value")
+    for key, lo in (("nu", 1), ("ny", 1), ("nx", 0)):
+        if not lo <= dims[key] <= 255:
+            problems.append(f"SL_MODEL_{key.upper()} = {dims[key]} is outside {lo}..255 (MODEL_INFO's 8-bit field)")
+    arrays = {}
+    for name, size_expr, body in _ARRAY_RE.findall(text):
+        arrays[name] = (size_expr.strip(), _array_floats(body))
+    if kind == KIND_CODES["deepc"]:
+        d = dims
+        if d["nx"] != 0:
+            problems.append(f"SL_MODEL_NX = {d['nx']}, but a DeePC model has no state (0)")
+        if d["qp_n"] != d["horizon"] * d["nu"]:
+            problems.append(f"SL_QP_N = {d['qp_n']} but SL_MODEL_HORIZON * SL_MODEL_NU = "
+                            f"{d['horizon']} * {d['nu']} = {d['horizon'] * d['nu']}")
+        if d["qp_m"] not in (0, d["horizon"] * d["nu"]):
+            problems.append(f"SL_QP_M = {d['qp_m']} is neither 0 nor SL_MODEL_HORIZON * SL_MODEL_NU = "
+                            f"{d['horizon'] * d['nu']}")
+        if d["nz_ini"] != d["t_ini"] * (d["nu"] + d["ny"]):
+            problems.append(f"SL_MODEL_NZ_INI = {d['nz_ini']} but SL_MODEL_T_INI * (SL_MODEL_NU + SL_MODEL_NY) = "
+                            f"{d['t_ini'] * (d['nu'] + d['ny'])}")
+        want = {"H": (d["qp_n"] * d["qp_n"], "SL_QP_N * SL_QP_N"),
+                "F_ini": (d["qp_n"] * d["nz_ini"], "SL_QP_N * SL_MODEL_NZ_INI"),
+                "F_ref": (d["qp_n"] * d["horizon"] * d["ny"], "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY"),
+                "A_con": (d["qp_m"] * d["qp_n"], "SL_QP_M * SL_QP_N"),
+                "u_min": (d["nu"], "SL_MODEL_NU"), "u_max": (d["nu"], "SL_MODEL_NU"),
+                "du_max": (d["nu"], "SL_MODEL_NU")}
+        for name in CONTRACT_ARRAYS:
+            n_want, expr = want[name]
+            if name == "A_con" and d["qp_m"] == 0:
+                if name in arrays:
+                    problems.append("sl_model_A_con is present but SL_QP_M = 0 (it is omitted then)")
+                continue
+            if name not in arrays:
+                problems.append(f"no array sl_model_{name} ({expr} = {n_want} values)")
+                continue
+            size_expr, vals = arrays[name]
+            declared = _int_value({**macros, "__size": size_expr}, "__size")
+            if declared is None:
+                problems.append(f"sl_model_{name}[{size_expr}]: the size is not an integer expression")
+            elif declared != n_want:
+                problems.append(f"sl_model_{name} is declared [{size_expr}] = {declared}, but {expr} = {n_want}")
+            if vals.size != n_want:
+                problems.append(f"sl_model_{name} has {vals.size} values, but {expr} = {n_want}")
+            if not np.all(np.isfinite(vals)):
+                problems.append(f"sl_model_{name} has non-finite values")
+        hdr.arrays = {k: v for k, (_, v) in arrays.items()}
+        if not problems:
+            got = model_hash({k: d[k] for k in DIM_KEYS}, hdr.arrays)
+            if got != h:
+                problems.append(f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} "
+                                "(edited after codegen?)")
+    if problems:
+        raise FlashError(f"model header {path} does not match its dimension macros and hash "
+                         f"(NU {dims['nu']}, NY {dims['ny']}, NX {dims['nx']}, T_ini {dims['t_ini']}, "
+                         f"N {dims['horizon']}, SL_QP_N {dims['qp_n']}, SL_QP_M {dims['qp_m']}): "
+                         + "; ".join(problems))
+    return hdr
+
+
+# ------------------------------------------------------------------------------ building
+
+def default_build_dir(target: str, hdr: ModelHeader) -> Path:
+    return REPO_ROOT / "build" / f"{target}-{hdr.hash:08x}"
+
+
+def _check_build_dir(build_dir: Path) -> None:
+    for name in DEFAULT_BUILD_DIRS:
+        if build_dir.resolve() == (REPO_ROOT / "build" / name).resolve():
+            raise FlashError(f"--build-dir {build_dir} is build/{name}, the image without a model: a model image "
+                             "gets its own build dir (default build/<target>-<hash>)")
+
+
+def _run(cmd: list, what: str) -> str:
+    """Run a build step; its output (stdout and stderr together) as text. FlashError on failure."""
+    try:
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO_ROOT)
+    except FileNotFoundError:
+        raise FlashError(f"{what}: {cmd[0]} not found") from None
+    if p.returncode != 0:
+        raise _BuildFailed(what, cmd, p.stdout)
+    return p.stdout
+
+
+class _BuildFailed(FlashError):
+    def __init__(self, what: str, cmd: list, output: str):
+        self.output = output
+        lines = [ln for ln in output.splitlines() if ln.strip()]
+        errs = [ln.strip() for ln in lines if re.search(r"error|Error|does not match|does not parse", ln)]
+        detail = "\n  ".join((errs or lines)[-12:])
+        super().__init__(f"{what} failed ({shlex.join(str(c) for c in cmd)}):\n  {detail}")
+
+
+def _configure(target: str, hdr: ModelHeader, build_dir: Path) -> None:
+    cmd = ["cmake", "-S", str(FIRMWARE_DIR), "-B", str(build_dir),
+           f"-DSL_PYTHON={sys.executable}", f"-DSL_MODEL_HEADER={hdr.path.resolve()}"]
+    if shutil.which("ninja") and not (build_dir / "CMakeCache.txt").exists():
+        cmd += ["-G", "Ninja"]
+    if target == "emu":
+        cmd += ["-DSL_BUILD_TESTS=OFF"]
+    else:
+        cmd += [f"-DCMAKE_TOOLCHAIN_FILE={FIRMWARE_DIR / 'cmake' / _TOOLCHAINS[target]}", f"-DSL_TARGET={target}"]
+    _run(cmd, f"configuring the {target} build in {build_dir}")
+
+
+def _build(build_dir: Path, target_name: str, what: str) -> str:
+    return _run(["cmake", "--build", str(build_dir), "--target", target_name, "-j", str(os.cpu_count() or 2)], what)
+
+
+def _parse_sizes(text: str) -> dict:
+    """The berkeley size line (text, data, bss) as flash = text + data and RAM = data + bss."""
+    m = re.search(r"^\s*(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+[0-9a-fA-F]+\s+\S+", text, re.M)
+    if not m:
+        return {}
+    t, d, b = (int(m.group(i)) for i in (1, 2, 3))
+    return {"text": t, "data": d, "bss": b, "flash": t + d, "ram": d + b}
+
+
+# ------------------------------------------------------------------------------ boards
+
+def find_avr_port() -> str | None:
+    """The first /dev/ttyACM* or /dev/ttyUSB* (an Arduino Mega's USB serial, for avrdude)."""
+    ports = sorted(glob.glob("/dev/ttyACM*")) + sorted(glob.glob("/dev/ttyUSB*"))
+    return ports[0] if ports else None
+
+
+def find_stlink() -> str | None:
+    """The ``lsusb`` line of an attached ST-Link (0483:3748 / 0483:374b), or None (also when there
+    is no lsusb)."""
+    lsusb = shutil.which("lsusb")
+    if not lsusb:
+        return None
+    try:
+        out = subprocess.run([lsusb], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, timeout=10).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    for line in out.splitlines():
+        if any(i in line.lower() for i in STLINK_USB_IDS):
+            return line.strip()
+    return None
+
+
+def program_command(target: str, image: Path, port: str | None = None) -> list[str]:
+    if target == "atmega2560":
+        return ["avrdude", "-p", "m2560", "-c", "wiring", "-P", port or "/dev/ttyACM0", "-b", "115200", "-D",
+                "-U", f"flash:w:{image}:i"]
+    return ["openocd", "-f", "interface/stlink.cfg", "-f", "target/stm32f4x.cfg",
+            "-c", f"program {image} verify reset exit"]
+
+
+# ------------------------------------------------------------------------------ flash
+
+def flash(target: str, header: str | os.PathLike, build_dir: str | os.PathLike | None = None,
+          log=None) -> dict:
+    """Build ``target`` with ``header``; program an attached board. Returns the summary (target,
+    image, sizes, hash, kind, dims, build_dir, command, ran, board, size_report)."""
+    if target not in TARGETS:
+        raise FlashError(f"unknown target {target!r}: one of {', '.join(TARGETS)}")
+    hdr = read_header(header)
+    bdir = Path(build_dir) if build_dir else default_build_dir(target, hdr)
+    if not bdir.is_absolute():
+        bdir = Path.cwd() / bdir
+    _check_build_dir(bdir)
+    if target == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
+        # fails by design (targets.cmake stops the configure; deepc.c #errors on the AVR): build
+        # anyway, so that the refusal is the build's own, and explain it
+        try:
+            _configure(target, hdr, bdir)
+            _build(bdir, "softloop_atmega2560", f"building the atmega2560 image in {bdir}")
+        except _BuildFailed as e:
+            if "ATmega2560" in e.output or "AVR" in e.output:
+                raise FlashError(f"{AVR_DEEPC_MSG} (header {hdr.path}, hash {hdr.hash_hex}, "
+                                 f"SL_QP_N {hdr.dims['qp_n']}: the build stopped as it should)") from None
+            raise
+        raise FlashError(f"{AVR_DEEPC_MSG}: but the build of {hdr.path} did not stop; the AVR guards in "
+                         "firmware/cmake/targets.cmake and predict/deepc.c are missing")
+    _configure(target, hdr, bdir)
+    out = {"target": target, **hdr.summary(), "build_dir": str(bdir)}
+    if target == "emu":
+        _build(bdir, "fw_emu", f"building fw_emu in {bdir}")
+        image = bdir / "fw_emu"
+        sizes, report = {}, ""
+        if shutil.which("size"):
+            report = subprocess.run(["size", str(image)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True).stdout
+            sizes = _parse_sizes(report)
+        out.update(image=str(image), sizes=sizes, size_report=report.strip(), ran=False, board=None,
+                   command=f"SOFTLOOP_FW_EMU={shlex.quote(str(image))} softloop run", status="built")
+        return out
+    name = f"softloop_{target}"
+    _build(bdir, name, f"building the {target} image in {bdir}")
+    report = _build(bdir, "size", f"size report of {name}")
+    report = "\n".join(ln for ln in report.splitlines() if not ln.startswith("["))
+    image = bdir / (f"{name}.hex" if target == "atmega2560" else f"{name}.elf")
+    if not image.is_file():
+        raise FlashError(f"the build gave no {image}")
+    board = find_avr_port() if target == "atmega2560" else find_stlink()
+    cmd = program_command(target, image, board if target == "atmega2560" else None)
+    out.update(image=str(image), sizes=_parse_sizes(report), size_report=report.strip(),
+               command=shlex.join(cmd), board=board, ran=False, status="no board attached")
+    if board is None:
+        return out
+    if not shutil.which(cmd[0]):
+        raise FlashError(f"a board is attached ({board}) but {cmd[0]} is not installed; run: {shlex.join(cmd)}")
+    if log:
+        log(f"programming: {shlex.join(cmd)}")
+    rc = subprocess.run(cmd, cwd=REPO_ROOT).returncode
+    if rc != 0:
+        raise FlashError(f"{cmd[0]} failed (exit {rc}): {shlex.join(cmd)}")
+    out["ran"] = True
+    out["status"] = "programmed"
+    return out
+
+
+def format_summary(s: dict) -> str:
+    d = s["dims"]
+    lines = [f"built {s['image']}: {s['kind']} model {s['hash']} (NU {d['nu']}, NY {d['ny']}, NX {d['nx']}, "
+             f"T_ini {d['t_ini']}, N {d['horizon']}, QP {d['qp_n']} x {d['qp_n']}) from {s['header']}"]
+    if s["target"] == "emu":
+        lines.append(f"use it: export SOFTLOOP_FW_EMU={shlex.quote(s['image'])}   (then softloop run / collect / "
+                     f"demo start it; build/host/fw_emu stays the image without a model)")
+        return "\n".join(lines)
+    if s.get("size_report"):
+        lines.append(s["size_report"])
+    if s["ran"]:
+        lines.append(f"programmed {s['board']}: {s['command']}")
+    else:
+        lines.append(f"no board attached; would run: {s['command']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ the build's check
+
+def main(argv=None) -> int:
+    """``python -m host.codegen.flash check HEADER``: the check the firmware build runs."""
+    p = argparse.ArgumentParser(prog="python -m host.codegen.flash")
+    p.add_argument("what", choices=["check"])
+    p.add_argument("header", type=Path)
+    a = p.parse_args(argv)
+    try:
+        hdr = read_header(a.header)
+    except FlashError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    d = hdr.dims
+    print(f"model header {hdr.path}: {hdr.kind_name} {hdr.hash_hex}, NU {d['nu']}, NY {d['ny']}, NX {d['nx']}, "
+          f"SL_QP_N {d['qp_n']}, SL_QP_M {d['qp_m']}: ok")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
