@@ -52,13 +52,21 @@ void job_a(uint32_t t) { g_runs_a.push_back(t); }
 void job_b(uint32_t t) { g_runs_b.push_back(t); }
 
 TEST(Scheduler, RunsJobsAtTheirPeriodAndOffset) {
-    const sl_job_t jobs[] = {{"a", 10, 0, job_a}, {"b", 100, 50, job_b}, {"off", 0, 0, job_a}};
+    sl_job_t jobs[] = {{"a", 10, 0, job_a, 0, 0}, {"b", 100, 50, job_b, 0, 0}, {"off", 0, 0, job_a, 0, 0}};
     g_runs_a.clear();
     g_runs_b.clear();
     for (uint32_t t = 1; t <= 300; ++t) sl_sched_run(jobs, 3, t);
     EXPECT_EQ(g_runs_a.size(), 30u);
     EXPECT_EQ(g_runs_a.front(), 10u);
     EXPECT_EQ(g_runs_b, (std::vector<uint32_t>{50, 150, 250}));
+    // started mid-way (tick 1234): due ticks are still those with (tick + offset) % period == 0
+    sl_job_t late[] = {{"b", 100, 50, job_b, 0, 0}, {"c", 7, 3, job_a, 0, 0}};
+    g_runs_a.clear();
+    g_runs_b.clear();
+    for (uint32_t t = 1234; t <= 1500; ++t) sl_sched_run(late, 2, t);
+    EXPECT_EQ(g_runs_b, (std::vector<uint32_t>{1250, 1350, 1450}));
+    for (uint32_t t : g_runs_a) EXPECT_EQ((t + 3u) % 7u, 0u);
+    EXPECT_EQ(g_runs_a.size(), 38u);  // (1500 - 1234 + 1) / 7 rounded per phase
     EXPECT_EQ(sl_sched_run(nullptr, 1, 0), SL_ERR_NULL);
 }
 

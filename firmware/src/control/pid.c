@@ -39,6 +39,8 @@ sl_err_t sl_pid_init(sl_pid_t *pid, const sl_pid_config_t *cfg)
         return SL_ERR_RANGE;
     }
     pid->cfg = *cfg;
+    pid->d_gain_a = cfg->d_filter_tau_s / (cfg->d_filter_tau_s + cfg->dt_s);
+    pid->d_gain_b = cfg->kd / (cfg->d_filter_tau_s + cfg->dt_s);
     sl_pid_reset(pid);
     return SL_OK;
 }
@@ -85,8 +87,8 @@ sl_err_t sl_pid_step(sl_pid_t *pid, float setpoint, float measurement, float *ou
     p = c->kp * e;
 
     if (pid->primed) {
-        d = (c->d_filter_tau_s * pid->d_filt - c->kd * (measurement - pid->prev_meas)) /
-            (c->d_filter_tau_s + c->dt_s);
+        /* = (tau * D[k-1] - kd * (y[k] - y[k-1])) / (tau + dt) */
+        d = pid->d_gain_a * pid->d_filt - pid->d_gain_b * (measurement - pid->prev_meas);
     } else {
         d = 0.0f;
     }

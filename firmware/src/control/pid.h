@@ -39,6 +39,8 @@ typedef struct {
     float prev_meas;  /* last measurement, Pa */
     float d_filt;     /* filtered derivative term, in output units */
     bool primed;      /* false until the first step (no derivative on the first sample) */
+    float d_gain_a;   /* tau / (tau + dt), cached by sl_pid_init (no division per step) */
+    float d_gain_b;   /* kd / (tau + dt) */
 } sl_pid_t;
 
 /* Validates cfg (finite, dt > 0, tau >= 0, gains >= 0, out_min < out_max) and resets the state.

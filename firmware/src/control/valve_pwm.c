@@ -59,14 +59,26 @@ sl_err_t sl_pwm_command(const sl_pwm_config_t *cfg, float u, sl_valve_duty_t *ou
     }
 
     duty = mag;
-    m = cfg->min_pulse_s / cfg->period_s;
-    if (m > 0.0f) {
-        float half = 0.5f * m;
-        float off = 1.0f - duty;
-        if (duty < m) {
-            duty = (duty < half) ? 0.0f : m;
-        } else if (off < m) {
-            duty = (off < half) ? 1.0f : 1.0f - m;
+    if (cfg->min_pulse_s > 0.0f) {
+        /* compare times (duty * period against the minimum pulse): the division that gives the
+         * minimum pulse as a duty is only needed when a pulse is rounded */
+        const float on_s = duty * cfg->period_s;
+        const float off_s = cfg->period_s - on_s;
+        const float half_s = 0.5f * cfg->min_pulse_s;
+        if (on_s < cfg->min_pulse_s) {
+            if (on_s < half_s) {
+                duty = 0.0f;
+            } else {
+                m = cfg->min_pulse_s / cfg->period_s;
+                duty = m;
+            }
+        } else if (off_s < cfg->min_pulse_s) {
+            if (off_s < half_s) {
+                duty = 1.0f;
+            } else {
+                m = cfg->min_pulse_s / cfg->period_s;
+                duty = 1.0f - m;
+            }
         }
     }
 

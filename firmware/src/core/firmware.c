@@ -32,6 +32,9 @@ static bool g_hil_have_tick;
 static uint16_t g_hil_tick;
 static uint8_t g_hb_seq;
 static sl_job_t g_jobs[4];
+/* sensor transfer counts -> Pa as one multiply-add (sl_params_counts_to_pa, precomputed) */
+static float g_pa_per_count;
+static float g_pa_offset;
 
 /* ------------------------------------------------------------------ sending */
 
@@ -85,9 +88,7 @@ static uint16_t pressure_raw(float pa)
 
 static void send_telemetry(uint32_t tick)
 {
-    if (g.params.telemetry_period_ms == 0u || (tick % g.params.telemetry_period_ms) != 0u) {
-        return;
-    }
+    (void)tick; /* the scheduler runs this job every telemetry_period_ms */
     const uint8_t n = g.params.n_chambers;
     for (uint8_t grp = 0; grp * TELEMETRY_PER_FRAME < n; ++grp) {
         struct softloop_dbc_pressure_telemetry_t t;
@@ -225,10 +226,21 @@ static void apply_params(void)
     for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
         (void)sl_pid_init(&g_pid[c], &cfg); /* cfg validated by sl_params_check */
     }
-    g_jobs[0] = (sl_job_t){ "telemetry", 1u, 0u, send_telemetry };
-    g_jobs[1] = (sl_job_t){ "fw_heartbeat", HEARTBEAT_PERIOD_MS, 0u, send_fw_heartbeat };
-    g_jobs[2] = (sl_job_t){ "link_status", LINK_STATUS_PERIOD_MS, 500u, send_link_status };
-    g_jobs[3] = (sl_job_t){ "model_info", MODEL_INFO_PERIOD_MS, 0u, send_model_info_job };
+    for (uint8_t c = g.params.n_chambers; c < SL_MAX_CHAMBERS; ++c) {
+        g.command[c] = 0.0f;
+        hal_valves_set(c, 0.0f, 0.0f, g.params.pwm.period_s); /* unused chambers: closed */
+    }
+    {
+        /* p = (counts / full - v_min) / (v_max - v_min) * p_max = counts * scale + offset */
+        const float span = g.params.sensor_v_max_frac - g.params.sensor_v_min_frac;
+        const float full = (float)((1UL << g.params.sensor_adc_bits) - 1UL);
+        g_pa_per_count = g.params.sensor_p_max_pa / (span * full);
+        g_pa_offset = -g.params.sensor_v_min_frac * g.params.sensor_p_max_pa / span;
+    }
+    g_jobs[0] = (sl_job_t){ "telemetry", g.params.telemetry_period_ms, 0u, send_telemetry, 0u, 0u };
+    g_jobs[1] = (sl_job_t){ "fw_heartbeat", HEARTBEAT_PERIOD_MS, 0u, send_fw_heartbeat, 0u, 0u };
+    g_jobs[2] = (sl_job_t){ "link_status", LINK_STATUS_PERIOD_MS, 500u, send_link_status, 0u, 0u };
+    g_jobs[3] = (sl_job_t){ "model_info", MODEL_INFO_PERIOD_MS, 0u, send_model_info_job, 0u, 0u };
 }
 
 static void sup_event(sl_event_t ev)
@@ -268,10 +280,11 @@ static void run_actuators(void)
 {
     const sl_action_t act = sl_sup_action(&g.sup);
     const uint8_t n = g.params.n_chambers;
-    for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+    /* chambers beyond n_chambers are closed once, by apply_params */
+    for (uint8_t c = 0; c < n; ++c) {
         sl_valve_duty_t d = { 0.0f, 0.0f };
         float u = 0.0f;
-        if (c < n) {
+        {
             if (act == SL_ACT_PID) {
                 float sp = g.setpoint_pa[c];
                 if (sp > g.params.setpoint_max_pa[c]) sp = g.params.setpoint_max_pa[c];
@@ -315,7 +328,7 @@ void fw_tick(void)
             counts = 0u; /* outside the valid band: SENSOR_RANGE */
         }
         in.adc[c] = counts;
-        in.pressure_pa[c] = sl_params_counts_to_pa(&g.params, counts);
+        in.pressure_pa[c] = (float)counts * g_pa_per_count + g_pa_offset;
         g.pressure_pa[c] = in.pressure_pa[c];
     }
     in.heartbeat_seen = g.heartbeat_seen;
