@@ -17,6 +17,7 @@
 #include <avr/sleep.h>
 #include <stdint.h>
 
+#include "../../core/bench.h"
 #include "../../core/firmware.h"
 #include "../hal.h"
 #include "hal_avr.h"
@@ -75,21 +76,12 @@ static char *put_s(char *o, const char *s)
 
 static void run_bench(void)
 {
-    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
-    uint8_t buf[8];
-    send_to_fw(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, buf, softloop_dbc_mode_cmd_pack(buf, &mc, sizeof buf));
-    struct softloop_dbc_pressure_setpoint_t sp;
-    softloop_dbc_pressure_setpoint_init(&sp);
-    sp.group = 0;
-    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
-    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
-    send_to_fw(SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, buf,
-               softloop_dbc_pressure_setpoint_pack(buf, &sp, sizeof buf));
+    sl_bench_start();
     /* fw_emu's bench readings (410 + k % 200 of 12 bits) at 10 bits */
     const uint32_t c0 = hal_cycle_count();
     for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
-        hal_avr_bench_set_adc(0, (uint16_t)(103u + (k % 50u)));
-        hal_avr_bench_set_adc(1, (uint16_t)(103u + ((k * 7u) % 25u)));
+        hal_avr_bench_set_adc(0, sl_bench_counts(0, k, 103u, 50u));
+        hal_avr_bench_set_adc(1, sl_bench_counts(1, k, 103u, 50u));
         fw_tick();
     }
     const uint32_t cycles = hal_cycle_count() - c0;

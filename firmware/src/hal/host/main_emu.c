@@ -19,6 +19,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "../../core/bench.h"
 #include "../../core/firmware.h"
 #include "hal_host.h"
 #include "link.h"
@@ -54,22 +55,10 @@ static void usage(FILE *out)
 static int run_bench(long n)
 {
     fw_init(SL_CLOCK_REALTIME);
-    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
-    sl_msg_t m;
-    m.id = SOFTLOOP_DBC_MODE_CMD_FRAME_ID;
-    m.len = (uint8_t)softloop_dbc_mode_cmd_pack(m.data, &mc, sizeof m.data);
-    fw_on_message(&m);
-    struct softloop_dbc_pressure_setpoint_t sp;
-    softloop_dbc_pressure_setpoint_init(&sp);
-    sp.group = 0;
-    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
-    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
-    m.id = SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID;
-    m.len = (uint8_t)softloop_dbc_pressure_setpoint_pack(m.data, &sp, sizeof m.data);
-    fw_on_message(&m);
+    sl_bench_start();
     for (long k = 0; k < n; ++k) {
-        hal_host_set_adc(0, (uint16_t)(410 + (k % 200)));
-        hal_host_set_adc(1, (uint16_t)(410 + ((k * 7) % 100)));
+        hal_host_set_adc(0, sl_bench_counts(0, (uint32_t)k, 410u, 200u));
+        hal_host_set_adc(1, sl_bench_counts(1, (uint32_t)k, 410u, 200u));
         fw_tick();
     }
     const sl_fw_state_t *s = fw_state();

@@ -7,6 +7,7 @@
  * with SYS_EXIT (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native). */
 #include <stdint.h>
 
+#include "../../core/bench.h"
 #include "../../core/firmware.h"
 #include "../hal.h"
 #include "hal_stm32f4.h"
@@ -67,27 +68,9 @@ static char *put_s(char *o, const char *s)
     return o;
 }
 
-static void send_to_fw(uint16_t id, const uint8_t *data, int len)
-{
-    sl_msg_t m;
-    m.id = id;
-    m.len = (uint8_t)len;
-    for (int i = 0; i < len && i < (int)sizeof m.data; ++i) m.data[i] = data[i];
-    fw_on_message(&m);
-}
-
 static void run_bench(void)
 {
-    struct softloop_dbc_mode_cmd_t mc = { SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE };
-    uint8_t buf[8];
-    send_to_fw(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, buf, softloop_dbc_mode_cmd_pack(buf, &mc, sizeof buf));
-    struct softloop_dbc_pressure_setpoint_t sp;
-    softloop_dbc_pressure_setpoint_init(&sp);
-    sp.group = 0;
-    sp.setpoint_0 = softloop_dbc_pressure_setpoint_setpoint_0_encode(30000.0f);
-    sp.setpoint_1 = softloop_dbc_pressure_setpoint_setpoint_1_encode(10000.0f);
-    send_to_fw(SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, buf,
-               softloop_dbc_pressure_setpoint_pack(buf, &sp, sizeof buf));
+    sl_bench_start();
     /* Instruction counts in QEMU: with -icount shift=0 its virtual clock advances 1 ns per
      * instruction, and SysTick counts that clock; a loop of a known instruction count gives the
      * SysTick counts per instruction, whatever clock QEMU gives SysTick. */
@@ -100,8 +83,8 @@ static void run_bench(void)
     const uint64_t e0 = semihost_elapsed();
     const uint64_t t0 = hal_stm32_systick_count();
     for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
-        hal_stm32_bench_set_adc(0, (uint16_t)(410u + (k % 200u)));
-        hal_stm32_bench_set_adc(1, (uint16_t)(410u + ((k * 7u) % 100u)));
+        hal_stm32_bench_set_adc(0, sl_bench_counts(0, k, 410u, 200u));
+        hal_stm32_bench_set_adc(1, sl_bench_counts(1, k, 410u, 200u));
         fw_tick();
     }
     const uint64_t t1 = hal_stm32_systick_count();

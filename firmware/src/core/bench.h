@@ -1,0 +1,24 @@
+/* The synthetic workload every per-tick benchmark counts (fw_emu --bench-ticks, the board
+ * images built with SL_BENCH_TICKS): pressure mode, set-points 30 kPa / 10 kPa on chambers 0
+ * and 1, and a sensor reading that moves every tick. One definition, so the host, AVR and M4
+ * numbers are for the same work. */
+#ifndef SL_BENCH_H
+#define SL_BENCH_H
+
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* After fw_init: enters pressure mode and sets the set-points, through fw_on_message. */
+void sl_bench_start(void);
+/* Sensor reading of chamber 0 or 1 at bench tick k for an ADC whose 0 Pa reading is `zero`
+ * counts: zero + k % span (chamber 0), zero + (7 k) % (span / 2) (chamber 1). */
+uint16_t sl_bench_counts(uint8_t chamber, uint32_t k, uint16_t zero, uint16_t span);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
