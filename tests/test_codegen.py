@@ -78,6 +78,21 @@ def test_header_compiles_as_strict_c99(which, artifact, tmp_path):
         _compile(["avr-gcc", "-mmcu=atmega2560", "-std=c99", "-Wall", "-Werror", "-fsyntax-only"], h, tmp_path)
 
 
+@pytest.mark.parametrize("which", ["default", "no_rate_limit"])
+def test_firmware_deepc_compiles_against_the_header(which, artifact, tmp_path):
+    """The firmware's DeePC step and QP solver build against every header codegen writes, with the
+    firmware's own warning flags (a model without rate rows once tripped -Wtype-limits)."""
+    art = artifact if which == "default" else _without_rate_limit(artifact)
+    h = tmp_path / "m.h"
+    write_header(art, h, "model.npz")
+    src = REPO_ROOT / "firmware" / "src"
+    flags = ["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wdouble-promotion", "-Wconversion",
+             "-Wno-sign-conversion", "-Werror", "-fsyntax-only", f"-I{src}", f'-DSL_MODEL_HEADER="{h}"']
+    for unit in ("predict/deepc.c", "predict/qp.c"):
+        p = subprocess.run(flags + [str(src / unit)], capture_output=True, text=True)
+        assert p.returncode == 0, (unit, p.stderr)
+
+
 def test_header_is_rejected_by_the_compiler_when_a_size_is_wrong(header, tmp_path):
     """The compile check above has teeth: H with one value fewer and no size no longer matches SL_QP_N^2."""
     import re

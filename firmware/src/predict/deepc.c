@@ -288,6 +288,10 @@ static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
  * An unbounded rate (du_max >= SL_QP_INFTY) gives infinite bounds. */
 static void deepc_rate_bounds(sl_deepc_workspace_t *ws, const float *u_prev)
 {
+#if SL_QP_M == 0
+    (void)ws; /* no rate limit: no rate rows */
+    (void)u_prev;
+#else
     size_t i;
     for (i = 0; i < DC_QM; ++i) {
         const size_t j = i % DC_NU;
@@ -301,6 +305,7 @@ static void deepc_rate_bounds(sl_deepc_workspace_t *ws, const float *u_prev)
             ws->u[i] = shift + d;
         }
     }
+#endif
 }
 
 /* Warm start: the previous solution shifted one step, z_warm (n) = [U(NU..n-1), U(n-NU..n-1)],
@@ -313,10 +318,12 @@ static void deepc_shift_warm_start(sl_deepc_workspace_t *ws)
         ws->z_warm[i] = ws->sol.z[src];
         ws->ybox_warm[i] = ws->sol.y_box[src];
     }
+#if SL_QP_M > 0
     for (i = 0; i < DC_QM; ++i) {
         const size_t src = (i + DC_NU < DC_QM) ? i + DC_NU : i;
         ws->y_warm[i] = ws->sol.y[src];
     }
+#endif
     if (sl_qp_warm_start(&ws->qp, ws->z_warm, (DC_QM > 0u) ? ws->y_warm : NULL, ws->ybox_warm) !=
         SL_OK) {
         sl_qp_reset_iterate(&ws->qp);
