@@ -82,11 +82,11 @@ def test_heartbeat_loss_vents_reports_and_clear_recovers(link):
 def test_corrupted_frames_are_counted_and_ignored(link):
     # each corrupted frame is a MODE_CMD VENT with a broken CRC (serial) or broken hex (slcan):
     # acting on one would vent the arm
-    events = [(0.6, "corrupt"), (0.7, "corrupt"), (0.8, "corrupt")]
+    events = [(0.6, "corrupt"), (0.7, "corrupt"), (0.8, "corrupt"), (1.95, "corrupt")]
     r = run_hil(RunConfig(link=link, duration_s=2.0, events=events, program=step30))
     m = r.metrics
-    assert m["fw_rx_dropped"] == 3  # LINK_STATUS at 1.5 s
-    assert m["frames_dropped"] == 3
+    assert m["fw_rx_dropped"] == 4  # the last one after the last in-run LINK_STATUS (1.5 s) too
+    assert m["frames_dropped"] == 4
     assert m["final_state"] == "PRESSURE" and m["faults"] == []
     tail = [p for t, p in zip(r.log["t"], r.log["p_0"]) if t >= 1.0]
     assert min(tail) > 0.98 * 30e3  # never vented

@@ -261,6 +261,16 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         if bar is not None and k % 100 == 0:
             bar.update(0.1)
     wall = time.perf_counter() - wall0
+    # The firmware reports its link counters once a second: keep ticking (not logged, not timed)
+    # until the next LINK_STATUS, so frames dropped in the run's last second are counted too.
+    seen = tm.link_status_count
+    k = n_ticks
+    while tm.link_status_count == seen and k < n_ticks + 1100:
+        k += 1
+        if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
+            fw.heartbeat()
+        inlet_us, exhaust_us = lockstep_tick(k, sensor_counts())
+        sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
     log = {c: [] for c in cols}
     for t, sp_k, p_k, (fw_p, duty, state), tip_k, mocap_k in rows:
         log["t"].append(t)

@@ -39,6 +39,7 @@ class Telemetry:
     rx_ok: int = 0
     rx_dropped: int = 0
     tx_dropped: int = 0
+    link_status_count: int = 0
     model: dict = field(default_factory=dict)
     unknown_frames: int = 0
 
@@ -162,6 +163,7 @@ class FirmwareLink:
                               "fault_bits": int(s["FAULT_BITS"]), "t_s": self.now_s})
             tm.fault_bits = int(s["FAULT_BITS"])
         elif name == "LINK_STATUS":
+            tm.link_status_count += 1
             tm.rx_ok = int(s["RX_OK"])
             tm.rx_dropped = int(s["RX_DROPPED"])
             tm.tx_dropped = int(s["TX_DROPPED"])
