@@ -18,6 +18,8 @@ extern "C" {
 #include "core/sl_error.h"
 }
 
+#include "vector_tsv.h"
+
 #ifndef SL_REPO_ROOT
 #error "SL_REPO_ROOT must be defined (the repository root, a string literal)"
 #endif
@@ -32,61 +34,13 @@ struct Tsv {
     std::string error;
 };
 
-std::vector<std::string> split_tabs(const std::string &s)
-{
-    std::vector<std::string> out;
-    size_t start = 0;
-    for (;;) {
-        size_t p = s.find('\t', start);
-        if (p == std::string::npos) {
-            out.push_back(s.substr(start));
-            return out;
-        }
-        out.push_back(s.substr(start, p - start));
-        start = p + 1;
-    }
-}
-
 Tsv read_tsv(const std::string &name)
 {
-    Tsv t;
-    const std::string path = std::string(SL_REPO_ROOT) + "/protocol/vectors/" + name;
-    std::ifstream f(path);
-    if (!f) {
-        t.error = "cannot open " + path;
-        return t;
-    }
-    std::string line;
-    bool header = true;
-    while (std::getline(f, line)) {
-        if (!line.empty() && line.back() == '\r') line.pop_back();
-        if (line.empty()) continue;
-        auto fields = split_tabs(line);
-        if (header) {
-            t.columns = fields;
-            header = false;
-            continue;
-        }
-        if (fields.size() != t.columns.size()) {
-            t.error = path + ": row with " + std::to_string(fields.size()) + " fields";
-            return t;
-        }
-        std::map<std::string, std::string> row;
-        for (size_t i = 0; i < fields.size(); ++i) row[t.columns[i]] = fields[i];
-        t.rows.push_back(row);
-    }
-    return t;
+    const sl_vectors::Table t = sl_vectors::read(name);
+    return Tsv{t.columns, t.maps(), t.error};
 }
 
-Bytes unhex(const std::string &h)
-{
-    Bytes out;
-    EXPECT_EQ(h.size() % 2u, 0u) << h;
-    for (size_t i = 0; i + 1 < h.size(); i += 2) {
-        out.push_back(static_cast<uint8_t>(std::strtoul(h.substr(i, 2).c_str(), nullptr, 16)));
-    }
-    return out;
-}
+Bytes unhex(const std::string &h) { return sl_vectors::unhex(h); }
 
 std::string hex(const uint8_t *p, size_t n)
 {

@@ -25,6 +25,7 @@ extern "C" {
 #include "comm/frame.h"
 }
 #include "softloop_dbc.h"
+#include "vector_tsv.h"
 
 #ifndef SL_REPO_ROOT
 #error "SL_REPO_ROOT must be defined (the repository root, a string literal)"
@@ -32,76 +33,13 @@ extern "C" {
 
 namespace {
 
-// ---- TSV -----------------------------------------------------------------------------------
+// ---- TSV (firmware/tests/vector_tsv.h) ---------------------------------------------------
 
-struct Tsv {
-    std::vector<std::string> columns;
-    std::vector<std::vector<std::string>> rows;
-    std::string error;
+using Tsv = sl_vectors::Table;
+using sl_vectors::split;
+using sl_vectors::unhex;
 
-    size_t col(const std::string &name) const
-    {
-        for (size_t i = 0; i < columns.size(); ++i) {
-            if (columns[i] == name) return i;
-        }
-        ADD_FAILURE() << "no column '" << name << "'";
-        return 0;
-    }
-};
-
-std::vector<std::string> split(const std::string &s, char sep)
-{
-    std::vector<std::string> out;
-    size_t start = 0;
-    for (;;) {
-        size_t p = s.find(sep, start);
-        if (p == std::string::npos) {
-            out.push_back(s.substr(start));
-            return out;
-        }
-        out.push_back(s.substr(start, p - start));
-        start = p + 1;
-    }
-}
-
-Tsv read_tsv(const std::string &name)
-{
-    Tsv t;
-    const std::string path = std::string(SL_REPO_ROOT) + "/protocol/vectors/" + name;
-    std::ifstream f(path);
-    if (!f) {
-        t.error = "cannot open " + path;
-        return t;
-    }
-    std::string line;
-    bool header = true;
-    while (std::getline(f, line)) {
-        if (!line.empty() && line.back() == '\r') line.pop_back();
-        if (line.empty()) continue;
-        auto fields = split(line, '\t');
-        if (header) {
-            t.columns = fields;
-            header = false;
-        } else if (fields.size() != t.columns.size()) {
-            t.error = path + ": a row has " + std::to_string(fields.size()) + " fields, header " +
-                      std::to_string(t.columns.size());
-            return t;
-        } else {
-            t.rows.push_back(fields);
-        }
-    }
-    return t;
-}
-
-std::vector<uint8_t> unhex(const std::string &h)
-{
-    std::vector<uint8_t> out;
-    EXPECT_EQ(h.size() % 2u, 0u) << h;
-    for (size_t i = 0; i + 1 < h.size(); i += 2) {
-        out.push_back(static_cast<uint8_t>(std::strtoul(h.substr(i, 2).c_str(), nullptr, 16)));
-    }
-    return out;
-}
+Tsv read_tsv(const std::string &name) { return sl_vectors::read(name); }
 
 std::string hex(const uint8_t *p, size_t n)
 {
