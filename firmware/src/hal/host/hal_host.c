@@ -70,14 +70,16 @@ uint16_t hal_host_pwm_on_us(hal_host_pwm_t *t, uint64_t t_us, uint32_t dt_us)
 
 void hal_tick_begin(uint32_t tick)
 {
-    if (!g_pwm_ready) {
+    const uint64_t start_us = (uint64_t)(tick - 1u) * SL_TICK_US;
+    /* first tick, or the firmware restarted its clock (fw_init again): restart the timers */
+    if (!g_pwm_ready || start_us < g_tick_start_us) {
         for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
             hal_host_pwm_init(&g_inlet[c]);
             hal_host_pwm_init(&g_exhaust[c]);
         }
         g_pwm_ready = 1;
     }
-    g_tick_start_us = (uint64_t)(tick - 1u) * SL_TICK_US;
+    g_tick_start_us = start_us;
 }
 
 sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts)
