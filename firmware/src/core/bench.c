@@ -42,3 +42,41 @@ uint16_t sl_bench_counts(uint8_t chamber, uint32_t k, uint16_t zero, uint16_t sp
     }
     return (uint16_t)(zero + (uint16_t)((k * 7u) % (uint32_t)(span / 2u)));
 }
+
+char *sl_bench_put_s(char *o, const char *s)
+{
+    while (*s) *o++ = *s++;
+    return o;
+}
+
+char *sl_bench_put_u64(char *o, uint64_t v)
+{
+    char tmp[20];
+    unsigned n = 0;
+    do {
+        tmp[n++] = (char)('0' + (unsigned)(v % 10u));
+        v /= 10u;
+    } while (v != 0u);
+    while (n) *o++ = tmp[--n];
+    return o;
+}
+
+char *sl_bench_put_common(char *o, const char *target, uint32_t ticks)
+{
+    const sl_fw_state_t *s = fw_state();
+    o = sl_bench_put_s(o, "{\"target\": \"");
+    o = sl_bench_put_s(o, target);
+    o = sl_bench_put_s(o, "\", \"ticks\": ");
+    o = sl_bench_put_u64(o, ticks);
+    o = sl_bench_put_s(o, ", \"state\": \"");
+    o = sl_bench_put_s(o, sl_state_name(s->sup.state));
+    o = sl_bench_put_s(o, "\", \"fault_bits\": ");
+    o = sl_bench_put_u64(o, s->sup.fault_bits);
+    o = sl_bench_put_s(o, ", \"adc_bits\": ");
+    o = sl_bench_put_u64(o, s->params.sensor_adc_bits);
+    o = sl_bench_put_s(o, ", \"adc_max_counts\": ");
+    o = sl_bench_put_u64(o, s->params.adc_max_counts);
+    o = sl_bench_put_s(o, ", \"pressure_pa_0\": ");
+    o = sl_bench_put_u64(o, (uint64_t)(s->pressure_pa[0] > 0.0f ? s->pressure_pa[0] : 0.0f));
+    return o;
+}

@@ -17,6 +17,14 @@ void sl_bench_start(void);
  * counts: zero + k % span (chamber 0), zero + (7 k) % (span / 2) (chamber 1). */
 uint16_t sl_bench_counts(uint8_t chamber, uint32_t k, uint16_t zero, uint16_t span);
 
+/* The report line the board benches print (no printf on the targets): appenders that return the
+ * new end of the text, and the fields every report has:
+ * {"target": T, "ticks": N, "state": S, "fault_bits": F, "adc_bits": B, "adc_max_counts": A,
+ *  "pressure_pa_0": P   -- the caller appends its own fields and the closing "}\n". */
+char *sl_bench_put_s(char *o, const char *s);
+char *sl_bench_put_u64(char *o, uint64_t v);
+char *sl_bench_put_common(char *o, const char *target, uint32_t ticks);
+
 #ifdef __cplusplus
 }
 #endif

@@ -56,24 +56,6 @@ static void ensure_adc_bits(void)
 }
 
 #ifdef SL_BENCH_TICKS
-static char *put_u32(char *o, uint32_t v)
-{
-    char tmp[10];
-    uint8_t n = 0;
-    do {
-        tmp[n++] = (char)('0' + (v % 10u));
-        v /= 10u;
-    } while (v != 0u);
-    while (n) *o++ = tmp[--n];
-    return o;
-}
-
-static char *put_s(char *o, const char *s)
-{
-    while (*s) *o++ = *s++;
-    return o;
-}
-
 static void run_bench(void)
 {
     sl_bench_start();
@@ -85,24 +67,12 @@ static void run_bench(void)
         fw_tick();
     }
     const uint32_t cycles = hal_cycle_count() - c0;
-    const sl_fw_state_t *s = fw_state();
-    static char line[160];
+    static char line[256];
     char *o = line;
-    o = put_s(o, "{\"target\": \"atmega2560\", \"ticks\": ");
-    o = put_u32(o, (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, ", \"state\": \"");
-    o = put_s(o, sl_state_name(s->sup.state));
-    o = put_s(o, "\", \"fault_bits\": ");
-    o = put_u32(o, s->sup.fault_bits);
-    o = put_s(o, ", \"adc_bits\": ");
-    o = put_u32(o, s->params.sensor_adc_bits);
-    o = put_s(o, ", \"adc_max_counts\": ");
-    o = put_u32(o, s->params.adc_max_counts);
-    o = put_s(o, ", \"pressure_pa_0\": ");
-    o = put_u32(o, (uint32_t)(s->pressure_pa[0] > 0.0f ? s->pressure_pa[0] : 0.0f));
-    o = put_s(o, ", \"cycles_per_tick\": ");
-    o = put_u32(o, cycles / (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, "}\n");
+    o = sl_bench_put_common(o, "atmega2560", (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, ", \"cycles_per_tick\": ");
+    o = sl_bench_put_u64(o, cycles / (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, "}\n");
     *o = '\0';
     hal_avr_bench_puts(line);
 }

@@ -50,24 +50,6 @@ void HardFault_Handler(void)
     semihost_exit(0);
 }
 
-static char *put_u64(char *o, uint64_t v)
-{
-    char tmp[20];
-    unsigned n = 0;
-    do {
-        tmp[n++] = (char)('0' + (unsigned)(v % 10u));
-        v /= 10u;
-    } while (v != 0u);
-    while (n) *o++ = tmp[--n];
-    return o;
-}
-
-static char *put_s(char *o, const char *s)
-{
-    while (*s) *o++ = *s++;
-    return o;
-}
-
 static void run_bench(void)
 {
     sl_bench_start();
@@ -96,27 +78,18 @@ static void run_bench(void)
     const sl_fw_state_t *s = fw_state();
     static char line[256];
     char *o = line;
-    o = put_s(o, "{\"target\": \"stm32f405\", \"ticks\": ");
-    o = put_u64(o, (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, ", \"state\": \"");
-    o = put_s(o, sl_state_name(s->sup.state));
-    o = put_s(o, "\", \"fault_bits\": ");
-    o = put_u64(o, s->sup.fault_bits);
-    o = put_s(o, ", \"adc_bits\": ");
-    o = put_u64(o, s->params.sensor_adc_bits);
-    o = put_s(o, ", \"pressure_pa_0\": ");
-    o = put_u64(o, (uint64_t)(s->pressure_pa[0] > 0.0f ? s->pressure_pa[0] : 0.0f));
-    o = put_s(o, ", \"sysclk_hz\": ");
-    o = put_u64(o, hal_stm32_clocks()->sysclk_hz);
-    o = put_s(o, ", \"dwt_cycles_per_tick\": ");
-    o = put_u64(o, cycles / (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, ", \"host_ns_per_tick\": ");
-    o = put_u64(o, (e1 - e0) / (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, ", \"systick_per_tick\": ");
-    o = put_u64(o, (t1 - t0) / (uint32_t)SL_BENCH_TICKS);
-    o = put_s(o, ", \"icount_insn_per_tick\": ");
-    o = put_u64(o, insn_per_tick);
-    o = put_s(o, "}\n");
+    o = sl_bench_put_common(o, "stm32f405", (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, ", \"sysclk_hz\": ");
+    o = sl_bench_put_u64(o, hal_stm32_clocks()->sysclk_hz);
+    o = sl_bench_put_s(o, ", \"dwt_cycles_per_tick\": ");
+    o = sl_bench_put_u64(o, cycles / (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, ", \"host_ns_per_tick\": ");
+    o = sl_bench_put_u64(o, (e1 - e0) / (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, ", \"systick_per_tick\": ");
+    o = sl_bench_put_u64(o, (t1 - t0) / (uint32_t)SL_BENCH_TICKS);
+    o = sl_bench_put_s(o, ", \"icount_insn_per_tick\": ");
+    o = sl_bench_put_u64(o, insn_per_tick);
+    o = sl_bench_put_s(o, "}\n");
     *o = '\0';
     (void)semihost(SYS_WRITE0, line);
     semihost_exit(s->sup.state == SL_STATE_PRESSURE);
