@@ -26,12 +26,13 @@ const float kInf = std::numeric_limits<float>::infinity();
 // Expected next state for every (state, event); kRefused = SL_ERR_STATE. Written out from the
 // specification, independently of the firmware's table.
 const int kExpected[SL_STATE_COUNT][SL_EV_COUNT] = {
-    //                BOOT_DONE        CMD_IDLE         CMD_VENT         CMD_PRESSURE         CMD_CLEAR            FAULT
-    /* BOOT     */ {SL_STATE_IDLE,  kRefused,        kRefused,        kRefused,            kRefused,            SL_STATE_FAULT},
-    /* IDLE     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_IDLE,       SL_STATE_FAULT},
-    /* PRESSURE */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_PRESSURE,   SL_STATE_FAULT},
-    /* VENT     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_VENT,       SL_STATE_FAULT},
-    /* FAULT    */ {kRefused,       kRefused,        kRefused,        kRefused,            SL_STATE_IDLE,       SL_STATE_FAULT},
+    //                BOOT_DONE        CMD_IDLE         CMD_VENT         CMD_PRESSURE         CMD_CLEAR            FAULT            CMD_PREDICTIVE
+    /* BOOT     */ {SL_STATE_IDLE,  kRefused,        kRefused,        kRefused,            kRefused,            SL_STATE_FAULT,  kRefused},
+    /* IDLE     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_IDLE,       SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
+    /* PRESSURE */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_PRESSURE,   SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
+    /* VENT     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_VENT,       SL_STATE_FAULT,  kRefused},
+    /* FAULT    */ {kRefused,       kRefused,        kRefused,        kRefused,            SL_STATE_IDLE,       SL_STATE_FAULT,  kRefused},
+    /* PREDICT. */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_PREDICTIVE, SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
 };
 
 // Brings a fresh supervisor into state s through legitimate events/faults only.
@@ -56,6 +57,10 @@ sl_supervisor_t in_state(sl_state_t s)
     case SL_STATE_FAULT:
         EXPECT_EQ(sl_sup_event(&sup, SL_EV_BOOT_DONE), SL_OK);
         EXPECT_TRUE(sl_sup_raise(&sup, SL_FAULT_OVERPRESSURE, 1, 50000));
+        break;
+    case SL_STATE_PREDICTIVE:
+        EXPECT_EQ(sl_sup_event(&sup, SL_EV_BOOT_DONE), SL_OK);
+        EXPECT_EQ(sl_sup_event(&sup, SL_EV_CMD_PREDICTIVE), SL_OK);
         break;
     default:
         ADD_FAILURE() << "bad state";
@@ -144,7 +149,7 @@ TEST(Supervisor, EveryStateEventPairMatchesExpectedTable)
             ++checked;
         }
     }
-    EXPECT_EQ(checked, 5 * 6);
+    EXPECT_EQ(checked, 6 * 7);  // every (state, event) pair, PREDICTIVE included
 }
 
 TEST(Supervisor, EventRejectsNullInvalidEventAndCorruptState)
@@ -175,7 +180,7 @@ TEST(Supervisor, RejectedEventsSaturate)
 TEST(Supervisor, ActionOfEachState)
 {
     const sl_action_t want[SL_STATE_COUNT] = {SL_ACT_HOLD, SL_ACT_HOLD, SL_ACT_PID, SL_ACT_VENT,
-                                              SL_ACT_VENT};
+                                              SL_ACT_VENT, SL_ACT_PID};
     for (int s = 0; s < SL_STATE_COUNT; ++s) {
         sl_supervisor_t sup = in_state(static_cast<sl_state_t>(s));
         EXPECT_EQ(sl_sup_action(&sup), want[s]) << sl_state_name(static_cast<sl_state_t>(s));

@@ -16,10 +16,14 @@ import can
 from host.errors import LinkError, LockstepTimeout
 from host.link.codec import Codec
 
-STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT")
-MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3}
+STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT", "PREDICTIVE")
+MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3, "predictive": 4}
 PARAM_STATUS = ("OK", "UNKNOWN_ID", "OUT_OF_RANGE", "NOT_FINITE", "BUSY")
-FAULT_NAMES = {1: "OVERPRESSURE", 2: "HEARTBEAT_LOST", 3: "SENSOR_RANGE", 4: "NONFINITE", 5: "HIL_SEQUENCE"}
+FAULT_NAMES = {1: "OVERPRESSURE", 2: "HEARTBEAT_LOST", 3: "SENSOR_RANGE", 4: "NONFINITE", 5: "HIL_SEQUENCE",
+               6: "SOLVER"}
+#: SOLVER_STATUS.STATUS (the DBC's value table; predict/predictor.h sl_pred_status_t)
+SOLVER_STATUS = ("UNSOLVED", "SOLVED", "MAX_ITER_REACHED", "DEADLINE_REACHED", "PRIMAL_INFEASIBLE",
+                 "DUAL_INFEASIBLE", "WARMUP", "NO_MEASUREMENT", "NO_REFERENCE", "REFUSED")
 
 
 @dataclass
@@ -42,6 +46,16 @@ class Telemetry:
     link_status_count: int = 0
     model: dict = field(default_factory=dict)
     unknown_frames: int = 0
+    #: predictive steps: one dict per SOLVER_STATUS (step, status, error, iterations, fail_streak,
+    #: held, t_s) and the inputs each step gave (PREDICT_INPUT), by step
+    solver: list = field(default_factory=list)
+    predict_u: dict = field(default_factory=dict)
+
+    def solver_status_counts(self) -> dict:
+        out: dict = {}
+        for r in self.solver:
+            out[r["status"]] = out.get(r["status"], 0) + 1
+        return out
 
 
 class FirmwareLink:
@@ -88,6 +102,15 @@ class FirmwareLink:
             a = float(y[2 * i])
             b = float(y[2 * i + 1]) if 2 * i + 1 < n else 0.0
             self.send("MEASUREMENT", INDEX=i, **{f"Y_{2 * i}": round(a, 6), f"Y_{2 * i + 1}": round(b, 6)})
+
+    def send_reference(self, step: int, y_ref) -> None:
+        """Reference y_ref (m) for predictive step ``step`` (counted from entering PREDICTIVE),
+        two outputs per REFERENCE frame. The firmware keeps a ring of upcoming steps."""
+        n = len(y_ref)
+        for i in range((n + 1) // 2):
+            a = float(y_ref[2 * i])
+            b = float(y_ref[2 * i + 1]) if 2 * i + 1 < n else 0.0
+            self.send("REFERENCE", STEP=int(step) & 0xFFFF, PAIR=i, Y_A=round(a, 6), Y_B=round(b, 6))
 
     def set_param(self, name: str, value: float, timeout: float = 2.0) -> float:
         """Write a firmware parameter and wait for its PARAM_VALUE; returns the value it holds."""
@@ -171,6 +194,13 @@ class FirmwareLink:
             self._param_replies[int(s["ID"])] = (int(s["STATUS"]), float(s["VALUE"]))
         elif name == "MODEL_INFO":
             tm.model = {k.lower(): int(v) for k, v in s.items()}
+        elif name == "SOLVER_STATUS":
+            st = int(s["STATUS"])
+            tm.solver.append({"step": int(s["STEP"]), "status": SOLVER_STATUS[st] if st < len(SOLVER_STATUS) else str(st),
+                              "error": int(s["ERROR"]), "iterations": int(s["ITERATIONS"]),
+                              "fail_streak": int(s["FAIL_STREAK"]), "held": bool(s["HELD"]), "t_s": self.now_s})
+        elif name == "PREDICT_INPUT":
+            tm.predict_u.setdefault(int(s["STEP"]), {})[int(s["INDEX"])] = float(s["VALUE"])
 
     def require_model(self, meta_or_hash, timeout: float = 3.0) -> dict:
         """Wait for MODEL_INFO and check that the firmware runs the expected model.

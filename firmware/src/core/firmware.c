@@ -8,6 +8,7 @@
 #include "../control/pid.h"
 #include "../control/valve_pwm.h"
 #include "../hal/hal.h"
+#include "../predict/predictor.h"
 #include "scheduler.h"
 #include "sl_assert.h"
 #include "softloop_dbc.h"
@@ -35,6 +36,9 @@ static sl_job_t g_jobs[4];
 /* sensor transfer counts -> Pa as one multiply-add (sl_params_counts_to_pa, precomputed) */
 static float g_pa_per_count;
 static float g_pa_offset;
+/* predictive mode */
+static uint32_t g_pred_next_tick;  /* tick of the next predictive step */
+static uint32_t g_y_fresh_mask;    /* MEASUREMENT indices received since the last step */
 
 /* ------------------------------------------------------------------ sending */
 
@@ -171,6 +175,35 @@ static void send_model_info(void)
     send(SOFTLOOP_DBC_MODEL_INFO_FRAME_ID, buf, softloop_dbc_model_info_pack(buf, &mi, sizeof buf));
 }
 
+SL_STATIC_ASSERT(SOFTLOOP_DBC_SOLVER_STATUS_STATUS_REFUSED_CHOICE == SL_PRED_REFUSED &&
+                     SOFTLOOP_DBC_SOLVER_STATUS_STATUS_SOLVED_CHOICE == SL_PRED_SOLVED,
+                 solver_status_table_in_sync);
+
+static void send_solver_status(const sl_pred_info_t *inf)
+{
+    struct softloop_dbc_solver_status_t st;
+    uint8_t buf[8];
+    softloop_dbc_solver_status_init(&st);
+    st.status = (uint8_t)inf->status;
+    st.error = (uint8_t)inf->err;
+    st.iterations = (uint16_t)(inf->iter > 0xFFFFu ? 0xFFFFu : inf->iter);
+    st.step = (uint16_t)inf->step;
+    st.fail_streak = inf->fail_streak;
+    st.held = inf->held ? 1u : 0u;
+    send(SOFTLOOP_DBC_SOLVER_STATUS_FRAME_ID, buf, softloop_dbc_solver_status_pack(buf, &st, sizeof buf));
+}
+
+static void send_predict_input(uint32_t step, uint8_t index, float value)
+{
+    struct softloop_dbc_predict_input_t pi;
+    uint8_t buf[8];
+    softloop_dbc_predict_input_init(&pi);
+    pi.step = (uint16_t)step;
+    pi.index = index;
+    pi.value = value;
+    send(SOFTLOOP_DBC_PREDICT_INPUT_FRAME_ID, buf, softloop_dbc_predict_input_pack(buf, &pi, sizeof buf));
+}
+
 static void send_model_info_job(uint32_t tick)
 {
     (void)tick;
@@ -243,15 +276,53 @@ static void apply_params(void)
     g_jobs[3] = (sl_job_t){ "model_info", MODEL_INFO_PERIOD_MS, 0u, send_model_info_job, 0u, 0u };
 }
 
+/* The supervisor left PREDICTIVE (by command or fault): the reference ring is emptied and the
+ * predictor's set-points stay as they were (PRESSURE then holds them; VENT/FAULT vent). */
+static void after_state_change(sl_state_t before)
+{
+    if (before == SL_STATE_PREDICTIVE && g.sup.state != SL_STATE_PREDICTIVE) {
+        sl_pred_end();
+    }
+}
+
 static void sup_event(sl_event_t ev)
 {
     const sl_state_t before = g.sup.state;
     (void)sl_sup_event(&g.sup, ev);
-    if (g.sup.state == SL_STATE_PRESSURE && before != SL_STATE_PRESSURE) {
+    if (g.sup.state == SL_STATE_PRESSURE && before != SL_STATE_PRESSURE && before != SL_STATE_PREDICTIVE) {
         for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
             sl_pid_reset(&g_pid[c]);
         }
     }
+    if (g.sup.state == SL_STATE_PREDICTIVE && before != SL_STATE_PREDICTIVE) {
+        /* from IDLE the PIDs start fresh; from PRESSURE they go on (bumpless) */
+        if (before != SL_STATE_PRESSURE) {
+            for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+                sl_pid_reset(&g_pid[c]);
+            }
+        }
+        /* the predictor starts from the set-points in force; the chambers it does not drive
+         * vent (set-point 0) */
+        sl_pred_begin(g.setpoint_pa);
+        for (uint8_t c = sl_pred_n_inputs(); c < SL_MAX_CHAMBERS; ++c) {
+            g.setpoint_pa[c] = 0.0f;
+        }
+        g_pred_next_tick = g.tick + 1u;
+        g_y_fresh_mask = 0u;
+        g.pred_steps = 0u;
+        g.pred_fail_streak = 0u;
+    }
+    after_state_change(before);
+}
+
+/* Latches a fault and reports it (and leaves PREDICTIVE cleanly). */
+static void raise_fault(sl_fault_t code, uint8_t chamber, int32_t value)
+{
+    const sl_state_t before = g.sup.state;
+    if (sl_sup_raise(&g.sup, code, chamber, value)) {
+        send_fault();
+    }
+    after_state_change(before);
 }
 
 void fw_init(sl_clock_mode_t clock)
@@ -263,6 +334,9 @@ void fw_init(sl_clock_mode_t clock)
     g_hil_tick = 0u;
     g_hb_seq = 0u;
     g.clock = clock;
+    g_pred_next_tick = 0u;
+    g_y_fresh_mask = 0u;
+    g.pred_ok = (sl_pred_init() == SL_OK);
     sl_params_default(&g.params);
     sl_sup_init(&g.sup);
     apply_params();
@@ -296,9 +370,7 @@ static void run_actuators(void)
                     u = -1.0f;
                 } else if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
                     sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
-                    if (sl_sup_raise(&g.sup, SL_FAULT_NONFINITE, c, 0)) {
-                        send_fault();
-                    }
+                    raise_fault(SL_FAULT_NONFINITE, c, 0);
                     d.inlet = 0.0f;
                     d.exhaust = 1.0f;
                     u = -1.0f;
@@ -310,6 +382,37 @@ static void run_actuators(void)
         }
         g.command[c] = u;
         hal_valves_set(c, d.inlet, d.exhaust, g.params.pwm.period_s);
+    }
+}
+
+/* One predictive step: measurement + reference -> the predictor -> the input chambers'
+ * set-points (the PID follows them). */
+static void predictive_step(void)
+{
+    const uint8_t nu = sl_pred_n_inputs();
+    const uint8_t ny = sl_pred_n_outputs();
+    const uint32_t need = (uint32_t)((1UL << ((ny + 1u) / 2u)) - 1UL);
+    const bool fresh = (g_y_fresh_mask & need) == need;
+    float u[SL_MAX_CHAMBERS];
+    sl_pred_info_t inf;
+    g_pred_next_tick += sl_pred_period_ms();
+    g_y_fresh_mask = 0u;
+    (void)sl_pred_step(g.y, fresh, u, &inf);
+    for (uint8_t j = 0; j < nu; ++j) {
+        g.setpoint_pa[j] = u[j]; /* run_actuators clamps to the set-point limit; <= 0 vents */
+    }
+    g.pred_steps++;
+    g.pred_fail_streak = inf.fail_streak;
+    g.pred_last_status = (uint8_t)inf.status;
+    if (inf.status < SL_PRED_STATUS_COUNT && g.pred_status_counts[inf.status] < UINT32_MAX) {
+        g.pred_status_counts[inf.status]++;
+    }
+    send_solver_status(&inf);
+    for (uint8_t j = 0; j < nu; ++j) {
+        send_predict_input(inf.step, j, u[j]);
+    }
+    if (inf.fail_streak >= SL_PREDICT_FAIL_LIMIT) {
+        raise_fault(SL_FAULT_SOLVER, 0xFFu, (int32_t)inf.status);
     }
 }
 
@@ -339,8 +442,15 @@ void fw_tick(void)
           g.params.cap_pa[4], g.params.cap_pa[5], g.params.cap_pa[6], g.params.cap_pa[7] },
         g.params.adc_min_counts, g.params.adc_max_counts, g.params.heartbeat_timeout_ms,
         g.params.n_chambers };
-    if (sl_sup_check(&g.sup, &cfg, &in) > 0) {
-        send_fault();
+    {
+        const sl_state_t before = g.sup.state;
+        if (sl_sup_check(&g.sup, &cfg, &in) > 0) {
+            send_fault();
+        }
+        after_state_change(before);
+    }
+    if (g.sup.state == SL_STATE_PREDICTIVE && (int32_t)(g.tick - g_pred_next_tick) >= 0) {
+        predictive_step();
     }
     run_actuators();
     (void)sl_sched_run(g_jobs, (uint8_t)(sizeof g_jobs / sizeof g_jobs[0]), g.tick);
@@ -352,12 +462,16 @@ static bool on_host_heartbeat(const uint8_t *d, uint8_t len)
 {
     struct softloop_dbc_host_heartbeat_t hb;
     if (softloop_dbc_host_heartbeat_unpack(&hb, d, len) != 0) return false;
+    if (!g.heartbeat_seen) {
+        send_model_info(); /* a host that connected after boot learns the model at once */
+    }
     g.heartbeat_seen = true;
     g.last_heartbeat_tick = g.tick;
     return true;
 }
 
-SL_STATIC_ASSERT(SOFTLOOP_DBC_MODE_CMD_MODE_CLEAR_FAULT_CHOICE == 3u, mode_table_in_sync);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_MODE_CMD_MODE_CLEAR_FAULT_CHOICE == 3u &&
+                     SOFTLOOP_DBC_MODE_CMD_MODE_PREDICTIVE_CHOICE == 4u, mode_table_in_sync);
 
 static bool on_mode_cmd(const uint8_t *d, uint8_t len)
 {
@@ -371,7 +485,13 @@ static bool on_mode_cmd(const uint8_t *d, uint8_t len)
         SL_EV_CMD_VENT,     /* ..._VENT_CHOICE */
         SL_EV_CMD_PRESSURE, /* ..._PRESSURE_CHOICE */
         SL_EV_CMD_CLEAR,    /* ..._CLEAR_FAULT_CHOICE */
+        SL_EV_CMD_PREDICTIVE, /* ..._PREDICTIVE_CHOICE */
     };
+    if (k_mode_event[m.mode] == SL_EV_CMD_PREDICTIVE && !g.pred_ok) {
+        /* no predictive model in this image (or it failed its check at boot): refused */
+        if (g.sup.rejected_events < UINT16_MAX) g.sup.rejected_events++;
+        return true;
+    }
     sup_event(k_mode_event[m.mode]);
     return true;
 }
@@ -398,7 +518,11 @@ static bool on_pressure_setpoint(const uint8_t *d, uint8_t len)
         if (!softloop_dbc_pressure_setpoint_setpoint_0_is_in_range(raw[j])) return false;
     }
     for (uint8_t j = 0; j < SETPOINTS_PER_FRAME; ++j) {
-        (void)set_setpoint((uint8_t)(s.group * SETPOINTS_PER_FRAME + j), raw[j]);
+        const uint8_t c = (uint8_t)(s.group * SETPOINTS_PER_FRAME + j);
+        if (g.sup.state == SL_STATE_PREDICTIVE && c < sl_pred_n_inputs()) {
+            continue; /* the predictor owns these set-points */
+        }
+        (void)set_setpoint(c, raw[j]);
     }
     return true;
 }
@@ -427,7 +551,19 @@ static bool on_measurement(const uint8_t *d, uint8_t len)
     g.y[2u * m.index] = softloop_dbc_measurement_y_0_decode(a);
     g.y[2u * m.index + 1u] = softloop_dbc_measurement_y_0_decode(b);
     if (g.y_valid_count < 254u) g.y_valid_count = (uint8_t)(g.y_valid_count + 2u);
+    g_y_fresh_mask |= (uint32_t)(1UL << m.index);
     return true;
+}
+
+static bool on_reference(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_reference_t r;
+    if (softloop_dbc_reference_unpack(&r, d, len) != 0) return false;
+    if (!softloop_dbc_reference_y_a_is_in_range(r.y_a) || !softloop_dbc_reference_y_b_is_in_range(r.y_b)) {
+        return false;
+    }
+    return sl_pred_set_reference(r.step, r.pair, softloop_dbc_reference_y_a_decode(r.y_a),
+                                 softloop_dbc_reference_y_b_decode(r.y_b));
 }
 
 static bool on_param_set(const uint8_t *d, uint8_t len)
@@ -483,9 +619,7 @@ static bool on_hil_sensor(const uint8_t *d, uint8_t len)
         return true;
     }
     if (g_hil_have_tick && s.tick != (uint16_t)(g_hil_tick + 1u)) {
-        if (sl_sup_raise(&g.sup, SL_FAULT_HIL_SEQUENCE, 0xFFu, (int32_t)s.tick)) {
-            send_fault();
-        }
+        raise_fault(SL_FAULT_HIL_SEQUENCE, 0xFFu, (int32_t)s.tick);
     }
     g_hil_have_tick = true;
     g_hil_tick = s.tick;
@@ -507,6 +641,7 @@ static const rx_entry_t k_rx[] = {
     { SOFTLOOP_DBC_MODE_CMD_FRAME_ID, on_mode_cmd },
     { SOFTLOOP_DBC_PRESSURE_SETPOINT_FRAME_ID, on_pressure_setpoint },
     { SOFTLOOP_DBC_MEASUREMENT_FRAME_ID, on_measurement },
+    { SOFTLOOP_DBC_REFERENCE_FRAME_ID, on_reference },
     { SOFTLOOP_DBC_PARAM_SET_FRAME_ID, on_param_set },
     { SOFTLOOP_DBC_PARAM_GET_FRAME_ID, on_param_get },
     { SOFTLOOP_DBC_HIL_SENSOR_FRAME_ID, on_hil_sensor },

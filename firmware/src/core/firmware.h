@@ -8,6 +8,7 @@
 #include "../comm/frame.h"
 #include "params.h"
 #include "supervisor.h"
+#include "../predict/predictor.h"
 
 #ifdef __cplusplus
 extern "C" {
@@ -40,6 +41,12 @@ typedef struct {
     bool heartbeat_seen;
     sl_fw_counters_t counters;
     sl_clock_mode_t clock;
+    /* predictive mode (predict/predictor.h) */
+    bool pred_ok;                    /* the image has a model and it passed its check at boot */
+    uint32_t pred_steps;             /* steps since entering PREDICTIVE */
+    uint8_t pred_fail_streak;        /* consecutive failed steps */
+    uint8_t pred_last_status;        /* sl_pred_status_t of the last step */
+    uint32_t pred_status_counts[SL_PRED_STATUS_COUNT]; /* steps by status since boot */
 } sl_fw_state_t;
 
 void fw_init(sl_clock_mode_t clock);

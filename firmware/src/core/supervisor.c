@@ -20,16 +20,20 @@ SL_STATIC_ASSERT((unsigned)SL_FAULT_COUNT - 1u <= 16u, fault_bits_fit_uint16);
 #define P SL_STATE_PRESSURE
 #define V SL_STATE_VENT
 #define F SL_STATE_FAULT
+#define D SL_STATE_PREDICTIVE
 #define X SUP_REFUSED
 
 /* k_next[state][event]: next state, or X (refused). Columns follow sl_event_t:
- *                    BOOT_DONE CMD_IDLE CMD_VENT CMD_PRESSURE CMD_CLEAR FAULT */
+ *                 BOOT_DONE CMD_IDLE CMD_VENT CMD_PRESSURE CMD_CLEAR FAULT CMD_PREDICTIVE
+ * PREDICTIVE is entered from IDLE or PRESSURE only (not from VENT: the arm is deflating toward
+ * a state the predictor's past window does not describe). */
 static const uint8_t k_next[SL_STATE_COUNT][SL_EV_COUNT] = {
-    /* BOOT     */ {I, X, X, X, X, F},
-    /* IDLE     */ {X, I, V, P, I, F},
-    /* PRESSURE */ {X, I, V, P, P, F},
-    /* VENT     */ {X, I, V, P, V, F},
-    /* FAULT    */ {X, X, X, X, I, F},
+    /* BOOT       */ {I, X, X, X, X, F, X},
+    /* IDLE       */ {X, I, V, P, I, F, D},
+    /* PRESSURE   */ {X, I, V, P, P, F, D},
+    /* VENT       */ {X, I, V, P, V, F, X},
+    /* FAULT      */ {X, X, X, X, I, F, X},
+    /* PREDICTIVE */ {X, I, V, P, D, F, D},
 };
 SL_STATIC_ASSERT(sizeof(k_next) / sizeof(k_next[0]) == SL_STATE_COUNT, next_rows_in_sync);
 SL_STATIC_ASSERT(sizeof(k_next[0]) / sizeof(k_next[0][0]) == SL_EV_COUNT, next_cols_in_sync);
@@ -39,6 +43,7 @@ SL_STATIC_ASSERT(sizeof(k_next[0]) / sizeof(k_next[0][0]) == SL_EV_COUNT, next_c
 #undef P
 #undef V
 #undef F
+#undef D
 #undef X
 
 static const sl_action_t k_action[] = {
@@ -47,20 +52,23 @@ static const sl_action_t k_action[] = {
     SL_ACT_PID,  /* PRESSURE */
     SL_ACT_VENT, /* VENT */
     SL_ACT_VENT, /* FAULT */
+    SL_ACT_PID,  /* PREDICTIVE: the predictor writes the set-points, the PID follows them */
 };
 SL_STATIC_ASSERT(sizeof(k_action) / sizeof(k_action[0]) == SL_STATE_COUNT, action_in_sync);
 
-static const char *const k_state_names[] = {"BOOT", "IDLE", "PRESSURE", "VENT", "FAULT"};
+static const char *const k_state_names[] = {"BOOT", "IDLE", "PRESSURE", "VENT", "FAULT", "PREDICTIVE"};
 SL_STATIC_ASSERT(sizeof(k_state_names) / sizeof(k_state_names[0]) == SL_STATE_COUNT,
                  state_names_in_sync);
 
 static const char *const k_event_names[] = {"BOOT_DONE", "CMD_IDLE",  "CMD_VENT",
-                                            "CMD_PRESSURE", "CMD_CLEAR", "FAULT"};
+                                            "CMD_PRESSURE", "CMD_CLEAR", "FAULT",
+                                            "CMD_PREDICTIVE"};
 SL_STATIC_ASSERT(sizeof(k_event_names) / sizeof(k_event_names[0]) == SL_EV_COUNT,
                  event_names_in_sync);
 
 static const char *const k_fault_names[] = {"NONE",           "OVERPRESSURE", "HEARTBEAT_LOST",
-                                            "SENSOR_RANGE",   "NONFINITE",    "HIL_SEQUENCE"};
+                                            "SENSOR_RANGE",   "NONFINITE",    "HIL_SEQUENCE",
+                                            "SOLVER"};
 SL_STATIC_ASSERT(sizeof(k_fault_names) / sizeof(k_fault_names[0]) == SL_FAULT_COUNT,
                  fault_names_in_sync);
 

@@ -1,13 +1,14 @@
 /* Safety supervisor: a table-driven state machine.
  *
- * States: BOOT -> IDLE <-> PRESSURE, VENT; any -> FAULT on a fault; FAULT -> IDLE only by a
+ * States: BOOT -> IDLE <-> PRESSURE, VENT, PREDICTIVE (from IDLE or PRESSURE); any -> FAULT on a fault; FAULT -> IDLE only by a
  * CLEAR command. CLEAR is always accepted in FAULT and clears fault_bits; if a fault condition
  * is still present, the next sl_sup_check re-latches it and the state returns to FAULT.
  * Commands in BOOT (CLEAR included) and commands other than CLEAR in FAULT are refused;
  * repeated commands (IDLE in IDLE, ...) and CLEAR outside FAULT are accepted no-ops;
  * BOOT_DONE outside BOOT is refused.
  * The state decides what the actuators do (sl_sup_action): BOOT/IDLE hold (all valves
- * closed), PRESSURE runs the PID, VENT and FAULT open the exhausts.
+ * closed), PRESSURE and PREDICTIVE run the PID (in PREDICTIVE on the predictor's set-points),
+ * VENT and FAULT open the exhausts.
  * Faults latch a bit in fault_bits (bit code-1) and stay until CLEAR.
  * State and fault numbering equal the DBC's value tables (FW_HEARTBEAT.STATE, FAULT.CODE).
  */
@@ -29,6 +30,7 @@ typedef enum {
     SL_STATE_PRESSURE = 2,
     SL_STATE_VENT = 3,
     SL_STATE_FAULT = 4,
+    SL_STATE_PREDICTIVE = 5, /* the predictive controller writes the pressure set-points */
     SL_STATE_COUNT
 } sl_state_t;
 
@@ -39,6 +41,7 @@ typedef enum {
     SL_EV_CMD_PRESSURE,  /* MODE_CMD PRESSURE */
     SL_EV_CMD_CLEAR,     /* MODE_CMD CLEAR_FAULT */
     SL_EV_FAULT,         /* a fault latched (raised internally by sl_sup_raise) */
+    SL_EV_CMD_PREDICTIVE,/* MODE_CMD PREDICTIVE (firmware.c refuses it in an image without a model) */
     SL_EV_COUNT
 } sl_event_t;
 
@@ -49,6 +52,7 @@ typedef enum {
     SL_FAULT_SENSOR_RANGE = 3,   /* ADC counts outside the sensor's valid band */
     SL_FAULT_NONFINITE = 4,      /* a NaN/Inf reached a control input */
     SL_FAULT_HIL_SEQUENCE = 5,   /* lockstep frames out of order */
+    SL_FAULT_SOLVER = 6,         /* the predictive step failed SL_PREDICT_FAIL_LIMIT times in a row */
     SL_FAULT_COUNT
 } sl_fault_t;
 
