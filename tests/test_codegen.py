@@ -297,13 +297,13 @@ def test_refuses_an_edited_artifact_whose_hash_no_longer_matches(artifact, tmp_p
     _refused(_edit(artifact, drop_hash=False, F_ref=F), r"meta hash 0x[0-9A-F]{8} does not match its arrays", tmp_path)
 
 
-def test_refuses_unknown_kind_and_rom_mpc(artifact, tmp_path):
+def test_refuses_unknown_kind_and_an_incomplete_rom_mpc(artifact, tmp_path):
     art = _edit(artifact)
     art["meta"]["kind"] = "lti"
     _refused(art, r"unknown model kind 'lti'", tmp_path)
     rom = {"meta": {"format": "softloop-model", "kind": "rom_mpc"},
            "arrays": {"A": np.diag([0.9, 0.5]), "C": np.array([[1.0, 0.0]]), "L": np.array([[0.4], [0.0]])}}
-    _refused(rom, r"ROM-MPC headers are not generated yet", tmp_path)
+    _refused(rom, r"rom_mpc artifact has no condensed QP", tmp_path)
 
 
 def test_unstable_observer_is_refused(tmp_path):

@@ -137,3 +137,81 @@ def test_avr_bench_in_simavr():
     last = BENCH_TICKS - 1
     assert out["pressure_pa_0"] == pytest.approx(expected_pressure(103 + last % 50, 10), abs=1.0)
     assert out["cycles_per_tick"] > 0
+
+
+# ------------------------------------------------------------------ images with a ROM-MPC model
+# The planar arm's ROM-MPC (host/codegen/rom_artifact.py on host.codegen.default's synthetic
+# dataset: ERA r 6, 1 input, 2 outputs, N 10, rate limit), written into build/test-targets/ (only
+# when its text changes, so the builds stay incremental) and built as its own image dir
+# (build/test-targets/<target>-rom; a model image never reuses a default build dir).
+
+def rom_header() -> Path:
+    from host.codegen import default as default_model
+    from host.codegen.header import render_header
+    from host.codegen.rom_artifact import train_rom
+
+    art, _ = train_rom(default_model.synthetic_dataset(), method="era", r=6, horizon=10, Wy=1e5, Wu=1e-9,
+                       Wdu=1e-9, u_max=5e4, du_max=2e4)
+    text, _ = render_header(art, "planar_arm_rom.npz", name="planar_arm_rom")
+    out = ROOT / "build" / "test-targets" / "rom_planar_arm.h"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.is_file() or out.read_text() != text:
+        tmp = out.with_suffix(".h.tmp")
+        tmp.write_text(text)
+        tmp.replace(out)
+    return out
+
+
+def build_rom(target: str) -> Path:
+    key = target + "-rom"
+    if key in _built:
+        return _built[key]
+    spec = TARGETS[target]
+    if shutil.which(spec["compiler"]) is None or shutil.which("cmake") is None:
+        pytest.skip(f"{spec['compiler']} or cmake is not installed: cannot build {target}")
+    header = rom_header()
+    bdir = ROOT / "build" / "test-targets" / key
+    gen = ["-G", "Ninja"] if shutil.which("ninja") else []
+    cfg = subprocess.run(
+        ["cmake", "-S", str(ROOT / "firmware"), "-B", str(bdir), *gen,
+         f"-DCMAKE_TOOLCHAIN_FILE={ROOT / 'firmware' / 'cmake' / spec['toolchain']}",
+         f"-DSL_TARGET={target}", f"-DSL_PYTHON={sys.executable}", f"-DSL_MODEL_HEADER={header}",
+         "-DSL_ROM_BENCH_STEPS=3"],
+        capture_output=True, text=True)
+    assert cfg.returncode == 0, f"configure {target} with a ROM-MPC header failed:\n{cfg.stdout}\n{cfg.stderr}"
+    b = subprocess.run(["cmake", "--build", str(bdir)], capture_output=True, text=True)
+    assert b.returncode == 0, f"build {target} with a ROM-MPC header failed:\n{b.stdout}\n{b.stderr}"
+    _built[key] = bdir
+    return bdir
+
+
+@pytest.mark.parametrize("target", sorted(TARGETS))
+def test_rom_mpc_image_fits(target):
+    """The board image with the planar arm's ROM-MPC header (NX 6, N 10): the ATmega2560's data + bss
+    stay under its 8 KB of SRAM (the model arrays are in PROGMEM; H and A_con are copied to RAM)."""
+    bdir = build_rom(target)
+    s = size_report(bdir, target)
+    ram, flash = s["data"] + s["bss"], s["text"] + s["data"]
+    spec = TARGETS[target]
+    print(f"\n[rom-mpc image] {target}: RAM {ram} B (data {s['data']} + bss {s['bss']}), flash {flash} B")
+    assert ram < spec["ram_max"], f"{target} with ROM-MPC: RAM {ram} B (data {s['data']} + bss {s['bss']})"
+    assert flash < spec["flash_max"], f"{target} with ROM-MPC: flash {flash} B"
+    assert (bdir / "model_check.stamp").is_file()        # the build ran the header check
+
+
+def test_avr_rom_mpc_bench_in_simavr():
+    """Cycles per ROM-MPC step on the ATmega2560 (simavr, 16 MHz; 3 steps, about 10 s of simulation): report only, no timing assertion."""
+    simavr = shutil.which("simavr")
+    if simavr is None:
+        pytest.skip("simavr is not installed (Debian: simavr)")
+    bdir = build_rom("atmega2560")
+    r = subprocess.run([simavr, "-m", "atmega2560", "-f", "16000000", str(bdir / "softloop_atmega2560_rom_bench.elf")],
+                       capture_output=True, text=True, timeout=120)
+    out = bench_json(r.stdout + r.stderr)
+    assert r.returncode == 0, r.stdout + r.stderr
+    print(f"\n[rom-mpc avr bench] {out['rom_steps']} steps: {out['cycles_per_step']} cycles per step (max "
+          f"{out['cycles_per_step_max']}, {out['cycles_per_step'] / 16e3:.1f} ms at 16 MHz), observe "
+          f"{out['cycles_per_observe']} cycles, ADMM iterations max {out['iter_max']}, workspace {out['ws_bytes']} B")
+    assert out["init_err"] == 0 and out["solved"] == out["rom_steps"]
+    assert out["cycles_per_step"] > 0 and out["cycles_per_observe"] > 0
+    assert out["ws_bytes"] < 4096

@@ -16,8 +16,9 @@ Targets:
 
 Before anything is configured the header is checked (:func:`read_header`): every macro the
 firmware needs must parse, the arrays' declared sizes and element counts must match the
-dimension macros, and for a DeePC header SL_MODEL_HASH must be the FNV-1a hash of its dims and
-arrays (the header contract, host/codegen/header.py). The firmware build runs the same check
+dimension macros, and SL_MODEL_HASH must be the FNV-1a hash of its dims and arrays (the header
+contract, host/codegen/header.py; a ROM-MPC header also needs SL_MODEL_NU_PHYS and SL_MODEL_RD).
+The firmware build runs the same check
 (``python -m host.codegen.flash check HEADER``, from firmware/CMakeLists.txt), and
 firmware/src/models/model_check.h checks the macros and sizes again at compile time.
 """
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from host.codegen.header import CONTRACT_ARRAYS, DIM_KEYS, KIND_CODES, model_hash
+from host.codegen.header import CONTRACT_ARRAYS, DIM_KEYS, KIND_CODES, ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, model_hash
 from host.errors import SoftLoopError
 
 __all__ = ["TARGETS", "AVR_DEEPC_MSG", "FlashError", "ModelHeader", "read_header", "default_build_dir",
@@ -151,10 +152,11 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
     except OSError as e:
         raise FlashError(f"cannot read model header {path}: {e.strerror}") from None
     macros = _macros(text)
-    missing = [n for n in ("SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI")
-               if n not in macros]
-    bad = [n for n in ("SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI")
-           if n in macros and _int_value(macros, n) is None]
+    need = ["SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI"]
+    if _int_value(macros, "SL_MODEL_KIND") == KIND_CODES["rom_mpc"]:
+        need.append("SL_MODEL_NU_PHYS")
+    missing = [n for n in need if n not in macros]
+    bad = [n for n in need if n in macros and _int_value(macros, n) is None]
     if missing or bad:
         parts = []
         if missing:
@@ -165,6 +167,8 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
                          "write it with `softloop codegen`")
     dims = {key: _int_value(macros, m) for m, key in _DIM_MACROS}
     dims["nz_ini"] = _int_value(macros, "SL_MODEL_NZ_INI")
+    if "SL_MODEL_NU_PHYS" in need:
+        dims["nu_phys"] = _int_value(macros, "SL_MODEL_NU_PHYS")
     kind = _int_value(macros, "SL_MODEL_KIND")
     h = _int_value(macros, "SL_MODEL_HASH")
     hdr = ModelHeader(path=path, kind=kind, hash=h, dims=dims)
@@ -224,12 +228,70 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
             if got != h:
                 problems.append(f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} "
                                 "(edited after codegen?)")
+    if kind == KIND_CODES["rom_mpc"]:
+        problems += _check_rom(text, macros, dims, arrays, h, hdr)
     if problems:
         raise FlashError(f"model header {path} does not match its dimension macros and hash "
                          f"(NU {dims['nu']}, NY {dims['ny']}, NX {dims['nx']}, T_ini {dims['t_ini']}, "
                          f"N {dims['horizon']}, SL_QP_N {dims['qp_n']}, SL_QP_M {dims['qp_m']}): "
                          + "; ".join(problems))
     return hdr
+
+
+def _check_rom(text: str, macros: dict, d: dict, arrays: dict, h: int, hdr: ModelHeader) -> list[str]:
+    """The ROM-MPC part of :func:`read_header`: problems (empty: the header is consistent)."""
+    problems = []
+    m = d["nu_phys"]
+    if d["nx"] < 1:
+        problems.append(f"SL_MODEL_NX = {d['nx']}, but a ROM-MPC model has a state (>= 1)")
+    if d["t_ini"] != 0 or d["nz_ini"] != 0:
+        problems.append(f"SL_MODEL_T_INI = {d['t_ini']} and SL_MODEL_NZ_INI = {d['nz_ini']}, but a ROM-MPC model has "
+                        "no past window (0)")
+    if not d["nu"] <= m <= 255:
+        problems.append(f"SL_MODEL_NU_PHYS = {m} is outside SL_MODEL_NU..255 = {d['nu']}..255")
+    if d["qp_n"] != d["horizon"] * d["nu"]:
+        problems.append(f"SL_QP_N = {d['qp_n']} but SL_MODEL_HORIZON * SL_MODEL_NU = "
+                        f"{d['horizon']} * {d['nu']} = {d['horizon'] * d['nu']}")
+    if d["qp_m"] not in (0, d["horizon"] * d["nu"]):
+        problems.append(f"SL_QP_M = {d['qp_m']} is neither 0 nor SL_MODEL_HORIZON * SL_MODEL_NU = "
+                        f"{d['horizon'] * d['nu']}")
+    if not re.search(r"^[ \t]*#[ \t]*define[ \t]+SL_MODEL_RD\(", _strip_comments(text), re.M):
+        problems.append("no SL_MODEL_RD (the model-array accessor rom_mpc.c reads through)")
+    n, p, nu, qn, qm, nh = d["nx"], d["ny"], d["nu"], d["qp_n"], d["qp_m"], d["horizon"]
+    want = {"A": (n * n, "SL_MODEL_NX * SL_MODEL_NX"), "B": (n * m, "SL_MODEL_NX * SL_MODEL_NU_PHYS"),
+            "C": (p * n, "SL_MODEL_NY * SL_MODEL_NX"), "D": (p * m, "SL_MODEL_NY * SL_MODEL_NU_PHYS"),
+            "L": (n * p, "SL_MODEL_NX * SL_MODEL_NY"), "T": (m * nu, "SL_MODEL_NU_PHYS * SL_MODEL_NU"),
+            "u_op": (m, "SL_MODEL_NU_PHYS"), "y_op": (p, "SL_MODEL_NY"), "H": (qn * qn, "SL_QP_N * SL_QP_N"),
+            "F_x": (qn * n, "SL_QP_N * SL_MODEL_NX"),
+            "F_ref": (qn * nh * p, "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY"),
+            "F_p": (qn * nu, "SL_QP_N * SL_MODEL_NU"), "A_con": (qm * qn, "SL_QP_M * SL_QP_N"),
+            "v_min": (nu, "SL_MODEL_NU"), "v_max": (nu, "SL_MODEL_NU"), "dv_max": (nu, "SL_MODEL_NU")}
+    for name in ROM_CONTRACT_ARRAYS:
+        n_want, expr = want[name]
+        if name == "A_con" and qm == 0:
+            if name in arrays:
+                problems.append("sl_model_A_con is present but SL_QP_M = 0 (it is omitted then)")
+            continue
+        if name not in arrays:
+            problems.append(f"no array sl_model_{name} ({expr} = {n_want} values)")
+            continue
+        size_expr, vals = arrays[name]
+        declared = _int_value({**macros, "__size": size_expr}, "__size")
+        if declared is None:
+            problems.append(f"sl_model_{name}[{size_expr}]: the size is not an integer expression")
+        elif declared != n_want:
+            problems.append(f"sl_model_{name} is declared [{size_expr}] = {declared}, but {expr} = {n_want}")
+        if vals.size != n_want:
+            problems.append(f"sl_model_{name} has {vals.size} values, but {expr} = {n_want}")
+        if not np.all(np.isfinite(vals)):
+            problems.append(f"sl_model_{name} has non-finite values")
+    hdr.arrays = {k: v for k, (_, v) in arrays.items()}
+    if not problems:
+        got = model_hash({k: d[k] for k in ROM_DIM_KEYS}, hdr.arrays, "rom_mpc")
+        if got != h:
+            problems.append(f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} "
+                            "(edited after codegen?)")
+    return problems
 
 
 # ------------------------------------------------------------------------------ building
@@ -417,7 +479,8 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     d = hdr.dims
-    print(f"model header {hdr.path}: {hdr.kind_name} {hdr.hash_hex}, NU {d['nu']}, NY {d['ny']}, NX {d['nx']}, "
+    phys = f", NU_PHYS {d['nu_phys']}" if "nu_phys" in d else ""
+    print(f"model header {hdr.path}: {hdr.kind_name} {hdr.hash_hex}, NU {d['nu']}{phys}, NY {d['ny']}, NX {d['nx']}, "
           f"SL_QP_N {d['qp_n']}, SL_QP_M {d['qp_m']}: ok")
     return 0
 

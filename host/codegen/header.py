@@ -26,9 +26,37 @@ a value that ``%.9g`` prints without a '.' or an exponent gets ``.0`` (``1`` -> 
 
 Refusals (:class:`CodegenError`, naming the array or the dimension): non-finite values, arrays
 missing or mis-sized for the dimensions in the artifact's meta, a Hessian that is not symmetric
-positive definite (in double, and in float32 as the firmware factors it), an unknown kind, a
-hash in the meta that does not match the arrays, and kind ``rom_mpc`` (an unstable observer,
-rho(A - L C) >= 1, is refused first; ROM-MPC headers are not generated yet).
+positive definite (in double, and in float32 as the firmware factors it), an unknown kind, and a
+hash in the meta that does not match the arrays.
+
+Kind ``rom_mpc`` (ROM-MPC, host/control/rom_mpc.py; artifacts from host/codegen/rom_artifact.py).
+The QP is in the independent inputs V = v(t) .. v(t+N-1) (time-major, N NU), the physical inputs
+are u = u_op + T v (T (NU_PHYS, NU), every row a single +-1 entry: antagonistic pairs share one
+v), and the model works on deviations from the operating point (u_op, y_op)::
+
+    minimise 1/2 V^T H V + q^T V,  q = F_x x_hat + F_ref (y_ref - y_op tiled) + F_p v_prev
+    x_hat (NX): the observer's estimate of x(t);  y_ref = y_ref(t+1) .. y_ref(t+N) (time-major, N NY)
+    v_prev (NU) = T^+ (u_prev - u_op): the V value of the input applied at t-1 (T^+ = (T^T T)^-1 T^T,
+                  the mean of +-(u_prev - u_op) over the inputs that share a v)
+    box   v_min <= v(t+i) <= v_max           (|u - u_op| <= u_max is |v| <= the pair's min u_max)
+    rate  A_con V in [-dv_max, dv_max] per row, the first NU rows shifted by +v_prev
+          (A_con row i*NU+j is v_j(t+i) - v_j(t+i-1); dv_max is the pair's min du_max, 1e30: none)
+    observer (predictor form, host/control/observer.py), every sample after the step:
+          x_hat(t+1) = A x_hat + B du + L (dy - C x_hat - D du),  du = u - u_op, dy = y - y_op
+
+Its arrays, in header (and hash) order, with their shapes (n = NX, m = NU_PHYS, p = NY):
+
+    A (n, n), B (n, m), C (p, n), D (p, m), L (n, p), T (m, NU), u_op (m,), y_op (p,),
+    H (QP_N, QP_N), F_x (QP_N, n), F_ref (QP_N, N p), F_p (QP_N, NU),
+    A_con (QP_M, QP_N) (omitted when QP_M == 0), v_min, v_max, dv_max (NU,)
+
+``SL_MODEL_HASH`` of a ROM-MPC header is FNV-1a 32-bit over the dimensions NU, NY, NX, T_INI (0),
+HORIZON, QP_N, QP_M, NU_PHYS as uint32 (NU_PHYS appended for this kind only), then every array
+above as float32, little-endian, in that order. ROM-MPC headers also define SL_MODEL_RD(arr, i),
+which reads element i of a model array (pgm_read_float on the AVR, where the arrays are in
+PROGMEM; arr[i] elsewhere). Refusals as for DeePC, and: an unstable observer (rho(A - L C) >= 1,
+checked first), a T whose rows are not single +-1 entries (the box would not be a box on V),
+T_INI != 0, v_min > v_max, dv_max < 0.
 """
 
 from __future__ import annotations
@@ -42,7 +70,8 @@ import numpy as np
 
 from host.learn.errors import ModelError
 
-__all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "CodegenError", "fnv1a32", "model_hash",
+__all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "ROM_CONTRACT_ARRAYS", "ROM_DIM_KEYS",
+           "contract_arrays", "dim_keys", "check_input_map", "CodegenError", "fnv1a32", "model_hash",
            "format_float", "check_observer", "validate_artifact", "render_header", "write_header",
            "parse_header_arrays", "parse_header_macros"]
 
@@ -52,6 +81,10 @@ GENERATOR_VERSION = "0.1.0"
 CONTRACT_ARRAYS = ("H", "F_ini", "F_ref", "A_con", "u_min", "u_max", "du_max")
 #: the dimension macros hashed, in order (meta keys are the lower-case names)
 DIM_KEYS = ("nu", "ny", "nx", "t_ini", "horizon", "qp_n", "qp_m")
+#: kind rom_mpc: its arrays, in header and hash order, and its hashed dimensions
+ROM_CONTRACT_ARRAYS = ("A", "B", "C", "D", "L", "T", "u_op", "y_op", "H", "F_x", "F_ref", "F_p", "A_con",
+                       "v_min", "v_max", "dv_max")
+ROM_DIM_KEYS = DIM_KEYS + ("nu_phys",)
 #: the DBC's MODEL_INFO.KIND value table
 KIND_CODES = {"deepc": 1, "rom_mpc": 2}
 #: a bound at or beyond this magnitude is infinite for the firmware (SL_QP_INFTY)
@@ -74,21 +107,31 @@ def fnv1a32(data: bytes) -> int:
     return h
 
 
-def _hash_bytes(dims: dict, arrays32: dict) -> bytes:
-    parts = [np.array([dims[k] for k in DIM_KEYS], dtype="<u4").tobytes()]
-    for k in CONTRACT_ARRAYS:
+def contract_arrays(kind: str = "deepc") -> tuple:
+    """The contract's arrays of a kind, in header and hash order."""
+    return ROM_CONTRACT_ARRAYS if kind == "rom_mpc" else CONTRACT_ARRAYS
+
+
+def dim_keys(kind: str = "deepc") -> tuple:
+    """The hashed dimensions of a kind, in hash order (meta keys)."""
+    return ROM_DIM_KEYS if kind == "rom_mpc" else DIM_KEYS
+
+
+def _hash_bytes(dims: dict, arrays32: dict, kind: str = "deepc") -> bytes:
+    parts = [np.array([dims[k] for k in dim_keys(kind)], dtype="<u4").tobytes()]
+    for k in contract_arrays(kind):
         if k == "A_con" and dims["qp_m"] == 0:
             continue
         parts.append(np.ascontiguousarray(arrays32[k], dtype="<f4").tobytes())
     return b"".join(parts)
 
 
-def model_hash(dims: dict, arrays: dict) -> int:
-    """SL_MODEL_HASH of the dimensions (meta keys ``DIM_KEYS``) and the contract's arrays, taken
-    as float32 (row-major)."""
-    a32 = {k: np.asarray(arrays[k], dtype=np.float32) for k in CONTRACT_ARRAYS
+def model_hash(dims: dict, arrays: dict, kind: str = "deepc") -> int:
+    """SL_MODEL_HASH of the dimensions (meta keys ``dim_keys(kind)``) and the contract's arrays,
+    taken as float32 (row-major). ``kind`` "deepc" (default) or "rom_mpc"."""
+    a32 = {k: np.asarray(arrays[k], dtype=np.float32) for k in contract_arrays(kind)
            if not (k == "A_con" and dims["qp_m"] == 0)}
-    return fnv1a32(_hash_bytes(dims, a32))
+    return fnv1a32(_hash_bytes(dims, a32, kind))
 
 
 # ------------------------------------------------------------------------------------ checking
@@ -131,51 +174,63 @@ def _check_finite(arrays: dict) -> None:
                                    f"index {idx}): not generated")
 
 
-def validate_artifact(artifact: dict) -> tuple[dict, dict]:
-    """Check an artifact ({"arrays", "meta"}) against the contract.
+def check_input_map(T, name: str = "T") -> np.ndarray:
+    """Refuses (CodegenError) an input map T (m, nv) that is not a selection with signs: every row
+    one entry +-1 and zeros elsewhere (then the box |u| <= u_max is a box on v), every column used."""
+    T = np.asarray(T, dtype=float)
+    if T.ndim != 2 or T.shape[0] < 1 or T.shape[1] < 1:
+        raise CodegenError(f"array {name} must be a (NU_PHYS, NU) matrix, got shape {T.shape}")
+    for j, row in enumerate(T):
+        nz = np.flatnonzero(row)
+        if len(nz) != 1 or abs(row[nz[0]]) != 1.0:
+            raise CodegenError(f"array {name} row {j} is {row.tolist()}: every row of the input map must be a single "
+                               "+1 or -1 entry (u_j = +-v_k), else the bound |u| <= u_max is not a box on V")
+    for k in range(T.shape[1]):
+        if not np.any(T[:, k]):
+            raise CodegenError(f"array {name} column {k} is zero: independent input v_{k} drives no physical input")
+    return T
 
-    Returns
-    -------
-    dims : dict   DIM_KEYS -> int
-    arrays32 : dict   the contract's arrays as float32, shaped as in the header (A_con absent when
-                      qp_m == 0)
 
-    Raises
-    ------
-    CodegenError   naming the array or dimension
-    """
-    meta, arrays = artifact.get("meta", {}), artifact.get("arrays", {})
-    kind = meta.get("kind")
-    if kind not in KIND_CODES:
-        raise CodegenError(f"unknown model kind {kind!r}: codegen writes headers for kind 'deepc' "
-                           "(ROM-MPC, kind 'rom_mpc', is not generated yet)")
-    _check_finite(arrays)
-    if kind == "rom_mpc":
-        if "L" in arrays:
-            for k in ("A", "C"):
-                if k not in arrays:
-                    raise CodegenError(f"rom_mpc artifact with an observer gain L has no array {k}")
-            check_observer(arrays["A"], arrays["C"], arrays["L"])
-        raise CodegenError("ROM-MPC headers are not generated yet (kind 'rom_mpc'); only kind 'deepc' is")
-    dims = {k: _dim(meta, k) for k in DIM_KEYS}
-    nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
-    for k in ("nu", "ny", "t_ini", "horizon", "qp_n"):
-        if dims[k] < 1:
-            raise CodegenError(f"dimension '{k}' must be >= 1, got {dims[k]}")
-    if nx != 0:
-        raise CodegenError(f"dimension 'nx' must be 0 for a DeePC model (it has no state), got {nx}")
-    if qn != nh * nu:
-        raise CodegenError(f"dimension 'qp_n' = {qn} must equal horizon * nu = {nh} * {nu} = {nh * nu}")
-    if qm not in (0, nh * nu):
-        raise CodegenError(f"dimension 'qp_m' = {qm} must be 0 (no rate limit) or horizon * nu = {nh * nu} "
-                           "(one rate row per input and step)")
+def _check_hessian(H32: np.ndarray, hint: str) -> None:
+    H = H32.astype(float)
+    asym = float(np.max(np.abs(H - H.T)))
+    scale = float(np.max(np.abs(H))) or 1.0
+    if asym > 1e-6 * scale:
+        i, j = np.unravel_index(int(np.argmax(np.abs(H - H.T))), H.shape)
+        raise CodegenError(f"Hessian H is not symmetric: |H[{i},{j}] - H[{j},{i}]| = {asym:.3e} "
+                           f"(max |H| {scale:.3e})")
+    ev = np.linalg.eigvalsh(0.5 * (H + H.T))
+    if not ev[0] > 0:
+        raise CodegenError(f"Hessian H is not positive definite: smallest eigenvalue {ev[0]:.6g} (largest "
+                           f"{ev[-1]:.6g}); {hint}")
+    try:
+        np.linalg.cholesky(H32)          # float32, as the firmware factors it
+    except np.linalg.LinAlgError:
+        raise CodegenError(f"Hessian H is not positive definite in float32 (eigenvalues {ev[0]:.3e} .. "
+                           f"{ev[-1]:.3e}, condition {ev[-1] / ev[0]:.3e}): too ill-conditioned for the "
+                           f"firmware; {hint}") from None
+
+
+def _check_meta_hash(meta: dict, h: int) -> None:
+    if meta.get("hash") is not None:
+        try:
+            mh = int(str(meta["hash"]), 16)
+        except ValueError:
+            raise CodegenError(f"'hash' in the artifact's meta is not hexadecimal: {meta['hash']!r}") from None
+        if mh != h:
+            raise CodegenError(f"the artifact's meta hash 0x{mh:08X} does not match its arrays (0x{h:08X}): the "
+                               "arrays or dimensions were changed after training; retrain or drop 'hash'")
+
+
+def _check_dt(meta: dict) -> None:
     dt = meta.get("dt")
     if not isinstance(dt, (int, float)) or isinstance(dt, bool) or not np.isfinite(dt) or dt <= 0:
         raise CodegenError(f"'dt' in the artifact's meta must be a positive number of seconds, got {dt!r}")
-    shapes = {"H": (qn, qn), "F_ini": (qn, ti * (nu + ny)), "F_ref": (qn, nh * ny), "A_con": (qm, qn),
-              "u_min": (nu,), "u_max": (nu,), "du_max": (nu,)}
+
+
+def _shaped(arrays: dict, names, shapes: dict, qm: int, dims_note: str) -> dict:
     out = {}
-    for k in CONTRACT_ARRAYS:
+    for k in names:
         if k == "A_con" and qm == 0:
             if k in arrays and np.asarray(arrays[k]).size != 0:
                 raise CodegenError(f"array A_con has shape {np.shape(arrays[k])} but qp_m = 0 (no rate limit); "
@@ -189,28 +244,108 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
         if a.shape != shapes[k]:
             want = " x ".join(str(s) for s in shapes[k])
             raise CodegenError(f"array {k} has shape {a.shape} but the dimensions in meta need ({want}) "
-                               f"(nu={nu}, ny={ny}, t_ini={ti}, horizon={nh}, qp_n={qn}, qp_m={qm})")
+                               f"({dims_note})")
         a32 = np.ascontiguousarray(a, dtype=np.float32)
         if not np.all(np.isfinite(a32)):
             raise CodegenError(f"array {k} overflows float32 (|value| > 3.4e38)")
         out[k] = a32
-    H = out["H"].astype(float)
-    asym = float(np.max(np.abs(H - H.T)))
-    scale = float(np.max(np.abs(H))) or 1.0
-    if asym > 1e-6 * scale:
-        i, j = np.unravel_index(int(np.argmax(np.abs(H - H.T))), H.shape)
-        raise CodegenError(f"Hessian H is not symmetric: |H[{i},{j}] - H[{j},{i}]| = {asym:.3e} "
-                           f"(max |H| {scale:.3e})")
-    ev = np.linalg.eigvalsh(0.5 * (H + H.T))
-    if not ev[0] > 0:
-        raise CodegenError(f"Hessian H is not positive definite: smallest eigenvalue {ev[0]:.6g} (largest "
-                           f"{ev[-1]:.6g}); increase R or lambda_g")
-    try:
-        np.linalg.cholesky(out["H"])          # float32, as the firmware factors it
-    except np.linalg.LinAlgError:
-        raise CodegenError(f"Hessian H is not positive definite in float32 (eigenvalues {ev[0]:.3e} .. "
-                           f"{ev[-1]:.3e}, condition {ev[-1] / ev[0]:.3e}): too ill-conditioned for the "
-                           "firmware; increase R or lambda_g") from None
+    return out
+
+
+def _validate_rom(meta: dict, arrays: dict) -> tuple[dict, dict]:
+    dims = {k: _dim(meta, k) for k in ROM_DIM_KEYS}
+    nu, ny, nx, ti, nh, qn, qm, m = (dims[k] for k in ROM_DIM_KEYS)
+    for k in ("nu", "ny", "nx", "horizon", "qp_n", "nu_phys"):
+        if dims[k] < 1:
+            raise CodegenError(f"dimension '{k}' must be >= 1 for a ROM-MPC model, got {dims[k]}")
+    if ti != 0:
+        raise CodegenError(f"dimension 't_ini' must be 0 for a ROM-MPC model (it has a state, not a past window), "
+                           f"got {ti}")
+    if qn != nh * nu:
+        raise CodegenError(f"dimension 'qp_n' = {qn} must equal horizon * nu = {nh} * {nu} = {nh * nu} "
+                           "(nu: the independent inputs v)")
+    if qm not in (0, nh * nu):
+        raise CodegenError(f"dimension 'qp_m' = {qm} must be 0 (no rate limit) or horizon * nu = {nh * nu} "
+                           "(one rate row per independent input and step)")
+    if nu > m:
+        raise CodegenError(f"dimension 'nu' = {nu} (independent inputs) exceeds 'nu_phys' = {m} (physical inputs)")
+    _check_dt(meta)
+    n, p = nx, ny
+    shapes = {"A": (n, n), "B": (n, m), "C": (p, n), "D": (p, m), "L": (n, p), "T": (m, nu), "u_op": (m,),
+              "y_op": (p,), "H": (qn, qn), "F_x": (qn, n), "F_ref": (qn, nh * p), "F_p": (qn, nu),
+              "A_con": (qm, qn), "v_min": (nu,), "v_max": (nu,), "dv_max": (nu,)}
+    note = f"nu={nu}, nu_phys={m}, ny={ny}, nx={nx}, horizon={nh}, qp_n={qn}, qp_m={qm}"
+    out = _shaped(arrays, ROM_CONTRACT_ARRAYS, shapes, qm, note)
+    check_input_map(out["T"])
+    _check_hessian(out["H"], "give the inputs a weight (Wu or Wdu > 0) or weight outputs the inputs reach")
+    lo, hi = out["v_min"], out["v_max"]
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise CodegenError(f"v_min > v_max for independent input {j} ({lo[j]} > {hi[j]})")
+    if np.any(out["dv_max"] < 0):
+        j = int(np.argmax(out["dv_max"] < 0))
+        raise CodegenError(f"dv_max is negative for independent input {j} ({out['dv_max'][j]})")
+    if qm > 0:
+        want = np.eye(qn, dtype=np.float32) - np.eye(qn, k=-nu, dtype=np.float32)
+        if not np.array_equal(out["A_con"], want):
+            i = int(np.argmax(np.any(out["A_con"] != want, axis=1)))
+            raise CodegenError(f"array A_con row {i} is not the rate row v_j(t+i) - v_j(t+i-1) of the contract "
+                               "(A_con = I - (the identity shifted down by nu rows))")
+    check_observer(out["A"].astype(float), out["C"].astype(float), out["L"].astype(float))
+    h = model_hash(dims, out, "rom_mpc")
+    _check_meta_hash(meta, h)
+    return dims, out
+
+
+def validate_artifact(artifact: dict) -> tuple[dict, dict]:
+    """Check an artifact ({"arrays", "meta"}) against the contract.
+
+    Returns
+    -------
+    dims : dict   ``dim_keys(kind)`` -> int
+    arrays32 : dict   the contract's arrays as float32, shaped as in the header (A_con absent when
+                      qp_m == 0)
+
+    Raises
+    ------
+    CodegenError   naming the array or dimension
+    """
+    meta, arrays = artifact.get("meta", {}), artifact.get("arrays", {})
+    kind = meta.get("kind")
+    if kind not in KIND_CODES:
+        raise CodegenError(f"unknown model kind {kind!r}: codegen writes headers for kinds 'deepc' "
+                           "(softloop train deepc) and 'rom_mpc' (softloop train rom-mpc)")
+    _check_finite(arrays)
+    if kind == "rom_mpc":
+        if "L" in arrays:
+            for k in ("A", "C"):
+                if k not in arrays:
+                    raise CodegenError(f"rom_mpc artifact with an observer gain L has no array {k}")
+            sA, sC, sL = (np.shape(arrays[k]) for k in ("A", "C", "L"))
+            if len(sA) == 2 and len(sC) == 2 and sA[0] == sA[1] == sC[1] and sL == (sA[0], sC[0]):
+                check_observer(arrays["A"], arrays["C"], arrays["L"])   # first, whatever else is wrong
+        if not any(k in arrays for k in ("H", "F_x", "F_ref", "F_p")):
+            raise CodegenError("rom_mpc artifact has no condensed QP (arrays H, F_x, F_ref, F_p are missing): make "
+                               "it with host.codegen.rom_artifact (softloop train rom-mpc)")
+        return _validate_rom(meta, arrays)
+    dims = {k: _dim(meta, k) for k in DIM_KEYS}
+    nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
+    for k in ("nu", "ny", "t_ini", "horizon", "qp_n"):
+        if dims[k] < 1:
+            raise CodegenError(f"dimension '{k}' must be >= 1, got {dims[k]}")
+    if nx != 0:
+        raise CodegenError(f"dimension 'nx' must be 0 for a DeePC model (it has no state), got {nx}")
+    if qn != nh * nu:
+        raise CodegenError(f"dimension 'qp_n' = {qn} must equal horizon * nu = {nh} * {nu} = {nh * nu}")
+    if qm not in (0, nh * nu):
+        raise CodegenError(f"dimension 'qp_m' = {qm} must be 0 (no rate limit) or horizon * nu = {nh * nu} "
+                           "(one rate row per input and step)")
+    _check_dt(meta)
+    shapes = {"H": (qn, qn), "F_ini": (qn, ti * (nu + ny)), "F_ref": (qn, nh * ny), "A_con": (qm, qn),
+              "u_min": (nu,), "u_max": (nu,), "du_max": (nu,)}
+    out = _shaped(arrays, CONTRACT_ARRAYS, shapes, qm,
+                  f"nu={nu}, ny={ny}, t_ini={ti}, horizon={nh}, qp_n={qn}, qp_m={qm}")
+    _check_hessian(out["H"], "increase R or lambda_g")
     lo, hi = out["u_min"], out["u_max"]
     if np.any(lo > hi):
         j = int(np.argmax(lo > hi))
@@ -219,14 +354,7 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
         j = int(np.argmax(out["du_max"] < 0))
         raise CodegenError(f"du_max is negative for input {j} ({out['du_max'][j]})")
     h = model_hash(dims, out)
-    if meta.get("hash") is not None:
-        try:
-            mh = int(str(meta["hash"]), 16)
-        except ValueError:
-            raise CodegenError(f"'hash' in the artifact's meta is not hexadecimal: {meta['hash']!r}") from None
-        if mh != h:
-            raise CodegenError(f"the artifact's meta hash 0x{mh:08X} does not match its arrays (0x{h:08X}): the "
-                               "arrays or dimensions were changed after training; retrain or drop 'hash'")
+    _check_meta_hash(meta, h)
     return dims, out
 
 
@@ -274,17 +402,13 @@ def _fmt_setting(v) -> str:
     return str(v)
 
 
-def render_header(artifact: dict, source: str, name: str | None = None) -> tuple[str, dict]:
-    """The header text and a summary (hash, dims, bytes per array in float32, total).
-
-    ``source`` is the artifact's file name for the first comment line; ``name`` an optional model
-    name for the comment (the C names are fixed by the contract).
-    """
-    dims, a = validate_artifact(artifact)
-    meta = artifact["meta"]
-    h = model_hash(dims, a)
+def _units(meta: dict) -> tuple[str, str, str]:
     units = meta.get("units") or {}
-    u_units, y_units, t_units = units.get("u", ""), units.get("y", ""), units.get("t", "s")
+    return units.get("u", ""), units.get("y", ""), units.get("t", "s")
+
+
+def _top_comment(meta: dict, source: str, name: str | None) -> list[str]:
+    u_units, y_units, t_units = _units(meta)
     settings = dict(meta.get("settings") or {})
     L = [f"/* Generated by softloop codegen {GENERATOR_VERSION} from {_comment(Path(str(source)).name)}; "
          "do not edit."]
@@ -298,6 +422,98 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
             v = "none"
         L.append(f" * {_comment(k)} {_comment(_fmt_setting(v))}")
     L.append(f" * units: u in {_comment(u_units)}, y in {_comment(y_units)}, dt in {_comment(t_units)} */")
+    return L
+
+
+def _summary(meta: dict, dims: dict, a: dict, h: int) -> dict:
+    sizes = {k: int(v.size * 4) for k, v in a.items()}
+    return {"kind": meta["kind"], "method": meta.get("method", meta["kind"]), "hash": f"0x{h:08X}",
+            "dims": dims, "dt": float(meta["dt"]), "bytes": sizes, "total_bytes": int(sum(sizes.values())),
+            "generator_version": GENERATOR_VERSION}
+
+
+def _render_rom(dims: dict, a: dict, meta: dict, source: str, name: str | None) -> tuple[str, dict]:
+    h = model_hash(dims, a, "rom_mpc")
+    u_units, y_units, _ = _units(meta)
+    nu, ny, nx, ti, nh, qn, qm, m = (dims[k] for k in ROM_DIM_KEYS)
+    L = _top_comment(meta, source, name)
+    L += [
+        "#ifndef SL_MODEL_HEADER_GUARD",
+        "#define SL_MODEL_HEADER_GUARD",
+        f'#define SL_MODEL_GENERATOR_VERSION "{GENERATOR_VERSION}"',
+        "#define SL_MODEL_KIND_DEEPC 1u      /* matches the DBC's MODEL_INFO.KIND value table (DEEPC = 1, "
+        "ROM_MPC = 2) */",
+        "#define SL_MODEL_KIND_ROM_MPC 2u",
+        "#define SL_MODEL_KIND SL_MODEL_KIND_ROM_MPC",
+        f"#define SL_MODEL_HASH 0x{h:08X}u   /* FNV-1a 32-bit over the little-endian bytes of: the dimension "
+        "macros' values as uint32 in the order NU, NY, NX, T_INI, HORIZON, QP_N, QP_M, NU_PHYS, then every array "
+        "below as float32 in the order listed */",
+        f"#define SL_MODEL_NU {nu}u              /* independent inputs v (the QP's inputs per step) */",
+        f"#define SL_MODEL_NU_PHYS {m}u         /* physical inputs u = u_op + T v */",
+        f"#define SL_MODEL_NY {ny}u              /* outputs p */",
+        f"#define SL_MODEL_NX {nx}u              /* model state n (observer) */",
+        f"#define SL_MODEL_T_INI {ti}u           /* no past window (ROM-MPC has a state) */",
+        f"#define SL_MODEL_HORIZON {nh}u",
+        f"#define SL_MODEL_DT_S {format_float(meta['dt'])}",
+        "#define SL_MODEL_NZ_INI 0u",
+        f"#define SL_QP_N {qn}u                 /* = HORIZON * NU (independent inputs over the horizon) */",
+        f"#define SL_QP_M {qm}u                 /* rate-limit rows (0 when there is no rate limit) */",
+        f"#define SL_MODEL_U_UNITS {_c_string(u_units)}",
+        f"#define SL_MODEL_Y_UNITS {_c_string(y_units)}",
+        "#if defined(__AVR__)",
+        "#include <avr/pgmspace.h>",
+        "#define SL_MODEL_CONST const PROGMEM",
+        "#define SL_MODEL_RD(arr, i) pgm_read_float(&(arr)[(i)]) /* element i of a model array */",
+        "#else",
+        "#define SL_MODEL_CONST const",
+        "#define SL_MODEL_RD(arr, i) ((arr)[(i)])",
+        "#endif",
+        "/* QP solved every predictive step (ROM-MPC condensed in the independent inputs; see",
+        " * host/control/rom_mpc.py and host/codegen/header.py):",
+        " *   minimise 1/2 V^T H V + q^T V,  q = F_x x_hat + F_ref (y_ref - y_op tiled) + F_p v_prev",
+        " *   V = v(t) .. v(t+N-1), time-major (N*NU); u(t) = u_op + T v(t) is applied",
+        " *   x_hat (NX): the observer's estimate of x(t); y_ref = y_ref(t+1) .. y_ref(t+N), time-major (N*NY)",
+        " *   v_prev (NU) = T^+ (u_prev - u_op), T^+ = (T^T T)^-1 T^T (u_prev: the input applied at t-1)",
+        " *   box:  v_min <= v(t+i) <= v_max for every i",
+        " *   rate: A_con V in [-dv_max, dv_max] per row, the first NU rows shifted by +v_prev",
+        " *         (A_con row i*NU+j is v_j(t+i) - v_j(t+i-1)); dv_max 1e30f: no limit",
+        " * Observer (predictor form), after the step with u(t) applied and y(t) measured:",
+        " *   x_hat(t+1) = A x_hat + B (u - u_op) + L (y - y_op - C x_hat - D (u - u_op)) */",
+    ]
+    notes = {"A": "row-major (NX x NX)", "B": "row-major (NX x NU_PHYS)", "C": "row-major (NY x NX)",
+             "D": "row-major (NY x NU_PHYS)", "L": "row-major (NX x NY), observer gain",
+             "T": "row-major (NU_PHYS x NU), input map u = u_op + T v", "u_op": "operating point of u",
+             "y_op": "operating point of y", "H": "row-major, symmetric positive definite",
+             "F_x": "row-major (QP_N x NX)", "F_ref": "row-major (QP_N x HORIZON NY)",
+             "F_p": "row-major (QP_N x NU)", "A_con": "row-major (QP_M x QP_N)", "v_min": "", "v_max": "",
+             "dv_max": "large (1e30f) when unbounded"}
+    sizes = {"A": "SL_MODEL_NX * SL_MODEL_NX", "B": "SL_MODEL_NX * SL_MODEL_NU_PHYS",
+             "C": "SL_MODEL_NY * SL_MODEL_NX", "D": "SL_MODEL_NY * SL_MODEL_NU_PHYS",
+             "L": "SL_MODEL_NX * SL_MODEL_NY", "T": "SL_MODEL_NU_PHYS * SL_MODEL_NU", "u_op": "SL_MODEL_NU_PHYS",
+             "y_op": "SL_MODEL_NY", "H": "SL_QP_N * SL_QP_N", "F_x": "SL_QP_N * SL_MODEL_NX",
+             "F_ref": "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY", "F_p": "SL_QP_N * SL_MODEL_NU",
+             "A_con": "SL_QP_M * SL_QP_N", "v_min": "SL_MODEL_NU", "v_max": "SL_MODEL_NU", "dv_max": "SL_MODEL_NU"}
+    for k in ROM_CONTRACT_ARRAYS:
+        if k == "A_con" and qm == 0:
+            continue
+        L += _array_lines(k, sizes[k], a[k], notes[k])
+    L.append("#endif")
+    return "\n".join(L) + "\n", _summary(meta, dims, a, h)
+
+
+def render_header(artifact: dict, source: str, name: str | None = None) -> tuple[str, dict]:
+    """The header text and a summary (hash, dims, bytes per array in float32, total).
+
+    ``source`` is the artifact's file name for the first comment line; ``name`` an optional model
+    name for the comment (the C names are fixed by the contract).
+    """
+    dims, a = validate_artifact(artifact)
+    meta = artifact["meta"]
+    if meta["kind"] == "rom_mpc":
+        return _render_rom(dims, a, meta, source, name)
+    h = model_hash(dims, a)
+    u_units, y_units, _ = _units(meta)
+    L = _top_comment(meta, source, name)
     kind_macro = "SL_MODEL_KIND_DEEPC" if meta["kind"] == "deepc" else "SL_MODEL_KIND_ROM_MPC"
     nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
     L += [
@@ -347,11 +563,7 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
     L += _array_lines("u_max", "SL_MODEL_NU", a["u_max"], "")
     L += _array_lines("du_max", "SL_MODEL_NU", a["du_max"], "large (1e30f) when unbounded")
     L.append("#endif")
-    sizes = {k: int(v.size * 4) for k, v in a.items()}
-    summary = {"kind": meta["kind"], "method": meta.get("method", meta["kind"]), "hash": f"0x{h:08X}",
-               "dims": dims, "dt": float(meta["dt"]), "bytes": sizes, "total_bytes": int(sum(sizes.values())),
-               "generator_version": GENERATOR_VERSION}
-    return "\n".join(L) + "\n", summary
+    return "\n".join(L) + "\n", _summary(meta, dims, a, h)
 
 
 def write_header(artifact: dict, out: str | Path, source: str, name: str | None = None) -> dict:

@@ -3,7 +3,8 @@
  * A header whose macros or arrays disagree stops the build here, with a message naming the
  * mismatch. The content hash (SL_MODEL_HASH) cannot be recomputed by the preprocessor: the
  * build checks it before compiling (python -m host.codegen.flash check, run by CMake), and
- * sl_deepc_init checks it again on the target (sl_deepc_model_hash). */
+ * sl_deepc_init / sl_rom_mpc_init check it again on the target (sl_deepc_model_hash,
+ * sl_rom_mpc_model_hash). */
 #ifndef SL_MODEL_CHECK_H
 #define SL_MODEL_CHECK_H
 
@@ -70,6 +71,60 @@ SL_STATIC_ASSERT(sizeof(sl_model_A_con) == sizeof(float) * SL_QP_M * SL_QP_N,
 SL_STATIC_ASSERT(sizeof(sl_model_u_min) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_min_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_u_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_max_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_du_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_du_max_is_not_SL_MODEL_NU);
+#endif
+
+/* --- ROM-MPC: the condensed QP in the independent inputs (host/control/rom_mpc.py) -------- */
+#if SL_MODEL_KIND == SL_MODEL_KIND_ROM_MPC
+#if !defined(SL_MODEL_NU_PHYS) || !defined(SL_MODEL_HORIZON) || !defined(SL_MODEL_T_INI)
+#error "model header: SL_MODEL_NU_PHYS, SL_MODEL_HORIZON or SL_MODEL_T_INI is not defined (ROM-MPC)"
+#endif
+#if !defined(SL_MODEL_RD)
+#error "model header: SL_MODEL_RD (the model-array accessor) is not defined (ROM-MPC)"
+#endif
+#if SL_MODEL_NX < 1
+#error "model header: SL_MODEL_NX must be >= 1 for a ROM-MPC model (the observer's state)"
+#endif
+#if SL_MODEL_T_INI != 0
+#error "model header: SL_MODEL_T_INI must be 0 for a ROM-MPC model (no past window)"
+#endif
+#if SL_MODEL_NU_PHYS < SL_MODEL_NU || SL_MODEL_NU_PHYS > 255
+#error "model header: SL_MODEL_NU_PHYS must be SL_MODEL_NU..255 (physical inputs u = u_op + T v)"
+#endif
+#if SL_QP_N != SL_MODEL_HORIZON * SL_MODEL_NU
+#error "model header: SL_QP_N != SL_MODEL_HORIZON * SL_MODEL_NU (the QP's variables are the N future independent inputs)"
+#endif
+#if SL_QP_M != 0 && SL_QP_M != SL_MODEL_HORIZON * SL_MODEL_NU
+#error "model header: SL_QP_M is neither 0 nor SL_MODEL_HORIZON * SL_MODEL_NU (one rate row per future independent input)"
+#endif
+SL_STATIC_ASSERT(sizeof(sl_model_A) == sizeof(float) * SL_MODEL_NX * SL_MODEL_NX,
+                 model_header_sl_model_A_is_not_NX_x_NX);
+SL_STATIC_ASSERT(sizeof(sl_model_B) == sizeof(float) * SL_MODEL_NX * SL_MODEL_NU_PHYS,
+                 model_header_sl_model_B_is_not_NX_x_NU_PHYS);
+SL_STATIC_ASSERT(sizeof(sl_model_C) == sizeof(float) * SL_MODEL_NY * SL_MODEL_NX,
+                 model_header_sl_model_C_is_not_NY_x_NX);
+SL_STATIC_ASSERT(sizeof(sl_model_D) == sizeof(float) * SL_MODEL_NY * SL_MODEL_NU_PHYS,
+                 model_header_sl_model_D_is_not_NY_x_NU_PHYS);
+SL_STATIC_ASSERT(sizeof(sl_model_L) == sizeof(float) * SL_MODEL_NX * SL_MODEL_NY,
+                 model_header_sl_model_L_is_not_NX_x_NY);
+SL_STATIC_ASSERT(sizeof(sl_model_T) == sizeof(float) * SL_MODEL_NU_PHYS * SL_MODEL_NU,
+                 model_header_sl_model_T_is_not_NU_PHYS_x_NU);
+SL_STATIC_ASSERT(sizeof(sl_model_u_op) == sizeof(float) * SL_MODEL_NU_PHYS, model_header_sl_model_u_op_is_not_NU_PHYS);
+SL_STATIC_ASSERT(sizeof(sl_model_y_op) == sizeof(float) * SL_MODEL_NY, model_header_sl_model_y_op_is_not_NY);
+SL_STATIC_ASSERT(sizeof(sl_model_H) == sizeof(float) * SL_QP_N * SL_QP_N,
+                 model_header_sl_model_H_is_not_SL_QP_N_x_SL_QP_N);
+SL_STATIC_ASSERT(sizeof(sl_model_F_x) == sizeof(float) * SL_QP_N * SL_MODEL_NX,
+                 model_header_sl_model_F_x_is_not_SL_QP_N_x_NX);
+SL_STATIC_ASSERT(sizeof(sl_model_F_ref) == sizeof(float) * SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY,
+                 model_header_sl_model_F_ref_is_not_SL_QP_N_x_HORIZON_NY);
+SL_STATIC_ASSERT(sizeof(sl_model_F_p) == sizeof(float) * SL_QP_N * SL_MODEL_NU,
+                 model_header_sl_model_F_p_is_not_SL_QP_N_x_NU);
+#if SL_QP_M > 0
+SL_STATIC_ASSERT(sizeof(sl_model_A_con) == sizeof(float) * SL_QP_M * SL_QP_N,
+                 model_header_sl_model_A_con_is_not_SL_QP_M_x_SL_QP_N);
+#endif
+SL_STATIC_ASSERT(sizeof(sl_model_v_min) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_v_min_is_not_SL_MODEL_NU);
+SL_STATIC_ASSERT(sizeof(sl_model_v_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_v_max_is_not_SL_MODEL_NU);
+SL_STATIC_ASSERT(sizeof(sl_model_dv_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_dv_max_is_not_SL_MODEL_NU);
 #endif
 
 #endif

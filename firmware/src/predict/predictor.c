@@ -240,7 +240,7 @@ sl_pred_status_t sl_pred_step(const float *y, bool y_fresh, float *u_out, sl_pre
             s_p.have_y = true;
         }
         for (uint32_t i = 0; i < PRED_NY; ++i) {
-            y_push[i] = s_p.have_y ? s_p.y_last[i] : NAN;
+            y_push[i] = s_p.have_y ? s_p.y_last[i] : (float)NAN;
         }
 #if defined(PRED_KIND_DEEPC)
         (void)sl_deepc_push(&s_p.ws, u, y_push);

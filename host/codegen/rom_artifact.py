@@ -1,0 +1,283 @@
+"""``softloop train rom-mpc``: a discrete LTI (given, or fitted on a dataset with ERA / DMDc) ->
+condensed ROM-MPC QP + observer gain -> a ``rom_mpc`` artifact for ``softloop codegen``.
+
+The artifact (:func:`host.learn.model.save_artifact`, same container as
+:mod:`host.codegen.deepc_artifact`) holds exactly the header contract's arrays of kind
+``rom_mpc`` (see :mod:`host.codegen.header`), in double:
+
+    A (n, n), B (n, m), C (p, n), D (p, m)      the model (deviations from u_op, y_op)
+    L (n, p)                                    observer gain (pole placement or Kalman)
+    T (m, nv)                                   input map u = u_op + T v (antagonistic pairs)
+    u_op (m,), y_op (p,)                        operating point (zeros for a given LTI)
+    H (N nv, N nv), F_x (N nv, n), F_ref (N nv, N p), F_p (N nv, nv)
+    A_con (N nv or 0, N nv)                     rate rows in V (I minus the identity shifted by nv)
+    v_min, v_max, dv_max (nv,)                  box and rate limit on v (dv_max 1e30: none)
+
+H, F_x, F_ref are :class:`host.control.rom_mpc.ROMMPC`'s, times ``cost_scale``; F_p is ROMMPC's
+F_p (which acts on the physical u_prev) times T, so that it acts on v_prev = T^+ u_prev (the same
+for every u_prev = T v_prev). The cost scale (default: the power of ten that brings the mean of
+H's diagonal nearest to 1) does not change the minimiser; it keeps H O(1) for the firmware's
+float32 ADMM solver, whose rho follows H's scale. For the host controller the artifact also holds
+the unscaled ROMMPC maps (Phi, Gamma) and the physical bounds u_max, du_max (m,).
+
+Bounds: |u - u_op| <= u_max and |u_k - u_{k-1}| <= du_max per physical input; an independent
+input v shared by an antagonistic pair gets the smaller bound of the two (each row of T is a
+single +-1, so |u_j| = |v_k|).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from host.codegen.deepc_artifact import select_outputs
+from host.codegen.header import INFTY, check_input_map, check_observer, model_hash, validate_artifact
+from host.control.observer import kalman_gain, place_gain
+from host.control.rom_mpc import ROMMPC, antagonistic_map
+from host.learn.errors import DataError, ModelError
+from host.learn.lti import DiscreteLTI
+from host.learn.model import ARTIFACT_VERSION
+
+__all__ = ["ROM_DEFAULTS", "auto_cost_scale", "rom_artifact", "train_rom", "parse_pairs", "add_train_rom_args",
+           "cmd_train_rom"]
+
+#: defaults of ``softloop train rom-mpc``
+ROM_DEFAULTS = dict(method="era", r=6, horizon=10, Wy=1.0, Wu=0.0, Wdu=0.0)
+
+
+def _per_channel(v, k: int, name: str, positive: bool = False) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.size == 1:
+        a = np.full(k, float(a[0]))
+    if a.shape != (k,):
+        raise ModelError(f"{name} must be one value or {k} values (one per channel), got {a.size}")
+    if np.any(np.isnan(a)):
+        raise ModelError(f"{name} must not be NaN, got {a.tolist()}")
+    if positive and np.any(a <= 0):
+        raise ModelError(f"{name} must be > 0, got {a.tolist()}")
+    return a
+
+
+def auto_cost_scale(H: np.ndarray) -> float:
+    """The power of ten s with s * mean(diag H) nearest to 1 (in decades)."""
+    d = float(np.mean(np.diag(H)))
+    if not (np.isfinite(d) and d > 0):
+        raise ModelError(f"the condensed Hessian's mean diagonal is {d}: cannot scale the cost")
+    return float(10.0 ** -round(np.log10(d)))
+
+
+def parse_pairs(text) -> list[tuple[int, int]]:
+    """'0:1,2:3' -> [(0, 1), (2, 3)] (None or '' -> [])."""
+    if text is None or (isinstance(text, str) and not text.strip()):
+        return []
+    if not isinstance(text, str):
+        return [(int(a), int(b)) for a, b in text]
+    out = []
+    for part in text.split(","):
+        bits = part.strip().split(":")
+        if len(bits) != 2 or not all(b.strip().lstrip("-").isdigit() for b in bits):
+            raise ModelError(f"--pairs takes comma-separated input index pairs a:b (u_b = -u_a), e.g. 0:1,2:3; "
+                             f"got {text!r}")
+        out.append((int(bits[0]), int(bits[1])))
+    return out
+
+
+def rom_artifact(sys: DiscreteLTI, horizon: int = 10, Wy=1.0, Wu=0.0, Wdu=0.0, u_max=INFTY, du_max=None,
+                 pairs=None, observer_poles=None, kalman_Q=None, kalman_R=None, u_op=None, y_op=None,
+                 cost_scale="auto", method: str = "lti", units=None, input_names=None, output_names=None,
+                 extra_meta=None) -> tuple[dict, ROMMPC]:
+    """The rom_mpc artifact of ROM-MPC on ``sys``; returns (artifact, host controller).
+
+    Parameters
+    ----------
+    sys : DiscreteLTI             the model (on deviations from u_op, y_op)
+    horizon : int                 N (outputs y(t+1) .. y(t+N))
+    Wy, Wu, Wdu : scalar or (p,), (m,), (m,) diagonal weights (ROMMPC's)
+    u_max : scalar or (m,)        bound on |u - u_op| (INFTY or inf: none)
+    du_max : scalar, (m,) or None bound on |u_k - u_{k-1}| (None: no rate limit)
+    pairs : list of (a, b)        antagonistic pairs, u_b = -u_a (None: every input independent)
+    observer_poles : (n,) or None pole placement of A - L C; else the steady-state Kalman gain
+    kalman_Q, kalman_R : (n, n) / (p, p), scalars (times I) or None (I)
+    u_op, y_op : (m,), (p,) or None (zeros)
+    cost_scale : "auto" or float > 0
+
+    Raises ModelError (sizes, weights, bounds, observer), CodegenError (what the header refuses).
+    """
+    n, m, p = sys.n, sys.m, sys.p
+    if int(horizon) < 1:
+        raise ModelError(f"horizon must be >= 1, got {horizon}")
+    N = int(horizon)
+    pairs = parse_pairs(pairs)
+    T = antagonistic_map(m, pairs) if pairs else np.eye(m)
+    check_input_map(T)
+    nv = T.shape[1]
+    umax = np.minimum(_per_channel(u_max, m, "u_max", positive=True), INFTY)
+    dumax = None if du_max is None else np.minimum(_per_channel(du_max, m, "du_max", positive=True), INFTY)
+    ctl = ROMMPC(sys, N, Wy=Wy, Wu=Wu, Wdu=Wdu, u_max=umax, du_max=dumax, T=T)
+    s = auto_cost_scale(ctl.H) if cost_scale == "auto" else float(cost_scale)
+    if not (np.isfinite(s) and s > 0):
+        raise ModelError(f"cost_scale must be a positive number, got {cost_scale!r}")
+    # observer
+    if observer_poles is not None:
+        L = place_gain(sys, observer_poles)
+        obs = {"observer": "poles", "observer_poles": np.asarray(observer_poles, dtype=complex).real.tolist()}
+    else:
+        Q = None if kalman_Q is None else (np.eye(n) * float(kalman_Q) if np.ndim(kalman_Q) == 0 else kalman_Q)
+        R = None if kalman_R is None else (np.eye(p) * float(kalman_R) if np.ndim(kalman_R) == 0 else kalman_R)
+        L = kalman_gain(sys, Q, R)
+        obs = {"observer": "kalman", "kalman_Q": None if kalman_Q is None else np.asarray(kalman_Q).tolist(),
+               "kalman_R": None if kalman_R is None else np.asarray(kalman_R).tolist()}
+    L = np.real_if_close(np.asarray(L))
+    if np.iscomplexobj(L):
+        raise ModelError("the observer gain is complex: give the observer poles in conjugate pairs")
+    rho = check_observer(sys.A, sys.C, L)
+    # independent-input bounds: the smaller of the inputs sharing a v
+    vmax = np.array([umax[T[:, k] != 0].min() for k in range(nv)])
+    dvmax = np.full(nv, INFTY) if dumax is None else np.array([dumax[T[:, k] != 0].min() for k in range(nv)])
+    rate = dumax is not None
+    Nv = N * nv
+    u_op = np.zeros(m) if u_op is None else _per_channel(u_op, m, "u_op")
+    y_op = np.zeros(p) if y_op is None else _per_channel(y_op, p, "y_op")
+    arrays = {"A": sys.A, "B": sys.B, "C": sys.C, "D": sys.D, "L": L, "T": T, "u_op": u_op, "y_op": y_op,
+              "H": s * ctl.H, "F_x": s * ctl.F_x, "F_ref": s * ctl.F_r, "F_p": s * (ctl.F_p @ T),
+              "A_con": (np.eye(Nv) - np.eye(Nv, k=-nv)) if rate else np.zeros((0, Nv)),
+              "v_min": -vmax, "v_max": vmax, "dv_max": dvmax,
+              "Phi": ctl.Phi, "Gamma": ctl.Gamma, "u_max": umax, "du_max": np.full(m, INFTY) if dumax is None else dumax}
+    dims = {"nu": nv, "ny": p, "nx": n, "t_ini": 0, "horizon": N, "qp_n": Nv, "qp_m": Nv if rate else 0,
+            "nu_phys": m}
+    ev = np.linalg.eigvalsh(arrays["H"])
+    settings = {"N": N, "Wy": np.asarray(Wy, dtype=float).tolist(), "Wu": np.asarray(Wu, dtype=float).tolist(),
+                "Wdu": np.asarray(Wdu, dtype=float).tolist(), "u_max": umax.tolist(),
+                "du_max": None if dumax is None else dumax.tolist(), "pairs": [list(pr) for pr in pairs],
+                "cost_scale": s, "observer": obs["observer"]}
+    units = units or {}
+    meta = {"format": "softloop-model", "version": ARTIFACT_VERSION, "kind": "rom_mpc", "method": f"rom_mpc({method})",
+            **dims, "m": m, "p": p, "n": n, "dt": float(sys.dt),
+            "units": {"u": units.get("u", ""), "y": units.get("y", ""), "t": units.get("t", "s")},
+            "input_names": list(input_names or []), "output_names": list(output_names or []),
+            "settings": settings, **obs, "observer_spectral_radius": rho,
+            "model_spectral_radius": sys.spectral_radius(), "eig_H": [float(ev[0]), float(ev[-1])],
+            "cond_H": float(ev[-1] / ev[0]), **(extra_meta or {}),
+            "hash": f"0x{model_hash(dims, arrays, 'rom_mpc'):08X}"}
+    art = {"arrays": arrays, "meta": meta}
+    validate_artifact(art)          # what the header would refuse, refused now
+    return art, ctl
+
+
+def train_rom(ds, method: str = "era", r: int | None = 6, horizon: int = 10, outputs=None, fit_options=None,
+              **mpc) -> tuple[dict, ROMMPC]:
+    """ROM-MPC from a dataset: fit ``method`` (host.learn METHODS: era or dmdc) with order ``r`` on the
+    training trials, keep ``outputs`` (names or indices; None: all), then :func:`rom_artifact` with the
+    model's operating point as (u_op, y_op). ``mpc``: rom_artifact's keyword arguments."""
+    from host.learn import fit
+
+    if method not in ("era", "dmdc"):
+        raise DataError(f"ROM-MPC trains on an ERA or DMDc model (--method era|dmdc), got {method!r}")
+    if not ds.train:
+        raise DataError("the dataset has no training trials")
+    opts = dict(fit_options or {})
+    if r is not None:
+        opts["r"] = int(r)
+    model = fit(method, ds, **opts)
+    lti = model.lti
+    oi = select_outputs(ds, outputs)
+    sys = DiscreteLTI(lti.A, lti.B, lti.C[oi], lti.D[oi], lti.dt)
+    names = ds.output_names
+    extra = {"robot": ds.robot, "dataset": ds.source, "model_method": method, "r": int(lti.n),
+             "output_index": oi, "train_trials": len(ds.train)}
+    return rom_artifact(sys, horizon=horizon, u_op=model.u_ref, y_op=np.asarray(model.y_ref)[oi], method=method,
+                        units=ds.units, input_names=ds.input_names,
+                        output_names=[names[i] for i in oi] if len(names) == ds.p else [str(i) for i in oi],
+                        extra_meta=extra, **mpc)
+
+
+# ------------------------------------------------------------------------------------- CLI
+
+def _floats(text, name):
+    if text is None:
+        return None
+    if isinstance(text, (int, float)):
+        return float(text)
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise ModelError(f"--{name} takes a number or comma-separated numbers (one per channel), got {text!r}") from None
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _add(parser, flag, **kw):
+    """Add an option unless the parser (e.g. the train subcommand, shared with deepc) has it already."""
+    if flag in parser._option_string_actions:  # noqa: SLF001 - argparse has no public query
+        return
+    parser.add_argument(flag, **kw)
+
+
+def add_train_rom_args(subparser: argparse.ArgumentParser) -> None:
+    """The options of ``softloop train rom-mpc`` on ``subparser``. Options the parser already has (the
+    train subcommand's --dataset, --out, --json, --r, --horizon, --u-max, --du-max, --outputs) are
+    left as they are and read by :func:`cmd_train_rom` under the same names (their defaults then are
+    the parser's: pass --horizon and --r explicitly)."""
+    _add(subparser, "--dataset", required=True, help="a .npz dataset (softloop collect) or the soft arm's .mat")
+    _add(subparser, "--out", required=True, metavar="FILE", help="model artifact to write (.npz)")
+    _add(subparser, "--json", action="store_true", help="print a JSON summary")
+    _add(subparser, "--method", dest="rom_method", choices=["era", "dmdc"], default="era",
+         help="rom-mpc: the model fitted on the training trials (default era)")
+    _add(subparser, "--r", type=int, default=None, help="rom-mpc: model order r (default 6)")
+    _add(subparser, "--horizon", type=int, default=ROM_DEFAULTS["horizon"],
+         help=f"prediction horizon N in samples (rom-mpc default {ROM_DEFAULTS['horizon']})")
+    _add(subparser, "--wy", default="1", help="rom-mpc: output weight Wy, one value or one per output (default 1)")
+    _add(subparser, "--wu", default="0", help="rom-mpc: input weight Wu, one value or one per input (default 0)")
+    _add(subparser, "--wdu", default="0", help="rom-mpc: input-rate weight Wdu (default 0)")
+    _add(subparser, "--u-max", default=None, help="bound on |u - u_op| per input (rom-mpc default: none)")
+    _add(subparser, "--du-max", default=None, help="rate limit |u(k) - u(k-1)| per step (default: none)")
+    _add(subparser, "--pairs", default=None, help="rom-mpc: antagonistic input pairs a:b (u_b = -u_a), e.g. 0:1,2:3")
+    _add(subparser, "--outputs", default=None, help="comma-separated output names or indices (default: all)")
+    _add(subparser, "--observer-poles", default=None,
+         help="rom-mpc: observer poles (n real values, |p| < 1; default: the steady-state Kalman gain)")
+    _add(subparser, "--kalman-q", type=float, default=None, help="rom-mpc: Kalman process noise q (Q = q I; default 1)")
+    _add(subparser, "--kalman-r", type=float, default=None,
+         help="rom-mpc: Kalman measurement noise r (R = r I; default 1)")
+    _add(subparser, "--cost-scale", default="auto",
+         help="rom-mpc: factor on the cost (default auto: H's mean diagonal near 1)")
+
+
+def cmd_train_rom(args) -> int:
+    """``softloop train rom-mpc``: dataset -> model -> ROM-MPC artifact (args from add_train_rom_args)."""
+    from host.learn.datasets import load_dataset
+    from host.learn.model import save_artifact
+
+    ds = load_dataset(args.dataset)
+    r = getattr(args, "r", None)
+    outputs = getattr(args, "outputs", None)
+    outputs = [o for o in outputs.split(",") if o.strip()] if outputs else None
+    poles = getattr(args, "observer_poles", None)
+    cs = getattr(args, "cost_scale", "auto")
+    art, _ = train_rom(ds, method=getattr(args, "rom_method", "era"), r=ROM_DEFAULTS["r"] if r is None else r,
+                       horizon=args.horizon, outputs=outputs,
+                       Wy=_floats(getattr(args, "wy", 1.0), "wy"), Wu=_floats(getattr(args, "wu", 0.0), "wu"),
+                       Wdu=_floats(getattr(args, "wdu", 0.0), "wdu"),
+                       u_max=INFTY if getattr(args, "u_max", None) is None else _floats(args.u_max, "u-max"),
+                       du_max=_floats(getattr(args, "du_max", None), "du-max"),
+                       pairs=getattr(args, "pairs", None),
+                       observer_poles=None if poles is None else np.atleast_1d(_floats(poles, "observer-poles")),
+                       kalman_Q=getattr(args, "kalman_q", None), kalman_R=getattr(args, "kalman_r", None),
+                       cost_scale="auto" if cs in (None, "auto") else _floats(cs, "cost-scale"))
+    path = save_artifact(art, args.out)
+    meta = art["meta"]
+    info = {"model": str(path), "kind": "rom_mpc", "dataset": str(args.dataset), "hash": meta["hash"],
+            **{k: meta[k] for k in ("nu", "nu_phys", "ny", "nx", "horizon", "qp_n", "qp_m")},
+            "method": meta["method"], "outputs": meta["output_names"], "units": meta["units"],
+            "settings": meta["settings"], "eig_H": meta["eig_H"], "cond_H": meta["cond_H"],
+            "observer_spectral_radius": meta["observer_spectral_radius"],
+            "model_spectral_radius": meta["model_spectral_radius"]}
+    if getattr(args, "json", False):
+        print(json.dumps(info))
+    else:
+        print(f"wrote {path}: ROM-MPC on {meta['method']} (n {meta['nx']}, {meta['nu_phys']} inputs, "
+              f"{meta['nu']} independent, outputs {meta['output_names']}), N {meta['horizon']}; QP {meta['qp_n']} "
+              f"variables, {meta['qp_m']} rate rows; H eigenvalues {meta['eig_H'][0]:.3g} .. {meta['eig_H'][1]:.3g}; "
+              f"observer spectral radius {meta['observer_spectral_radius']:.3g}; hash {meta['hash']}")
+    return 0
+
