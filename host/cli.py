@@ -21,7 +21,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="slcan | serial | serial-socket | socketcan:IFACE start fw_emu on that link "
                         "(default slcan; slcan and serial are ptys, serial-socket a Unix socket); "
                         "can:slcan:PATH | can:socketcan:IFACE | serial:PATH use an existing device")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds (default 10)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default 10; with --controller: pre-roll + warm-up + one reference period)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed (default 0)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="where the log (CSV), plot (PNG) and metrics (JSON) go (default out/run-ROBOT-LINK)")
@@ -29,11 +30,62 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+DEFAULT_MODEL = DEFAULT_OUT / "models" / "deepc.npz"
+DEFAULT_HEADER = DEFAULT_OUT / "models" / "deepc.h"
+
+
+def cmd_run_predictive(args) -> int:
+    from host.hil_sim.predictive import run_tracking
+    from host.learn.model import load_artifact
+
+    if args.duration is not None and args.duration <= 0:
+        raise SoftLoopError("--duration must be > 0")
+    if args.period <= 0:
+        raise SoftLoopError("--period must be > 0")
+    for what, path, how in (("model artifact", args.model, "softloop train deepc --dataset DATA --out"),
+                            ("model header", args.header, "softloop codegen MODEL --out")):
+        if not Path(path).is_file():
+            raise SoftLoopError(f"no {what} at {path}: make it with `{how} {path}` "
+                                "(then `softloop flash --target emu --header HEADER`)")
+    art = load_artifact(args.model)
+    kind = art["meta"].get("kind")
+    want = args.controller.replace("-", "_")
+    if kind != want:
+        raise SoftLoopError(f"--controller {args.controller} but {args.model} is a {kind} model")
+    out = args.out or DEFAULT_OUT / f"run-{args.robot}-{args.controller}"
+    m = run_tracking(args.robot, args.link, args.header, art["meta"], duration_s=args.duration,
+                     period_s=args.period, seed=args.seed, baseline=not args.no_baseline,
+                     progress=not args.no_progress and sys.stderr.isatty(), out=out)
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    print(f"robot {m['robot']}  link {m['link']}  {m['controller']} in the firmware (model {m['model_hash']}, "
+          f"{m['model_dt_s'] * 1e3:.0f} ms steps), sine reference period {args.period:g} s, "
+          f"{m['duration_s']:.1f} simulated s")
+    print(f"  tracking error from {m['tracking_from_s']:.2f} s: mean {_fmt(m['mean_tracking_error_mm'], '.2f')} mm, "
+          f"max {_fmt(m['max_tracking_error_mm'], '.2f')} mm")
+    if "baseline" in m:
+        b = m["baseline"]
+        print(f"  open-loop baseline (pressure PID on the feed-forward): mean {_fmt(b['mean_tracking_error_mm'], '.2f')}"
+              f" mm, max {_fmt(b['max_tracking_error_mm'], '.2f')} mm")
+    print(f"  predictive steps {m['predictive_steps']}: {m['solver_status_counts']}; mean iterations "
+          f"{_fmt(m['solve_iterations_mean'], '.1f')}; held {m['held_steps']}")
+    print(f"  final state {m['final_state']}; faults: {[f['name'] for f in m['faults']] or 'none'}; "
+          f"real-time factor {m['real_time_factor']:.1f}")
+    for k, v in m.get("files", {}).items():
+        print(f"  {k}: {v}")
+    return 0
+
+
 def cmd_run(args) -> int:
     from host.hil_sim.program import CsvProgram
     from host.hil_sim.robot_config import load_robot
     from host.hil_sim.runner import RunConfig, plot_run, run_hil, write_json, write_log_csv
 
+    if getattr(args, "controller", "pressure") != "pressure":
+        return cmd_run_predictive(args)
+    if args.duration is None:
+        args.duration = 10.0
     if args.duration <= 0:
         raise SoftLoopError("--duration must be > 0")
     cfg = load_robot(args.robot)
@@ -95,14 +147,46 @@ def cmd_bench(args) -> int:
     return 0
 
 
+#: the demo's DeePC: the paper's sizes (T_ini 30, N 45, r 200, 8 Hz, u in [0, 90 psi]) and its
+#: weights in SI units (Q 0.1 per mm^2 = 1e5 per m^2, R 1e-5 per psi^2 = 2.1e-13 per Pa^2,
+#: lambda_y 1000 per mm^2), all times 1e6 so that H is O(1) for the firmware's float32 solver
+#: (the minimiser does not change); lambda_g tuned on the simulator (see README)
+DEMO_DEEPC = dict(sample_hz=8.0, trials=5, duration_s=60.0, t_ini=30, horizon=45, r=200, q="1e11",
+                  r_weight="2.1e-7", lambda_y=1e15, lambda_g=3e8, u_min="0", u_max="620528")
+
+
 def cmd_demo(args) -> int:
     out = args.out
     print(f"SoftLoop demo: planar arm, fw_emu in lockstep over {args.link}, {args.duration} simulated s", flush=True)
     run_args = argparse.Namespace(robot="planar_arm", link=args.link, duration=args.duration, seed=0,
                                   out=out / "pressure", json=False, no_progress=args.no_progress,
-                                  setpoints=None)
+                                  setpoints=None, controller="pressure")
     cmd_run(run_args)
-    print(f"demo done: plot, log and metrics are in {out / 'pressure'}")
+    print(f"pressure run done: plot, log and metrics are in {out / 'pressure'}", flush=True)
+    if args.no_deepc:
+        return 0
+    d = DEMO_DEEPC
+    data, model, header = out / "deepc" / "babble_8hz.npz", out / "deepc" / "deepc.npz", out / "deepc" / "deepc.h"
+    print(f"\nDeePC in the firmware: babbling data ({d['trials']} x {d['duration_s']:.0f} s at {d['sample_hz']:.0f} Hz), "
+          f"softloop train deepc, codegen, flash --target emu, run --controller deepc --reference sine", flush=True)
+    steps = [
+        ["collect", "--robot", "planar_arm", "--duration", str(d["duration_s"]), "--trials", str(d["trials"]),
+         "--sample-hz", str(d["sample_hz"]), "--out", str(data)] + (["--no-progress"] if args.no_progress else []),
+        ["train", "deepc", "--dataset", str(data), "--t-ini", str(d["t_ini"]), "--horizon", str(d["horizon"]),
+         "--r", str(d["r"]), "--q", d["q"], "--r-weight", d["r_weight"], "--lambda-y", str(d["lambda_y"]),
+         "--lambda-g", str(d["lambda_g"]), "--u-min", d["u_min"], "--u-max", d["u_max"], "--out", str(model)],
+        ["codegen", str(model), "--out", str(header)],
+        ["flash", "--target", "emu", "--header", str(header)],
+        ["run", "--robot", "planar_arm", "--controller", "deepc", "--reference", "sine", "--model", str(model),
+         "--header", str(header), "--link", args.link, "--out", str(out / "deepc" / "run")]
+        + (["--no-progress"] if args.no_progress else []),
+    ]
+    for argv in steps:
+        print("$ softloop " + " ".join(argv), flush=True)
+        rc = main(argv)
+        if rc != 0:
+            return rc
+    print(f"demo done: {out / 'pressure'} (pressure run) and {out / 'deepc' / 'run'} (DeePC tracking)")
     return 0
 
 
@@ -239,6 +323,10 @@ def cmd_train(args) -> int:
     from host.learn.datasets import load_dataset
     from host.learn.model import save_artifact
 
+    if args.method == "rom-mpc":
+        from host.codegen.rom_artifact import cmd_train_rom
+
+        return cmd_train_rom(args)
     if args.method != "deepc":  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown training method {args.method}")
     ds = load_dataset(args.dataset)
@@ -317,6 +405,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--setpoints", type=Path, default=None, metavar="CSV",
                    help="set-points from a CSV (header t_s,chamber_0_kpa,...; zero-order hold) "
                         "instead of the default steps and sine")
+    r.add_argument("--controller", choices=["pressure", "deepc", "rom-mpc"], default="pressure",
+                   help="pressure: set-points from the host (default); deepc / rom-mpc: the firmware's own "
+                        "predictive controller (fw_emu built by softloop flash with --header) tracks --reference, "
+                        "then the same run with the pressure PID alone on the open-loop feed-forward")
+    r.add_argument("--reference", choices=["sine"], default="sine",
+                   help="sine: the DeePC paper's Z = 25 sin(0.02 pi t) + 280 mm, X from the Z-X coupling "
+                        "measured in the training data, scaled to the arm's workspace (default)")
+    r.add_argument("--period", type=float, default=100.0, metavar="S",
+                   help="period of the sine reference (default 100 s, the paper's 0.02 pi rad/s)")
+    r.add_argument("--model", type=Path, default=DEFAULT_MODEL, metavar="FILE",
+                   help=f"model artifact (softloop train; default {DEFAULT_MODEL})")
+    r.add_argument("--header", type=Path, default=DEFAULT_HEADER, metavar="HEADER",
+                   help=f"the header the firmware image was flashed with (default {DEFAULT_HEADER})")
+    r.add_argument("--no-baseline", action="store_true", help="skip the open-loop baseline run")
     r.set_defaults(fn=cmd_run)
 
     b = sub.add_parser("bench", help="benchmarks (JSON with --json)",
@@ -371,7 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "softloop codegen. Defaults are the DeePC paper's (section IV-C): T_ini 30, N 45, "
                                    "r 200, lambda_y 1000, lambda_g 300, Q 0.1, R 1e-5; the weights act in the "
                                    "dataset's units. Input bounds default to the training inputs' range.")
-    t.add_argument("method", choices=["deepc"], help="what to train")
+    t.add_argument("method", choices=["deepc", "rom-mpc"],
+                   help="deepc: DeePC data matrices, condensed; rom-mpc: a reduced model (ERA or DMDc) + observer + "
+                        "condensed MPC (pass --horizon and --r: their defaults are DeePC's)")
     t.add_argument("--dataset", required=True, type=Path, help="a .npz dataset (softloop collect) or the soft arm's .mat")
     t.add_argument("--t-ini", type=int, default=30, help="past samples T_ini (default 30)")
     t.add_argument("--horizon", type=int, default=45, help="prediction horizon N in samples (default 45)")
@@ -389,6 +493,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="state dimension for the persistency check of order T_ini + N + n (default: order T_ini + N)")
     t.add_argument("--out", required=True, type=Path, metavar="FILE", help="model artifact to write (.npz)")
     t.add_argument("--json", action="store_true", help="print a JSON summary")
+    from host.codegen.rom_artifact import add_train_rom_args
+
+    add_train_rom_args(t)
     t.set_defaults(fn=cmd_train)
 
     g = sub.add_parser("codegen", help="model artifact -> firmware model header (C99, fixed sizes, hash)",
@@ -436,12 +543,15 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
-                       description="Planar arm, fw_emu in lockstep, HIL pressure run; prints where the "
-                                   "plot, log and metrics are.")
+                       description="Planar arm, fw_emu in lockstep: a HIL pressure run, then the firmware's own "
+                                   "DeePC (babbling data, train, codegen, flash, run --controller deepc "
+                                   "--reference sine against the open-loop baseline); prints where the "
+                                   "plots, logs and metrics are.")
     d.add_argument("--out", type=Path, default=DEFAULT_OUT / "demo", metavar="DIR", help="output folder (default out/demo)")
     d.add_argument("--link", default="slcan", help="slcan, serial or serial-socket (default slcan)")
     d.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds (default 10)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d.add_argument("--no-deepc", action="store_true", help="only the pressure run (skip the DeePC part)")
     d.set_defaults(fn=cmd_demo)
     return p
 

@@ -149,4 +149,22 @@ def deepc_artifact(ctl: DeePC, ds: Dataset, settings: dict, output_index=None, e
             "robot": ds.robot, "dataset": ds.source, "settings": settings, "columns": int(ctl.c),
             "eig_H": list(C["eig_H"]), "cond_H": C["cond_H"], **(extra or {}),
             "hash": f"0x{model_hash(dims, arrays):08X}"}
+    ws = _workspace(ds, oi, meta["output_names"])
+    if ws is not None:
+        meta["workspace"] = ws
     return {"arrays": arrays, "meta": meta}
+
+
+def _workspace(ds: Dataset, oi, output_names):
+    """The training data's Z-X coupling and static input map (host.control.reference), for the
+    sine reference and the open-loop baseline of ``softloop run --controller deepc``; None when
+    the model is not a one-input arm with x and z outputs."""
+    from host.control.reference import workspace_from_data
+
+    if ds.m != 1 or len(oi) < 2 or not ds.train:
+        return None
+    try:
+        return workspace_from_data([tr.u for tr in ds.train], [tr.y[:, oi] for tr in ds.train], output_names,
+                                   list(ds.input_names))
+    except DataError:
+        return None

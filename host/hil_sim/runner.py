@@ -53,6 +53,8 @@ class RunConfig:
     progress: bool = False
     settle_band: float = 0.02
     sample_hz: float | None = None  # also record (t, set-points, mocap, joint state) at this rate
+    fw_binary: str | None = None  # fw_emu to start (default: build/host/fw_emu; a model image for predictive runs)
+    driver: object | None = None  # host.hil_sim.predictive.PredictiveDriver: the PREDICTIVE-mode schedule
 
 
 @dataclass
@@ -148,12 +150,14 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
     codec = Codec()
     try:
         if spec.emulated:
-            emu = Emulator(spec.transport, iface=spec.target, lockstep=True)
+            emu = Emulator(spec.transport, iface=spec.target, lockstep=True, binary=rc.fw_binary)
             target = emu.path if spec.transport != "socketcan" else spec.target
         else:
             target = spec.target
         bus = open_bus(spec.transport, target)
         fw = FirmwareLink(bus, codec)
+        if rc.driver is not None:
+            rc.driver.check_firmware(fw)
         for name, value in firmware_params(cfg).items():
             fw.set_param(name, value)
         with quiet_c_output():
@@ -211,16 +215,19 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
     mocap = sim.mocap()
     tip = sim.tip_position()
     wall0 = time.perf_counter()
-    state_code = {"BOOT": 0, "IDLE": 1, "PRESSURE": 2, "VENT": 3, "FAULT": 4}
+    state_code = {"BOOT": 0, "IDLE": 1, "PRESSURE": 2, "VENT": 3, "FAULT": 4, "PREDICTIVE": 5}
     tm = fw.tm
     sensor_counts = sim.sensor_counts
     sim_step = sim.step
     lockstep_tick = fw.lockstep_tick
     pressures = sim.pressures_pa
     inv_us = 1e-6
+    driver = rc.driver
     for k in range(1, n_ticks + 1):
         t = k * dt
         fw.now_s = t
+        if driver is not None:
+            driver.before_tick(k, fw)
         while ev_i < len(events) and events[ev_i][0] <= k:
             action = events[ev_i][1]
             ev_i += 1
@@ -237,8 +244,11 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
             fw.heartbeat()
         if k % SETPOINT_PERIOD_TICKS == 0:
-            sp = program(t)
-            fw.set_setpoints(sp)
+            if driver is not None and driver.active:
+                sp = driver.setpoints(fw, n)  # the firmware's own (PREDICT_INPUT), for the log
+            else:
+                sp = program(t)
+                fw.set_setpoints(sp)
         if k % mocap_every == 0:
             mocap = sim.mocap()
             tip = sim.tip_position()
@@ -269,6 +279,9 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         k += 1
         if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
             fw.heartbeat()
+        if driver is not None and k % mocap_every == 0:
+            fw.send_measurement(sim.mocap())  # a predictive firmware keeps its measurements
+            driver.before_tick(k, fw)
         inlet_us, exhaust_us = lockstep_tick(k, sensor_counts())
         sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
     log = {c: [] for c in cols}

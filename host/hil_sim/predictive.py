@@ -1,0 +1,269 @@
+"""Closed-loop predictive runs in HIL: the firmware's own DeePC / ROM-MPC tracks a reference.
+
+``softloop run --controller deepc --reference sine`` does two lockstep runs on the same robot,
+reference and seed:
+
+1. **predictive**: fw_emu built with the model header (``softloop flash --target emu``); the
+   host checks the firmware's MODEL_INFO hash against the model, holds the arm at the
+   reference's start with the pressure PID for ``t_switch_s``, uploads the reference one horizon
+   ahead (REFERENCE frames into the firmware's ring), commands PREDICTIVE and from then on only
+   streams measurements and heartbeats: the firmware computes its set-points itself, every model
+   sample, and reports each step (SOLVER_STATUS, PREDICT_INPUT);
+2. **baseline**: the pressure PID alone on the open-loop feed-forward u_ff(t) = g(z_ref(t)) of
+   the static map measured in the training data (no feedback on the tip).
+
+The reference starts (its time 0) at the first step the predictor can solve: before it, for
+the pre-roll and DeePC's T_ini warm-up steps, the arm is held at the reference's start.
+Tracking error = Euclidean distance between the (true) tip and y_ref(t), in mm, every 10 ms
+from that step to the end; the baseline is scored over the same window.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from host.errors import SoftLoopError
+
+T_SWITCH_S = 2.0  # pressure-PID pre-roll at the reference's start before PREDICTIVE
+
+
+class PredictiveDriver:
+    """The PREDICTIVE schedule of one run (called by :func:`host.hil_sim.runner._loop`)."""
+
+    def __init__(self, header: dict, reference, tick_dt: float, t_switch_s: float = T_SWITCH_S):
+        self.header = header
+        self.ref = reference
+        self.dt_model = float(header["dt_s"])
+        self.P = int(round(self.dt_model / tick_dt))
+        if self.P < 1 or abs(self.P * tick_dt - self.dt_model) > 1e-9:
+            raise SoftLoopError(f"the model's sample time {self.dt_model} s is not a whole number of "
+                                f"{tick_dt * 1e3:.0f} ms ticks")
+        self.tick_dt = tick_dt
+        self.N = int(header["horizon"])
+        self.t_ini = int(header.get("t_ini", 0))
+        self.k_switch = int(round(t_switch_s / tick_dt))
+        self.t_switch_s = self.k_switch * tick_dt
+        self.active = False
+        self.next_upload = 0
+        self.pre_roll: list = []
+        self.left_predictive_at_s = None
+
+    @property
+    def t_ref0(self) -> float:
+        """Simulated time at which the reference starts (its tau = 0): the first solvable step."""
+        return self.t_switch_s + self.t_ini * self.dt_model
+
+    def _upload(self, fw, j: int) -> None:
+        # the reference starts moving at the first step the predictor can solve (after DeePC's
+        # T_ini warm-up steps, during which the arm is held at the reference's start)
+        fw.send_reference(j, self.ref(max(0, j - self.t_ini) * self.dt_model))
+
+    def check_firmware(self, fw) -> None:
+        fw.heartbeat()  # the first heartbeat makes the firmware send MODEL_INFO
+        fw.require_model(self.header)
+
+    def before_tick(self, k: int, fw) -> None:
+        if k == self.k_switch:
+            for j in range(self.N + 2):
+                self._upload(fw, j)
+            self.next_upload = self.N + 2
+            fw.set_mode("predictive")
+            self.active = True
+            return
+        if self.active and k > self.k_switch and (k - self.k_switch) % self.P == 0:
+            j = (k - self.k_switch) // self.P  # the step this tick runs
+            while self.next_upload <= j + self.N + 1:
+                self._upload(fw, self.next_upload)
+                self.next_upload += 1
+            if self.left_predictive_at_s is None and fw.tm.state not in ("PREDICTIVE", "UNKNOWN"):
+                self.left_predictive_at_s = k * self.tick_dt
+
+    def setpoints(self, fw, n: int) -> list:
+        """The input chambers' set-points the firmware's last step gave (PREDICT_INPUT); the
+        pre-roll's before its first step."""
+        pu = fw.tm.predict_u
+        if not pu:
+            return list(self.pre_roll)
+        u = pu[max(pu)]
+        return [float(u.get(c, 0.0)) for c in range(n)]
+
+
+def _header_dt(path):
+    """SL_MODEL_DT_S of a model header (None when it has none)."""
+    from host.codegen.flash import _macros
+
+    v = _macros(Path(path).read_text()).get("SL_MODEL_DT_S")
+    if not v:
+        return None
+    try:
+        return float(v.rstrip("fF"))
+    except ValueError:
+        return None
+
+
+def _errors_mm(log: dict, ref, t0: float, t_from: float, idx=(0, 1)) -> list:
+    out = []
+    xi, zi = idx
+    for i, t in enumerate(log["t"]):
+        tau = t - t0
+        if tau < t_from:
+            continue
+        y = ref(tau)
+        out.append(1e3 * math.hypot(log["tip_x"][i] - y[xi], log["tip_z"][i] - y[zi]))
+    return out
+
+
+def _summary(err: list) -> dict:
+    if not err:
+        return {"mean_tracking_error_mm": None, "max_tracking_error_mm": None, "rms_tracking_error_mm": None}
+    return {"mean_tracking_error_mm": sum(err) / len(err), "max_tracking_error_mm": max(err),
+            "rms_tracking_error_mm": math.sqrt(sum(e * e for e in err) / len(err))}
+
+
+def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_s: float | None = None,
+                 period_s: float = 100.0, seed: int = 0, baseline: bool = True, progress: bool = False,
+                 out: Path | None = None, fw_binary=None) -> dict:
+    """Predictive run (+ the open-loop baseline) on ``robot``; returns the metrics dict.
+
+    header_path: the model header the image was flashed with; model_meta: the artifact's meta
+    (its ``workspace`` gives the reference and the feed-forward; its ``hash`` must equal the
+    header's and the firmware's).
+    """
+    from host.codegen.flash import default_build_dir, read_header
+    from host.control.reference import SineReference
+    from host.hil_sim.robot_config import load_robot
+    from host.hil_sim.runner import RunConfig, run_hil
+
+    hdr = read_header(header_path)
+    summ = hdr.summary()
+    if model_meta.get("hash") is not None and int(str(model_meta["hash"]), 16) != int(summ["hash"], 16):
+        raise SoftLoopError(f"the model artifact (hash {model_meta['hash']}) is not the one header {header_path} "
+                            f"was generated from (hash {summ['hash']}): run softloop codegen again")
+    ws = model_meta.get("workspace")
+    if not ws:
+        raise SoftLoopError("the model artifact has no workspace description (a one-input arm with x and z "
+                            "outputs, trained with this version of softloop train): no sine reference for it")
+    exe = Path(fw_binary) if fw_binary else default_build_dir("emu", hdr) / "fw_emu"
+    if not exe.is_file():
+        raise SoftLoopError(f"no firmware image for model {summ['hash']} at {exe}: run "
+                            f"`softloop flash --target emu --header {header_path}` first")
+    cfg = load_robot(robot)
+    ref = SineReference(ws, period_s=period_s)
+    dims = summ.get("dims", {})
+    header = {"hash": summ["hash"], "dt_s": _header_dt(header_path),
+              "horizon": dims.get("horizon"), "t_ini": dims.get("t_ini", 0),
+              "nu": dims.get("nu"), "ny": dims.get("ny"), "nx": dims.get("nx")}
+    if header["dt_s"] is None:
+        header["dt_s"] = float(model_meta["dt"])
+    elif model_meta.get("dt") is not None and abs(header["dt_s"] - float(model_meta["dt"])) > 1e-6:
+        raise SoftLoopError(f"header {header_path} says dt {header['dt_s']} s, the model artifact {model_meta['dt']} s")
+    tick_dt = cfg.sim.dt_s
+    drv = PredictiveDriver(header, ref, tick_dt)
+    t0 = drv.t_ref0  # the reference's time origin: the first step the predictor can solve
+    t_from = 0.0
+    if duration_s is None:
+        duration_s = t0 + period_s
+    if duration_s <= t0:
+        raise SoftLoopError(f"--duration {duration_s} s ends before the predictor's first solved step "
+                            f"({t0:.2f} s: {drv.t_switch_s} s pre-roll + {drv.t_ini} warm-up "
+                            f"steps of {drv.dt_model} s)")
+    n = len(cfg.chambers)
+    names = [c.name for c in cfg.chambers]
+    ins = [names.index(i) for i in cfg.robot.inputs]
+
+    def pressures(u):
+        sp = [0.0] * n
+        for j, c in enumerate(ins):
+            sp[c] = u[j] if j < len(u) else 0.0
+        return sp
+
+    pre = pressures(ref.feedforward(0.0))
+    drv.pre_roll = pre
+
+    def hold(t):
+        return pre
+
+    def feedforward(t):
+        return pressures(ref.feedforward(max(0.0, t - t0)))
+
+    rc = RunConfig(robot=robot, link=link, duration_s=duration_s, program=hold, program_label="deepc-sine",
+                   seed=seed, progress=progress, fw_binary=str(exe), driver=drv)
+    res = run_hil(rc)
+    tm = res.telemetry
+    # steps within the run (not those of the ticks after it, which only collect LINK_STATUS)
+    last_step = (int(round(duration_s / tick_dt)) - drv.k_switch) // drv.P
+    tm.solver = [r for r in tm.solver if r["step"] <= last_step]
+    xi, zi = ws["x_index"], ws["z_index"]
+    err = _errors_mm(res.log, ref, t0, t_from, (xi, zi))
+    solved = [r for r in tm.solver if r["status"] == "SOLVED"]
+    m = {"robot": robot, "link": link, "controller": hdr.kind_name,
+         "model_hash": summ["hash"], "reference": ref.describe(), "duration_s": duration_s,
+         "t_switch_s": drv.t_switch_s, "tracking_from_s": t0 + t_from, "model_dt_s": drv.dt_model,
+         **_summary(err),
+         "predictive_steps": len(tm.solver), "solver_status_counts": tm.solver_status_counts(),
+         "solve_iterations_mean": (sum(r["iterations"] for r in solved) / len(solved)) if solved else None,
+         "held_steps": sum(1 for r in tm.solver if r["held"]),
+         "final_state": tm.state, "faults": tm.faults, "cap_exceeded_samples": res.metrics["cap_exceeded_samples"],
+         "frames_dropped": res.metrics["frames_dropped"], "real_time_factor": res.metrics["real_time_factor"],
+         "wall_s": res.metrics["wall_s"], "seed": seed}
+    logs = {"predictive": res.log}
+    if baseline:
+        rb = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, program=feedforward,
+                               program_label="open-loop feed-forward", seed=seed, progress=progress))
+        eb = _errors_mm(rb.log, ref, t0, t_from, (xi, zi))
+        m["baseline"] = {"controller": "pressure PID on the open-loop feed-forward u_ff(t) = g(z_ref(t))",
+                         **_summary(eb), "final_state": rb.telemetry.state,
+                         "real_time_factor": rb.metrics["real_time_factor"]}
+        if m["mean_tracking_error_mm"] and eb:
+            m["error_ratio_vs_baseline"] = m["mean_tracking_error_mm"] / m["baseline"]["mean_tracking_error_mm"]
+        logs["baseline"] = rb.log
+    if out is not None:
+        out = Path(out)
+        from host.hil_sim.runner import write_json, write_log_csv
+
+        for k, lg in logs.items():
+            write_log_csv(lg, out / f"log_{k}.csv")
+        plot_tracking(logs, ref, t0, t_from, (xi, zi), out / "tracking.png",
+                      f"{robot}: {m['controller']} (firmware) vs open-loop baseline, sine reference")
+        m["files"] = {**{f"log_{k}": str(out / f"log_{k}.csv") for k in logs},
+                      "plot": str(out / "tracking.png"), "metrics": str(out / "metrics.json")}
+        write_json(m, out / "metrics.json")
+    return m
+
+
+def plot_tracking(logs: dict, ref, t0: float, t_from: float, idx, path: Path, title: str) -> None:
+    """PNG: z and x against the reference over time, and the x-z path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    xi, zi = idx
+    fig, axes = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
+    t = logs["predictive"]["t"]
+    rt = [v for v in t if v - t0 >= 0]
+    ry = [ref(v - t0) for v in rt]
+    for ax, key, j, lab in ((axes[0], "tip_z", zi, "tip z (mm)"), (axes[1], "tip_x", xi, "tip x (mm)")):
+        ax.plot(rt, [1e3 * y[j] for y in ry], "k--", lw=1.2, label="reference")
+        for name, lg in logs.items():
+            ax.plot(lg["t"], [1e3 * v for v in lg[key]], lw=1, label=name)
+        ax.axvline(t0 + t_from, color="grey", lw=0.8, ls=":")
+        ax.set_ylabel(lab)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[1].set_xlabel("simulated time (s); dotted: first solved predictive step")
+    ax = axes[2]
+    ax.plot([1e3 * y[xi] for y in ry], [1e3 * y[zi] for y in ry], "k--", lw=1.2, label="reference")
+    for name, lg in logs.items():
+        ax.plot([1e3 * v for v in lg["tip_x"]], [1e3 * v for v in lg["tip_z"]], lw=1, label=name)
+    ax.set_xlabel("tip x (mm)")
+    ax.set_ylabel("tip z (mm)")
+    ax.legend(fontsize=8)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
