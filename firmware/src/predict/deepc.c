@@ -265,22 +265,34 @@ static void deepc_gather_ini(sl_deepc_workspace_t *ws)
 
 /* ---------------------------------------------------------------------- QP vectors -- */
 
+/* a . b over len floats, four partial sums (kept in registers; the summation order differs
+ * from a plain loop by round-off only). */
+static float dc_dot(const float *a, const float *b, size_t len)
+{
+    float s0 = 0.0f;
+    float s1 = 0.0f;
+    float s2 = 0.0f;
+    float s3 = 0.0f;
+    size_t k = 0;
+    for (; k + 4u <= len; k += 4u) {
+        s0 += a[k] * b[k];
+        s1 += a[k + 1u] * b[k + 1u];
+        s2 += a[k + 2u] * b[k + 2u];
+        s3 += a[k + 3u] * b[k + 3u];
+    }
+    for (; k < len; ++k) {
+        s0 += a[k] * b[k];
+    }
+    return (s0 + s1) + (s2 + s3);
+}
+
 /* Linear term: q (n) = F_ini z_ini (n x NZ, NZ) + F_ref y_ref (n x N NY, N NY). */
 static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
 {
     size_t i;
-    size_t k;
     for (i = 0; i < DC_QN; ++i) {
-        const float *fi = sl_model_F_ini + i * DC_NZ;
-        const float *fr = sl_model_F_ref + i * DC_NREF;
-        float s = 0.0f;
-        for (k = 0; k < DC_NZ; ++k) {
-            s += fi[k] * z_ini[k];
-        }
-        for (k = 0; k < DC_NREF; ++k) {
-            s += fr[k] * y_ref[k];
-        }
-        q[i] = s;
+        q[i] = dc_dot(sl_model_F_ini + i * DC_NZ, z_ini, DC_NZ) +
+               dc_dot(sl_model_F_ref + i * DC_NREF, y_ref, DC_NREF);
     }
 }
 

@@ -14,6 +14,7 @@
  */
 #include "qp.h"
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -26,6 +27,9 @@ SL_STATIC_ASSERT(SL_QP_M >= 0, qp_m_nonnegative);
 /* Indices are size_t, 16 bits on the AVR: keep every array index and the tag fields small. */
 SL_STATIC_ASSERT(SL_QP_N <= 180 && SL_QP_M <= 720, qp_dims_fit_16bit_index);
 SL_STATIC_ASSERT((long)SL_QP_M * (long)SL_QP_N <= 32767L, qp_a_fits_16bit_index);
+#if SL_QP_ACTIVE_SET
+SL_STATIC_ASSERT(SL_QP_N <= 255 && (long)SL_QP_N * (long)SL_QP_N <= 16383L, qp_g_fits_16bit_index);
+#endif
 
 static const char *const k_qp_status_names[] = {
     "unsolved",
@@ -145,6 +149,47 @@ static void qp_chol_solve(const float *L, float *b, size_t n)
     }
 }
 
+#if SL_QP_ACTIVE_SET
+/* G (n x n, full) = H^-1 for the box-only active-set path, from the Cholesky factor of H (kept
+ * in LH), one column at a time (xt as scratch). false (no G) if H is not clearly positive
+ * definite: a pivot below 1e-6 max|H_ii| (e.g. a semidefinite H). Cost n^3 / 6 + n^3, once. */
+static bool qp_invert_h(sl_qp_workspace_t *ws, const float *H, size_t n, float hmax)
+{
+    size_t i;
+    size_t j;
+    if (!qp_factor(ws->LH, H, NULL, n, 0u, 0.0f, 0.0f, 1.0e-6f * maxf(hmax, 1.0e-30f), 0.0f)) {
+        return false;
+    }
+    for (i = 0; i < n; ++i) {
+        float a = 0.0f;
+        for (j = 0; j < n; ++j) {
+            a += absf(H[i * n + j]);
+        }
+        ws->habs[i] = a;
+    }
+    for (j = 0; j < n; ++j) {
+        for (i = 0; i < n; ++i) {
+            ws->xt[i] = (i == j) ? 1.0f : 0.0f;
+        }
+        qp_chol_solve(ws->LH, ws->xt, n);
+        for (i = 0; i < n; ++i) {
+            if (!isfinite(ws->xt[i])) {
+                return false;
+            }
+            ws->G[i * n + j] = ws->xt[i];
+        }
+    }
+    for (i = 0; i < n; ++i) { /* exactly symmetric */
+        for (j = 0; j < i; ++j) {
+            const float a = 0.5f * (ws->G[i * n + j] + ws->G[j * n + i]);
+            ws->G[i * n + j] = a;
+            ws->G[j * n + i] = a;
+        }
+    }
+    return true;
+}
+#endif
+
 static sl_err_t qp_check_settings(const sl_qp_settings_t *s)
 {
     if (!isfinite(s->eps_abs) || !isfinite(s->eps_rel) || !isfinite(s->eps_prim_inf) ||
@@ -240,6 +285,9 @@ sl_err_t sl_qp_setup_abi(sl_qp_workspace_t *ws, uint32_t abi_tag, const float *H
         ws->magic = 0u;
         return SL_ERR_RANGE;
     }
+#if SL_QP_ACTIVE_SET
+    ws->have_g = (m == 0u) && qp_invert_h(ws, H, n, hmax);
+#endif
     ws->n = n_in;
     ws->m = m_in;
     ws->settings = *settings;
@@ -572,6 +620,292 @@ static bool qp_dual_infeasible(sl_qp_workspace_t *ws, const qp_vecs_t *v)
     return true;
 }
 
+/* ------------------------------------------------------ exact active set (m = 0 only) -- */
+
+#if SL_QP_ACTIVE_SET
+/* Dot product of two float vectors (len), four partial sums (the compiler keeps them in
+ * registers; the summation order differs from a plain loop by round-off only). */
+static float qp_dot(const float *a, const float *b, size_t len)
+{
+    float s0 = 0.0f;
+    float s1 = 0.0f;
+    float s2 = 0.0f;
+    float s3 = 0.0f;
+    size_t k = 0;
+    for (; k + 4u <= len; k += 4u) {
+        s0 += a[k] * b[k];
+        s1 += a[k + 1u] * b[k + 1u];
+        s2 += a[k + 2u] * b[k + 2u];
+        s3 += a[k + 3u] * b[k + 3u];
+    }
+    for (; k < len; ++k) {
+        s0 += a[k] * b[k];
+    }
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* Equality-constrained solve on the active set act (na indices in aidx, each fixed at its
+ * bound): x = x0 - G_:A lam with G_AA lam = x0_A - b_A (x0 = -G q, given). Writes x (n) and
+ * lam (na) = the duals y_A. false if G_AA does not factor (round-off on a large active set). */
+static bool qp_as_solve(sl_qp_workspace_t *ws, const qp_vecs_t *v, const float *x0, size_t na,
+                        float *x, float *lam)
+{
+    const size_t n = (size_t)ws->n;
+    const float *G = ws->G;
+    float *S = ws->S;
+    size_t a;
+    size_t b;
+    size_t k;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        x[i] = x0[i];
+    }
+    if (na == 0u) {
+        return true;
+    }
+    /* S = chol(G_AA), packed lower, diagonal slots 1/L_ii (as qp_factor) */
+    for (a = 0; a < na; ++a) {
+        const size_t ra = tri_row(a);
+        const float *ga = G + (size_t)ws->aidx[a] * n;
+        for (b = 0; b <= a; ++b) {
+            const size_t rb = tri_row(b);
+            float sum = ga[ws->aidx[b]];
+            for (k = 0; k < b; ++k) {
+                sum -= S[ra + k] * S[rb + k];
+            }
+            if (a == b) {
+                if (!(sum > 0.0f) || !isfinite(sum)) {
+                    return false;
+                }
+                S[ra + a] = 1.0f / sqrt_f(sum);
+            } else {
+                S[ra + b] = sum * S[rb + b];
+            }
+        }
+    }
+    for (a = 0; a < na; ++a) {
+        const size_t j = ws->aidx[a];
+        lam[a] = x0[j] - ((ws->act[j] > 0) ? v->ub[j] : v->lb[j]);
+    }
+    qp_chol_solve(S, lam, na);
+    for (a = 0; a < na; ++a) { /* x -= lam_a G[aidx[a], :] (G symmetric: a contiguous row) */
+        const float *ga = G + (size_t)ws->aidx[a] * n;
+        const float la = lam[a];
+        for (i = 0; i < n; ++i) {
+            x[i] -= la * ga[i];
+        }
+    }
+    for (a = 0; a < na; ++a) {
+        const size_t j = ws->aidx[a];
+        x[j] = (ws->act[j] > 0) ? v->ub[j] : v->lb[j];
+    }
+    return true;
+}
+
+/* Refinement on the current active set (its G_AA factor in S): d = d0 - G_:A mu with
+ * G_AA mu = d0_A; x += d on the free variables; mu (na) out in lam. d0 (n) is overwritten. */
+static bool qp_as_refine(sl_qp_workspace_t *ws, float *d0, size_t na, float *x, float *lam)
+{
+    const size_t n = (size_t)ws->n;
+    size_t a;
+    size_t i;
+    for (a = 0; a < na; ++a) {
+        lam[a] = d0[ws->aidx[a]];
+    }
+    if (na > 0u) {
+        qp_chol_solve(ws->S, lam, na);
+    }
+    for (a = 0; a < na; ++a) {
+        const float *ga = ws->G + (size_t)ws->aidx[a] * n;
+        const float la = lam[a];
+        for (i = 0; i < n; ++i) {
+            d0[i] -= la * ga[i];
+        }
+    }
+    for (i = 0; i < n; ++i) {
+        if (ws->act[i] == 0) {
+            x[i] += d0[i];
+        }
+    }
+    return true;
+}
+
+/* The box-only exact path (see qp.h): primal-dual active set from the warm iterate's active
+ * set (warm) or the empty one, at most SL_QP_AS_MAX_ITER solves, then the KKT test. On
+ * acceptance x, z, y hold the solution and r its residuals; otherwise x, z, y are unchanged.
+ * Scratch: work (n) = -H^-1 q, xt (n) = candidate x, x_prev (n) = candidate y, zt (n) = lam,
+ * y_prev (n) = the stationarity residual. *iters = solves done. */
+static bool qp_active_set(sl_qp_workspace_t *ws, const qp_vecs_t *v, bool warm, qp_res_t *r,
+                          uint32_t *iters)
+{
+    const size_t n = (size_t)ws->n;
+    const float eps_abs = ws->settings.eps_abs;
+    const float eps_rel = ws->settings.eps_rel;
+    const float rho_inv = 1.0f / ws->settings.rho;
+    float *x0 = ws->work;
+    float *xc = ws->xt;
+    float *yc = ws->x_prev;
+    float *lam = ws->zt;
+    float nx = 0.0f;
+    float ny = 0.0f;
+    float nhx = 0.0f;
+    float nq = 0.0f;
+    float dual = 0.0f;
+    float xhx = 0.0f;
+    float qx = 0.0f;
+    float tol_p;
+    float tol_d;
+    size_t na;
+    size_t i;
+    uint32_t it;
+    bool settled = false;
+
+    *iters = 0u;
+    for (i = 0; i < n; ++i) { /* x0 = -H^-1 q (Cholesky: backward stable) */
+        x0[i] = -v->q[i];
+        nq = maxf(nq, absf(v->q[i]));
+    }
+    qp_chol_solve(ws->LH, x0, n);
+    for (i = 0; i < n; ++i) {
+        int8_t a = 0;
+        if (warm) {
+            const float w = ws->x[i] + rho_inv * ws->y[i];
+            if (w > v->ub[i] && !inf_hi(v->ub[i])) {
+                a = 1;
+            } else if (w < v->lb[i] && !inf_lo(v->lb[i])) {
+                a = -1;
+            }
+        }
+        ws->act[i] = a;
+    }
+    for (it = 0u; it < (uint32_t)SL_QP_AS_MAX_ITER; ++it) {
+        bool changed = false;
+        na = 0u;
+        for (i = 0; i < n; ++i) {
+            if (ws->act[i] != 0) {
+                ws->aidx[na++] = (uint8_t)i;
+            }
+        }
+        ++*iters;
+        if (!qp_as_solve(ws, v, x0, na, xc, lam)) {
+            return false;
+        }
+        for (i = 0; i < n; ++i) {
+            yc[i] = 0.0f;
+        }
+        nx = 0.0f;
+        ny = 0.0f;
+        for (i = 0; i < na; ++i) {
+            yc[ws->aidx[i]] = lam[i];
+            ny = maxf(ny, absf(lam[i]));
+        }
+        for (i = 0; i < n; ++i) {
+            nx = maxf(nx, absf(xc[i]));
+        }
+        tol_p = eps_abs + eps_rel * nx;
+        tol_d = eps_abs + eps_rel * maxf(ny, nq);
+        for (i = 0; i < n; ++i) {
+            const int8_t a = ws->act[i];
+            int8_t b = a;
+            if (a == 0) {
+                if (xc[i] > v->ub[i] + tol_p) {
+                    b = 1;
+                } else if (xc[i] < v->lb[i] - tol_p) {
+                    b = -1;
+                }
+            } else if ((a > 0 && yc[i] < -tol_d) || (a < 0 && yc[i] > tol_d)) {
+                b = 0;
+            }
+            if (b != a) {
+                ws->act[i] = b;
+                changed = true;
+            }
+        }
+        if (!changed) {
+            settled = true;
+            break;
+        }
+    }
+    if (!settled) {
+        return false;
+    }
+    /* KKT test on the clipped candidate: stationarity computed, as ADMM's dual residual.
+     * Stationarity holds by construction (H x + q + y = 0); computed in float32 it is
+     * round-off plus the error of G in the active-set correction: accept row i within the
+     * larger of ADMM's tolerance and the round-off bound of its evaluation,
+     * 2 n FLT_EPSILON (sum_j |H_ij| ||x||_inf + |q_i| + |y_i|). If a row fails, one step of
+     * iterative refinement (the same solve for the residual, active variables fixed), then
+     * the test again. */
+    for (i = 0; i < n; ++i) {
+        xc[i] = clampf(xc[i], v->lb[i], v->ub[i]);
+    }
+    for (it = 0u; it < 2u; ++it) {
+        bool pass = true;
+        float *rr = ws->y_prev;
+        nhx = 0.0f;
+        dual = 0.0f;
+        xhx = 0.0f;
+        qx = 0.0f;
+        r->eps_dual = 0.0f;
+        for (i = 0; i < n; ++i) {
+            const float hx = qp_dot(ws->H + i * n, xc, n);
+            nhx = maxf(nhx, absf(hx));
+            rr[i] = hx + v->q[i] + yc[i];
+            dual = maxf(dual, absf(rr[i]));
+            xhx += xc[i] * hx;
+            qx += v->q[i] * xc[i];
+        }
+        r->eps_dual = eps_abs + eps_rel * maxf(maxf(nhx, ny), nq);
+        for (i = 0; i < n; ++i) {
+            const float bound = 2.0f * (float)n * FLT_EPSILON *
+                                (ws->habs[i] * nx + absf(v->q[i]) + absf(yc[i]));
+            if (!(absf(rr[i]) <= maxf(r->eps_dual, bound)) ||
+                (ws->act[i] > 0 && yc[i] < -tol_d) || (ws->act[i] < 0 && yc[i] > tol_d)) {
+                pass = false;
+            }
+        }
+        r->prim = 0.0f;
+        r->eps_prim = eps_abs + eps_rel * nx;
+        r->dual = dual;
+        r->obj = 0.5f * xhx + qx;
+        if (!isfinite(r->dual) || !isfinite(r->obj)) {
+            return false;
+        }
+        if (pass) {
+            break;
+        }
+        if (it == 1u) {
+            return false;
+        }
+        /* refinement: d = -H^-1 r - G_:A mu, G_AA mu = (-H^-1 r)_A; x += d (free), y_A += mu */
+        ++*iters;
+        for (i = 0; i < n; ++i) {
+            x0[i] = -rr[i];
+        }
+        qp_chol_solve(ws->LH, x0, n);
+        if (!qp_as_refine(ws, x0, na, xc, lam)) {
+            return false;
+        }
+        ny = 0.0f;
+        for (i = 0; i < na; ++i) {
+            yc[ws->aidx[i]] += lam[i];
+            ny = maxf(ny, absf(yc[ws->aidx[i]]));
+        }
+        nx = 0.0f;
+        for (i = 0; i < n; ++i) {
+            xc[i] = clampf(xc[i], v->lb[i], v->ub[i]);
+            nx = maxf(nx, absf(xc[i]));
+        }
+    }
+    for (i = 0; i < n; ++i) {
+        ws->x[i] = xc[i];
+        ws->z[i] = xc[i];
+        ws->y[i] = yc[i];
+    }
+    return true;
+}
+#endif
+
 /* ----------------------------------------------------------------------------- solve -- */
 
 static sl_err_t qp_check_vectors(const sl_qp_workspace_t *ws, const qp_vecs_t *v)
@@ -612,6 +946,8 @@ sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, cons
     sl_qp_status_t status = SL_QP_UNSOLVED;
     bool have_res = false;
     bool finite = true;
+    bool warm;
+    uint32_t as_iter = 0u;
     uint32_t t0 = 0u;
     uint32_t iter = 0u;
     size_t n;
@@ -626,6 +962,7 @@ sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, cons
         info->dual_res = INFINITY;
         info->obj_val = 0.0f;
         info->cycles = 0u;
+        info->as_iter = 0u;
     }
     if (ws == NULL || q == NULL || lb == NULL || ub == NULL || sol == NULL) {
         return SL_ERR_NULL;
@@ -653,14 +990,22 @@ sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, cons
     if (cyc != NULL) {
         t0 = cyc();
     }
-    if (!(s->warm_start && ws->have_iterate)) {
+    warm = s->warm_start && ws->have_iterate;
+    if (!warm) {
         sl_qp_reset_iterate(ws);
     }
     r.prim = INFINITY;
     r.dual = INFINITY;
     r.obj = 0.0f;
 
-    for (;;) {
+#if SL_QP_ACTIVE_SET
+    if (m == 0u && ws->have_g && !(cyc != NULL && (uint32_t)(cyc() - t0) >= s->max_cycles) &&
+        qp_active_set(ws, &v, warm, &r, &as_iter)) {
+        status = SL_QP_SOLVED;
+        have_res = true;
+    }
+#endif
+    while (status != SL_QP_SOLVED) {
         if (cyc != NULL && (uint32_t)(cyc() - t0) >= s->max_cycles) {
             status = SL_QP_DEADLINE_REACHED;
             break;
@@ -722,6 +1067,7 @@ sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, cons
         info->dual_res = r.dual;
         info->obj_val = r.obj;
         info->cycles = (cyc != NULL) ? (uint32_t)(cyc() - t0) : 0u;
+        info->as_iter = as_iter;
     }
     return SL_OK;
 }

@@ -32,6 +32,22 @@
  * board): they must outlive the workspace and never change; a different H or A needs a new
  * sl_qp_setup. Bounds may be infinite (+-INFINITY, or any |value| >= SL_QP_INFTY).
  *
+ * Exact active-set path (box-only problems, m = 0, with H positive definite): setup also keeps
+ * G = H^-1 (n x n). Each solve first tries a primal-dual active-set method on the box
+ * (Hintermueller, Ito, Kunisch 2002): starting from the warm iterate's active set (x + y/rho
+ * outside the box; empty when cold) it solves the equality-constrained problem with the active
+ * variables at their bounds exactly (x = -G (q + y_A), y_A from the Cholesky factor of G_AA),
+ * updates the active set, and stops when it repeats (H^-1 q from the Cholesky factor of H, one
+ * step of iterative refinement where the residual asks for it); it is accepted only if it meets
+ * the KKT conditions to the same tolerances as ADMM's termination test (free variables inside
+ * the box, active duals of the right sign, and ||H x + q + y||_inf, computed, within eps_dual
+ * or, row by row, within the round-off bound of its float32 evaluation,
+ * 2 n FLT_EPSILON (sum_j |H_ij| ||x||_inf + |q_i| + |y_i|): a backward error of that size), and
+ * is returned with status SOLVED, iter 0 and info.as_iter set. If it is not accepted within
+ * SL_QP_AS_MAX_ITER active-set iterations, ADMM runs from the warm iterate as before (the
+ * active-set work leaves x, z, y untouched). Disable with -DSL_QP_ACTIVE_SET=0 (the same value
+ * in every translation unit: it changes the workspace layout).
+ *
  * No allocation, no recursion, float arithmetic only (float32 on every target).
  */
 #ifndef SL_QP_H
@@ -62,6 +78,19 @@ extern "C" {
 #define SL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1)) / 2)   /* packed lower triangle of an n x n matrix */
 #define SL_QP_M_ALLOC ((SL_QP_M) > 0 ? (SL_QP_M) : 1) /* C99 has no zero-length arrays */
 #define SL_QP_INFTY 1.0e30f                          /* |bound| >= this counts as infinite */
+
+/* The exact active-set path for box-only problems (see the top comment): on unless the n x n
+ * inverse would be too large for a 16-bit index. */
+#ifndef SL_QP_ACTIVE_SET
+#if (SL_QP_N) * (SL_QP_N) <= 16383
+#define SL_QP_ACTIVE_SET 1
+#else
+#define SL_QP_ACTIVE_SET 0
+#endif
+#endif
+#ifndef SL_QP_AS_MAX_ITER
+#define SL_QP_AS_MAX_ITER 8u /* active-set iterations before falling back to ADMM */
+#endif
 
 /* Solve status: what the solver achieved. Separate from the sl_err_t a call returns
  * (an error means the call was refused and nothing was solved). */
@@ -118,6 +147,16 @@ typedef struct {
     float y[SL_QP_K];            /* (m+n) dual iterate */
     float y_prev[SL_QP_K];       /* (m+n) previous y, for delta y */
     bool have_iterate;           /* x, z, y hold a usable previous iterate (for warm start) */
+#if SL_QP_ACTIVE_SET
+    bool have_g;                 /* G holds H^-1 (m = 0 and H positive definite at setup) */
+    float G[SL_QP_N * SL_QP_N];  /* (n x n) H^-1, row-major with leading dimension n (for G_AA
+                                    and G_:A; x = -H^-1 q itself uses LH, backward stable) */
+    float LH[SL_QP_NTRI];        /* packed Cholesky factor of H (diagonal slots 1/L_ii) */
+    float habs[SL_QP_N];         /* (n) row sums of |H| (round-off bound of H x) */
+    float S[SL_QP_NTRI];         /* packed Cholesky factor of G_AA (active-set scratch) */
+    int8_t act[SL_QP_N];         /* (n) active set: +1 upper, -1 lower, 0 free */
+    uint8_t aidx[SL_QP_N];       /* (n) indices of the active variables */
+#endif
 } sl_qp_workspace_t;
 
 typedef struct {
@@ -133,6 +172,8 @@ typedef struct {
     float dual_res;              /* ||H x + q + C^T y||_inf of the returned iterate */
     float obj_val;               /* 1/2 x^T H x + q^T x (x before clipping to the box) */
     uint32_t cycles;             /* cycles from entry to return (0 without cycle_fn) */
+    uint32_t as_iter;            /* exact active-set iterations (box-only path; 0 if not tried).
+                                    Solved there: status SOLVED with iter 0 */
 } sl_qp_info_t;
 
 /* OSQP-like defaults: max_iter 1000, eps_abs = eps_rel = 1e-4, eps_prim_inf = eps_dual_inf =
