@@ -44,6 +44,7 @@ bench: firmware
 	@mkdir -p out/bench
 	$(PY) -m host.cli bench hil --robot planar_arm --json | tee out/bench/hil.json
 	$(PY) -m host.cli bench learn --json | tee out/bench/learn.json
+	$(PY) -m host.cli bench solver --json | tee out/bench/solver.json
 
 targets: bootstrap
 	@for t in atmega2560:avr stm32f405:stm32f405; do \

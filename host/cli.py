@@ -137,6 +137,10 @@ def cmd_bench(args) -> int:
         from host.bench import bench_learn
 
         res = bench_learn(repeats=args.repeats)
+    elif args.what == "solver":
+        from host.bench import bench_solver
+
+        res = bench_solver(args)
     else:  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown benchmark {args.what}")
     if args.json:
@@ -424,8 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (JSON with --json)",
                        description="hil: real-time factor of the lockstep HIL run and callgrind "
                                    "instructions per firmware tick.")
-    b.add_argument("what", choices=["hil", "learn"],
-                   help="hil: lockstep HIL loop and firmware tick; learn: fit time of each estimator")
+    b.add_argument("what", choices=["hil", "learn", "solver"],
+                   help="hil: lockstep HIL loop and firmware tick; learn: fit time of each estimator; solver: "
+                        "the firmware's DeePC step at the paper's size against OSQP embedded (instructions on the "
+                        "Cortex-M4 in QEMU and on the host in callgrind)")
     b.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
     b.add_argument("--duration", type=float, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
     b.add_argument("--link", default=None,
@@ -433,6 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=3, help="runs per link; the median is reported (default 3)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
+    from host.bench import add_bench_solver_args
+
+    add_bench_solver_args(b)
     b.set_defaults(fn=cmd_bench)
 
     c = sub.add_parser("collect", help="motor babbling through the firmware into a dataset",
