@@ -36,32 +36,44 @@ SETTINGS = dict(T_ini=4, N=10, r=None, lambda_y=1.0e3 * COST_SCALE, lambda_g=1.0
 SOURCE = "host.codegen.default (synthetic planar-arm LTI, seed 0)"
 
 
-def plant():
-    """(A, B, C) of the discretised plant (zero-order hold, dt = DT); x = [bend, bend rate, creep]."""
+def plant(dt: float = DT):
+    """(A, B, C) of the plant discretised at ``dt`` (zero-order hold; default DT);
+    x = [bend, bend rate, creep]."""
     w, z, tau = 2 * np.pi * 1.5, 0.3, 1.5
     k_bend, k_creep = 1.0e-5, 2.0e-6              # rad per Pa
     Ac = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, 0.0], [0.0, 0.0, -1.0 / tau]])
     Bc = np.array([[0.0], [k_bend * w * w], [k_creep / tau]])
     C = np.array([[0.12, 0.0, 0.12], [-0.04, 0.0, -0.04]])  # tip (x, z) in m per rad, about a bent pose
-    M = sla.expm(np.block([[Ac, Bc], [np.zeros((1, 4))]]) * DT)
+    M = sla.expm(np.block([[Ac, Bc], [np.zeros((1, 4))]]) * dt)
     return M[:3, :3], M[:3, 3:], C
+
+
+def babble(rng, T: int, hold: tuple, u_lo: float, u_hi: float) -> np.ndarray:
+    """(T, 1) random levels in [u_lo, u_hi], each held for rng.integers(*hold) samples."""
+    u = np.empty((T, 1))
+    k = 0
+    while k < T:
+        n = int(rng.integers(*hold))
+        u[k:k + n] = rng.uniform(u_lo, u_hi)
+        k += n
+    return u
+
+
+def simulate(u: np.ndarray, dt: float = DT) -> np.ndarray:
+    """Outputs y (T, 2) of the plant from rest under inputs u (T, 1): y[k] = C x[k]."""
+    A, B, C = plant(dt)
+    x = np.zeros(3)
+    y = np.empty((len(u), 2))
+    for k in range(len(u)):
+        y[k] = C @ x
+        x = A @ x + B[:, 0] * u[k, 0]
+    return y
 
 
 def synthetic_dataset(T: int = 240, seed: int = SEED) -> Dataset:
     rng = np.random.default_rng(seed)
-    A, B, C = plant()
-    u = np.empty((T, 1))
-    k = 0
-    while k < T:
-        hold = int(rng.integers(2, 7))
-        u[k:k + hold] = rng.uniform(0.0, 1.0e5)
-        k += hold
-    x = np.zeros(3)
-    y = np.empty((T, 2))
-    for k in range(T):
-        y[k] = C @ x
-        x = A @ x + B[:, 0] * u[k, 0]
-    y += 1e-5 * rng.standard_normal(y.shape)
+    u = babble(rng, T, (2, 7), 0.0, 1.0e5)
+    y = simulate(u) + 1e-5 * rng.standard_normal((T, 2))
     t = DT * np.arange(T)
     return Dataset(trials=[Trial(t=t, u=u, y=y, name="babble0", split="train")], dt=DT, robot="synthetic_planar_arm",
                    input_names=["plus_x"], output_names=["tip_x", "tip_z"],

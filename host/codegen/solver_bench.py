@@ -36,10 +36,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 from host.codegen.deepc_artifact import train_deepc
+from host.codegen.default import babble, simulate
+from host.codegen.default import plant as default_plant
 from host.codegen.header import write_header
 from host.learn.datasets import Dataset, Trial
 
@@ -66,30 +67,13 @@ OSQP_EMB = dict(rho=0.1, scaling=0, eps_abs=1e-7, eps_rel=1e-7, warm_starting=Tr
 
 def plant(dt: float = DT):
     """host.codegen.default's planar-arm LTI, discretised (zero-order hold) at ``dt``."""
-    w, z, tau = 2 * np.pi * 1.5, 0.3, 1.5
-    k_bend, k_creep = 1.0e-5, 2.0e-6
-    Ac = np.array([[0.0, 1.0, 0.0], [-w * w, -2 * z * w, 0.0], [0.0, 0.0, -1.0 / tau]])
-    Bc = np.array([[0.0], [k_bend * w * w], [k_creep / tau]])
-    C = np.array([[0.12, 0.0, 0.12], [-0.04, 0.0, -0.04]])
-    M = sla.expm(np.block([[Ac, Bc], [np.zeros((1, 4))]]) * dt)
-    return M[:3, :3], M[:3, 3:], C
+    return default_plant(dt)
 
 
 def babbling_dataset(T: int = TRAIN_SAMPLES, seed: int = 0) -> Dataset:
     rng = np.random.default_rng(seed)
-    A, B, C = plant()
-    u = np.empty((T, 1))
-    k = 0
-    while k < T:
-        hold = int(rng.integers(1, 5))
-        u[k:k + hold] = rng.uniform(U_MIN, U_MAX)
-        k += hold
-    x = np.zeros(3)
-    y = np.empty((T, 2))
-    for k in range(T):
-        y[k] = C @ x
-        x = A @ x + B[:, 0] * u[k, 0]
-    y += NOISE * rng.standard_normal(y.shape)
+    u = babble(rng, T, (1, 5), U_MIN, U_MAX)
+    y = simulate(u, DT) + NOISE * rng.standard_normal((T, 2))
     return Dataset(trials=[Trial(t=DT * np.arange(T), u=u, y=y, name="babble", split="train")], dt=DT,
                    robot="synthetic_planar_arm_8hz", input_names=["plus_x"], output_names=["tip_x", "tip_z"],
                    units={"t": "s", "u": "Pa", "y": "m"}, source=SOURCE).validate()
