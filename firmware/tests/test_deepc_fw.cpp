@@ -40,6 +40,8 @@
 #define sl_qp_setup_abi tdc_sl_qp_setup_abi
 #define sl_qp_update_settings tdc_sl_qp_update_settings
 #define sl_qp_warm_start tdc_sl_qp_warm_start
+#define sl_qp_warm_start_shifted tdc_sl_qp_warm_start_shifted
+#define sl_qp_rate_bounds tdc_sl_qp_rate_bounds
 #define sl_qp_reset_iterate tdc_sl_qp_reset_iterate
 #define sl_qp_solve tdc_sl_qp_solve
 #define sl_qp_status_str tdc_sl_qp_status_str

@@ -35,6 +35,8 @@
 #define sl_qp_setup_abi trm_sl_qp_setup_abi
 #define sl_qp_update_settings trm_sl_qp_update_settings
 #define sl_qp_warm_start trm_sl_qp_warm_start
+#define sl_qp_warm_start_shifted trm_sl_qp_warm_start_shifted
+#define sl_qp_rate_bounds trm_sl_qp_rate_bounds
 #define sl_qp_reset_iterate trm_sl_qp_reset_iterate
 #define sl_qp_solve trm_sl_qp_solve
 #define sl_qp_status_str trm_sl_qp_status_str

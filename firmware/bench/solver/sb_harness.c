@@ -49,25 +49,11 @@ static const float *g_yr;
 static const float *g_up;
 
 /* q (n) = F_ini z (n x NZ) + F_ref y_ref (n x NREF): as deepc.c computes it (same loops). */
-static float sb_dot(const float *a, const float *b, size_t len)
-{
-    float s0 = 0.0f, s1 = 0.0f, s2 = 0.0f, s3 = 0.0f;
-    size_t k = 0;
-    for (; k + 4u <= len; k += 4u) {
-        s0 += a[k] * b[k];
-        s1 += a[k + 1u] * b[k + 1u];
-        s2 += a[k + 2u] * b[k + 2u];
-        s3 += a[k + 3u] * b[k + 3u];
-    }
-    for (; k < len; ++k) s0 += a[k] * b[k];
-    return (s0 + s1) + (s2 + s3);
-}
-
 static void sb_linear_cost(const float *z, const float *yr, OSQPFloat *q)
 {
     size_t i;
     for (i = 0; i < NQ; ++i) {
-        q[i] = sb_dot(sl_model_F_ini + i * NZ, z, NZ) + sb_dot(sl_model_F_ref + i * NREF, yr, NREF);
+        q[i] = sl_qp_dot(sl_model_F_ini + i * NZ, z, NZ) + sl_qp_dot(sl_model_F_ref + i * NREF, yr, NREF);
     }
 }
 

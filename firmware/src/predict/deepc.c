@@ -265,34 +265,13 @@ static void deepc_gather_ini(sl_deepc_workspace_t *ws)
 
 /* ---------------------------------------------------------------------- QP vectors -- */
 
-/* a . b over len floats, four partial sums (kept in registers; the summation order differs
- * from a plain loop by round-off only). */
-static float dc_dot(const float *a, const float *b, size_t len)
-{
-    float s0 = 0.0f;
-    float s1 = 0.0f;
-    float s2 = 0.0f;
-    float s3 = 0.0f;
-    size_t k = 0;
-    for (; k + 4u <= len; k += 4u) {
-        s0 += a[k] * b[k];
-        s1 += a[k + 1u] * b[k + 1u];
-        s2 += a[k + 2u] * b[k + 2u];
-        s3 += a[k + 3u] * b[k + 3u];
-    }
-    for (; k < len; ++k) {
-        s0 += a[k] * b[k];
-    }
-    return (s0 + s1) + (s2 + s3);
-}
-
 /* Linear term: q (n) = F_ini z_ini (n x NZ, NZ) + F_ref y_ref (n x N NY, N NY). */
 static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
 {
     size_t i;
     for (i = 0; i < DC_QN; ++i) {
-        q[i] = dc_dot(sl_model_F_ini + i * DC_NZ, z_ini, DC_NZ) +
-               dc_dot(sl_model_F_ref + i * DC_NREF, y_ref, DC_NREF);
+        q[i] = sl_qp_dot(sl_model_F_ini + i * DC_NZ, z_ini, DC_NZ) +
+               sl_qp_dot(sl_model_F_ref + i * DC_NREF, y_ref, DC_NREF);
     }
 }
 
@@ -304,42 +283,8 @@ static void deepc_rate_bounds(sl_deepc_workspace_t *ws, const float *u_prev)
     (void)ws; /* no rate limit: no rate rows */
     (void)u_prev;
 #else
-    size_t i;
-    for (i = 0; i < DC_QM; ++i) {
-        const size_t j = i % DC_NU;
-        const float d = sl_model_du_max[j];
-        if (d >= SL_QP_INFTY) {
-            ws->l[i] = -INFINITY;
-            ws->u[i] = INFINITY;
-        } else {
-            const float shift = (i < DC_NU) ? u_prev[j] : 0.0f;
-            ws->l[i] = shift - d;
-            ws->u[i] = shift + d;
-        }
-    }
+    sl_qp_rate_bounds(ws->l, ws->u, DC_QM, DC_NU, sl_model_du_max, u_prev);
 #endif
-}
-
-/* Warm start: the previous solution shifted one step, z_warm (n) = [U(NU..n-1), U(n-NU..n-1)],
- * the duals (m, n) likewise. */
-static void deepc_shift_warm_start(sl_deepc_workspace_t *ws)
-{
-    size_t i;
-    for (i = 0; i < DC_QN; ++i) {
-        const size_t src = (i + DC_NU < DC_QN) ? i + DC_NU : i;
-        ws->z_warm[i] = ws->sol.z[src];
-        ws->ybox_warm[i] = ws->sol.y_box[src];
-    }
-#if SL_QP_M > 0
-    for (i = 0; i < DC_QM; ++i) {
-        const size_t src = (i + DC_NU < DC_QM) ? i + DC_NU : i;
-        ws->y_warm[i] = ws->sol.y[src];
-    }
-#endif
-    if (sl_qp_warm_start(&ws->qp, ws->z_warm, (DC_QM > 0u) ? ws->y_warm : NULL, ws->ybox_warm) !=
-        SL_OK) {
-        sl_qp_reset_iterate(&ws->qp);
-    }
 }
 
 /* The last safe input into u_out (NU): the previous u_out, else u_prev clamped to the box, else
@@ -397,7 +342,10 @@ sl_err_t sl_deepc_step(sl_deepc_workspace_t *ws, const float *y_ref, const float
     deepc_linear_cost(ws->z_ini, y_ref, ws->q);
     deepc_rate_bounds(ws, u_prev);
     if (ws->settings.shift_warm_start && ws->settings.qp.warm_start && ws->have_shift) {
-        deepc_shift_warm_start(ws);
+        /* the previous solution shifted one step (u(t+1..t+N-1), the last block repeated) */
+        if (sl_qp_warm_start_shifted(&ws->qp, &ws->sol, DC_NU) != SL_OK) {
+            sl_qp_reset_iterate(&ws->qp);
+        }
     }
     err = sl_qp_solve(&ws->qp, ws->q, ws->l, ws->u, ws->lb, ws->ub, &ws->sol, &qi);
     if (info != NULL) {

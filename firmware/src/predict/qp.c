@@ -396,6 +396,62 @@ static float norm_inf(const float *v, size_t len)
     return r;
 }
 
+void sl_qp_rate_bounds(float *l, float *u, size_t m, size_t nu, const float *d_max, const float *prev)
+{
+    size_t i;
+    for (i = 0; i < m; ++i) {
+        const size_t j = i % nu;
+        const float d = d_max[j];
+        if (d >= SL_QP_INFTY) {
+            l[i] = -INFINITY;
+            u[i] = INFINITY;
+        } else {
+            const float shift = (i < nu) ? prev[j] : 0.0f;
+            l[i] = shift - d;
+            u[i] = shift + d;
+        }
+    }
+}
+
+sl_err_t sl_qp_warm_start_shifted(sl_qp_workspace_t *ws, const sl_qp_solution_t *sol, size_t shift)
+{
+    size_t n;
+    size_t m;
+    size_t i;
+    if (ws == NULL || sol == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (ws->magic != QP_MAGIC) {
+        return SL_ERR_STATE;
+    }
+    n = (size_t)ws->n;
+    m = (size_t)ws->m;
+    for (i = 0; i < n; ++i) {
+        const size_t src = (i + shift < n) ? i + shift : i;
+        if (!isfinite(sol->z[src]) || !isfinite(sol->y_box[src])) {
+            return SL_ERR_NONFINITE;
+        }
+    }
+    for (i = 0; i < m; ++i) {
+        const size_t src = (i + shift < m) ? i + shift : i;
+        if (!isfinite(sol->y[src])) {
+            return SL_ERR_NONFINITE;
+        }
+    }
+    for (i = 0; i < n; ++i) {
+        const size_t src = (i + shift < n) ? i + shift : i;
+        ws->x[i] = sol->z[src];
+        ws->y[m + i] = sol->y_box[src];
+    }
+    for (i = 0; i < m; ++i) {
+        const size_t src = (i + shift < m) ? i + shift : i;
+        ws->y[i] = sol->y[src];
+    }
+    qp_mul_c(ws, ws->x, ws->z);
+    ws->have_iterate = true;
+    return SL_OK;
+}
+
 sl_err_t sl_qp_warm_start(sl_qp_workspace_t *ws, const float *z0, const float *y0,
                           const float *y_box0)
 {
@@ -623,26 +679,6 @@ static bool qp_dual_infeasible(sl_qp_workspace_t *ws, const qp_vecs_t *v)
 /* ------------------------------------------------------ exact active set (m = 0 only) -- */
 
 #if SL_QP_ACTIVE_SET
-/* Dot product of two float vectors (len), four partial sums (the compiler keeps them in
- * registers; the summation order differs from a plain loop by round-off only). */
-static float qp_dot(const float *a, const float *b, size_t len)
-{
-    float s0 = 0.0f;
-    float s1 = 0.0f;
-    float s2 = 0.0f;
-    float s3 = 0.0f;
-    size_t k = 0;
-    for (; k + 4u <= len; k += 4u) {
-        s0 += a[k] * b[k];
-        s1 += a[k + 1u] * b[k + 1u];
-        s2 += a[k + 2u] * b[k + 2u];
-        s3 += a[k + 3u] * b[k + 3u];
-    }
-    for (; k < len; ++k) {
-        s0 += a[k] * b[k];
-    }
-    return (s0 + s1) + (s2 + s3);
-}
 
 /* Equality-constrained solve on the active set act (na indices in aidx, each fixed at its
  * bound): x = x0 - G_:A lam with G_AA lam = x0_A - b_A (x0 = -G q, given). Writes x (n) and
@@ -848,7 +884,7 @@ static bool qp_active_set(sl_qp_workspace_t *ws, const qp_vecs_t *v, bool warm, 
         qx = 0.0f;
         r->eps_dual = 0.0f;
         for (i = 0; i < n; ++i) {
-            const float hx = qp_dot(ws->H + i * n, xc, n);
+            const float hx = sl_qp_dot(ws->H + i * n, xc, n);
             nhx = maxf(nhx, absf(hx));
             rr[i] = hx + v->q[i] + yc[i];
             dual = maxf(dual, absf(rr[i]));

@@ -223,6 +223,40 @@ void sl_qp_reset_iterate(sl_qp_workspace_t *ws);
 sl_err_t sl_qp_solve(sl_qp_workspace_t *ws, const float *q, const float *l, const float *u,
                      const float *lb, const float *ub, sl_qp_solution_t *sol, sl_qp_info_t *info);
 
+/* Receding-horizon helpers shared by the predictors (deepc.c, rom_mpc.c). */
+
+/* a . b over len floats, four partial sums (the summation order differs from a plain loop by
+ * round-off only). Inline: it is the inner loop of every linear term. */
+static inline float sl_qp_dot(const float *a, const float *b, size_t len)
+{
+    float s0 = 0.0f;
+    float s1 = 0.0f;
+    float s2 = 0.0f;
+    float s3 = 0.0f;
+    const size_t len4 = len - len % 4u;
+    size_t k = 0;
+    for (; k < len4; k += 4u) {
+        s0 += a[k] * b[k];
+        s1 += a[k + 1u] * b[k + 1u];
+        s2 += a[k + 2u] * b[k + 2u];
+        s3 += a[k + 3u] * b[k + 3u];
+    }
+    for (; k < len; ++k) {
+        s0 += a[k] * b[k];
+    }
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* Bounds of rate rows in the predictors' convention: row i*nu+j is v_j(t+i) - v_j(t+i-1), so
+ * l, u (m) = -+d_max[i mod nu], rows 0..nu-1 shifted by +prev (nu: the input applied now). A
+ * d_max at or beyond SL_QP_INFTY gives infinite bounds. */
+void sl_qp_rate_bounds(float *l, float *u, size_t m, size_t nu, const float *d_max, const float *prev);
+
+/* sl_qp_warm_start from the previous solution shifted one step of `shift` variables:
+ * z0 = [z(shift..n-1), z(n-shift..n-1)] (the last block repeated), the box and row duals
+ * likewise. Errors as sl_qp_warm_start (SL_ERR_NULL also for sol). */
+sl_err_t sl_qp_warm_start_shifted(sl_qp_workspace_t *ws, const sl_qp_solution_t *sol, size_t shift);
+
 /* Name of a status (never NULL). */
 const char *sl_qp_status_str(sl_qp_status_t status);
 

@@ -345,42 +345,13 @@ static void rom_rate_bounds(sl_rom_mpc_workspace_t *ws)
 #if SL_QP_M == 0
     (void)ws; /* no rate limit: no rate rows */
 #else
-    size_t i;
-    for (i = 0; i < RM_QM; ++i) {
-        const size_t j = i % RM_NU;
-        const float d = SL_MODEL_RD(sl_model_dv_max, j);
-        if (d >= SL_QP_INFTY) {
-            ws->l[i] = -INFINITY;
-            ws->u[i] = INFINITY;
-        } else {
-            const float shift = (i < RM_NU) ? ws->v_prev[j] : 0.0f;
-            ws->l[i] = shift - d;
-            ws->u[i] = shift + d;
-        }
+    float d[RM_NU];
+    size_t j;
+    for (j = 0; j < RM_NU; ++j) {
+        d[j] = SL_MODEL_RD(sl_model_dv_max, j); /* from PROGMEM on the AVR */
     }
+    sl_qp_rate_bounds(ws->l, ws->u, RM_QM, RM_NU, d, ws->v_prev);
 #endif
-}
-
-/* Warm start: the previous solution shifted one step, z_warm (n) = [V(NU..n-1), V(n-NU..n-1)],
- * the duals (m, n) likewise. */
-static void rom_shift_warm_start(sl_rom_mpc_workspace_t *ws)
-{
-    size_t i;
-    for (i = 0; i < RM_QN; ++i) {
-        const size_t src = (i + RM_NU < RM_QN) ? i + RM_NU : i;
-        ws->z_warm[i] = ws->sol.z[src];
-        ws->ybox_warm[i] = ws->sol.y_box[src];
-    }
-#if SL_QP_M > 0
-    for (i = 0; i < RM_QM; ++i) {
-        const size_t src = (i + RM_NU < RM_QM) ? i + RM_NU : i;
-        ws->y_warm[i] = ws->sol.y[src];
-    }
-#endif
-    if (sl_qp_warm_start(&ws->qp, ws->z_warm, (RM_QM > 0u) ? ws->y_warm : NULL, ws->ybox_warm) !=
-        SL_OK) {
-        sl_qp_reset_iterate(&ws->qp);
-    }
 }
 
 /* The last safe input into u_out (NUP): the previous u_out, else u_prev projected on the box
@@ -443,7 +414,10 @@ sl_err_t sl_rom_mpc_step(sl_rom_mpc_workspace_t *ws, const float *y_ref, const f
     rom_linear_cost(ws->x_hat, ws->y_dev, ws->v_prev, ws->q);
     rom_rate_bounds(ws);
     if (ws->settings.shift_warm_start && ws->settings.qp.warm_start && ws->have_shift) {
-        rom_shift_warm_start(ws);
+        /* the previous solution shifted one step (v(t+1..t+N-1), the last block repeated) */
+        if (sl_qp_warm_start_shifted(&ws->qp, &ws->sol, RM_NU) != SL_OK) {
+            sl_qp_reset_iterate(&ws->qp);
+        }
     }
     err = sl_qp_solve(&ws->qp, ws->q, ws->l, ws->u, ws->lb, ws->ub, &ws->sol, &qi);
     if (info != NULL) {

@@ -92,9 +92,6 @@ typedef struct {
     float u[SL_QP_M_ALLOC];                 /* (M) rate rows' upper bounds */
     float lb[SL_QP_N];                      /* (N NU) box, v_min tiled */
     float ub[SL_QP_N];                      /* (N NU) box, v_max tiled */
-    float z_warm[SL_QP_N];                  /* (N NU) shifted primal warm start */
-    float y_warm[SL_QP_M_ALLOC];            /* (M) shifted rate duals */
-    float ybox_warm[SL_QP_N];               /* (N NU) shifted box duals */
     float u_safe[SL_MODEL_NU_PHYS];         /* (NU_PHYS) last safe input (the previous u_out) */
     bool have_safe;                         /* u_safe is set */
     bool have_shift;                        /* sol holds a finite iterate to shift */
