@@ -203,31 +203,10 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
                 "A_con": (d["qp_m"] * d["qp_n"], "SL_QP_M * SL_QP_N"),
                 "u_min": (d["nu"], "SL_MODEL_NU"), "u_max": (d["nu"], "SL_MODEL_NU"),
                 "du_max": (d["nu"], "SL_MODEL_NU")}
-        for name in CONTRACT_ARRAYS:
-            n_want, expr = want[name]
-            if name == "A_con" and d["qp_m"] == 0:
-                if name in arrays:
-                    problems.append("sl_model_A_con is present but SL_QP_M = 0 (it is omitted then)")
-                continue
-            if name not in arrays:
-                problems.append(f"no array sl_model_{name} ({expr} = {n_want} values)")
-                continue
-            size_expr, vals = arrays[name]
-            declared = _int_value({**macros, "__size": size_expr}, "__size")
-            if declared is None:
-                problems.append(f"sl_model_{name}[{size_expr}]: the size is not an integer expression")
-            elif declared != n_want:
-                problems.append(f"sl_model_{name} is declared [{size_expr}] = {declared}, but {expr} = {n_want}")
-            if vals.size != n_want:
-                problems.append(f"sl_model_{name} has {vals.size} values, but {expr} = {n_want}")
-            if not np.all(np.isfinite(vals)):
-                problems.append(f"sl_model_{name} has non-finite values")
+        problems += _check_arrays(macros, arrays, CONTRACT_ARRAYS, want, d["qp_m"])
         hdr.arrays = {k: v for k, (_, v) in arrays.items()}
         if not problems:
-            got = model_hash({k: d[k] for k in DIM_KEYS}, hdr.arrays)
-            if got != h:
-                problems.append(f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} "
-                                "(edited after codegen?)")
+            problems += _check_hash(h, model_hash({k: d[k] for k in DIM_KEYS}, hdr.arrays))
     if kind == KIND_CODES["rom_mpc"]:
         problems += _check_rom(text, macros, dims, arrays, h, hdr)
     if problems:
@@ -266,9 +245,20 @@ def _check_rom(text: str, macros: dict, d: dict, arrays: dict, h: int, hdr: Mode
             "F_ref": (qn * nh * p, "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY"),
             "F_p": (qn * nu, "SL_QP_N * SL_MODEL_NU"), "A_con": (qm * qn, "SL_QP_M * SL_QP_N"),
             "v_min": (nu, "SL_MODEL_NU"), "v_max": (nu, "SL_MODEL_NU"), "dv_max": (nu, "SL_MODEL_NU")}
-    for name in ROM_CONTRACT_ARRAYS:
+    problems += _check_arrays(macros, arrays, ROM_CONTRACT_ARRAYS, want, qm)
+    hdr.arrays = {k: v for k, (_, v) in arrays.items()}
+    if not problems:
+        problems += _check_hash(h, model_hash({k: d[k] for k in ROM_DIM_KEYS}, hdr.arrays, "rom_mpc"))
+    return problems
+
+
+def _check_arrays(macros: dict, arrays: dict, names, want: dict, qp_m: int) -> list[str]:
+    """Each contract array present (A_con only when SL_QP_M > 0), declared and filled with the
+    element count its dimension macros give (want: name -> (count, the macro expression)), finite."""
+    problems = []
+    for name in names:
         n_want, expr = want[name]
-        if name == "A_con" and qm == 0:
+        if name == "A_con" and qp_m == 0:
             if name in arrays:
                 problems.append("sl_model_A_con is present but SL_QP_M = 0 (it is omitted then)")
             continue
@@ -285,13 +275,13 @@ def _check_rom(text: str, macros: dict, d: dict, arrays: dict, h: int, hdr: Mode
             problems.append(f"sl_model_{name} has {vals.size} values, but {expr} = {n_want}")
         if not np.all(np.isfinite(vals)):
             problems.append(f"sl_model_{name} has non-finite values")
-    hdr.arrays = {k: v for k, (_, v) in arrays.items()}
-    if not problems:
-        got = model_hash({k: d[k] for k in ROM_DIM_KEYS}, hdr.arrays, "rom_mpc")
-        if got != h:
-            problems.append(f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} "
-                            "(edited after codegen?)")
     return problems
+
+
+def _check_hash(h: int, got: int) -> list[str]:
+    if got != h:
+        return [f"SL_MODEL_HASH = 0x{h:08X}, but its dims and arrays hash to 0x{got:08X} (edited after codegen?)"]
+    return []
 
 
 # ------------------------------------------------------------------------------ building
