@@ -82,6 +82,7 @@ class ModelHeader:
     hash: int
     dims: dict  # DIM_KEYS and nz_ini -> int
     arrays: dict = field(default_factory=dict)  # name (H, F_ini, ...) -> float32 array
+    dt_s: float | None = None  # SL_MODEL_DT_S, the model's sample time (None when absent)
 
     @property
     def kind_name(self) -> str:
@@ -130,6 +131,14 @@ def _int_value(macros: dict, name: str, depth: int = 0):
     return int(v) if isinstance(v, int) else None
 
 
+def _float_value(macros: dict, name: str):
+    """A macro that is one floating constant (``0.125f``), as float; None otherwise."""
+    try:
+        return float(macros[name].rstrip("fF"))
+    except (KeyError, ValueError):
+        return None
+
+
 def _array_floats(body: str) -> np.ndarray:
     vals = [v.strip() for v in _strip_comments(body).split(",") if v.strip()]
     return np.array([float(v.rstrip("fF")) for v in vals], dtype=np.float32)
@@ -171,7 +180,7 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
         dims["nu_phys"] = _int_value(macros, "SL_MODEL_NU_PHYS")
     kind = _int_value(macros, "SL_MODEL_KIND")
     h = _int_value(macros, "SL_MODEL_HASH")
-    hdr = ModelHeader(path=path, kind=kind, hash=h, dims=dims)
+    hdr = ModelHeader(path=path, kind=kind, hash=h, dims=dims, dt_s=_float_value(macros, "SL_MODEL_DT_S"))
 
     problems = []
     if kind not in KIND_NAMES:

@@ -37,7 +37,7 @@ class PredictiveDriver:
         self.ref = reference
         self.dt_model = float(header["dt_s"])
         self.P = int(round(self.dt_model / tick_dt))
-        if self.P < 1 or abs(self.P * tick_dt - self.dt_model) > 1e-9:
+        if self.P < 1 or abs(self.P * tick_dt - self.dt_model) > 1e-6 * self.dt_model:  # float32 in the header
             raise SoftLoopError(f"the model's sample time {self.dt_model} s is not a whole number of "
                                 f"{tick_dt * 1e3:.0f} ms ticks")
         self.tick_dt = tick_dt
@@ -90,19 +90,6 @@ class PredictiveDriver:
         return [float(u.get(c, 0.0)) for c in range(n)]
 
 
-def _header_dt(path):
-    """SL_MODEL_DT_S of a model header (None when it has none)."""
-    from host.codegen.flash import _macros
-
-    v = _macros(Path(path).read_text()).get("SL_MODEL_DT_S")
-    if not v:
-        return None
-    try:
-        return float(v.rstrip("fF"))
-    except ValueError:
-        return None
-
-
 def _errors_mm(log: dict, ref, t0: float, t_from: float, idx=(0, 1)) -> list:
     out = []
     xi, zi = idx
@@ -152,7 +139,7 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
     cfg = load_robot(robot)
     ref = SineReference(ws, period_s=period_s)
     dims = summ.get("dims", {})
-    header = {"hash": summ["hash"], "dt_s": _header_dt(header_path),
+    header = {"hash": summ["hash"], "dt_s": hdr.dt_s,
               "horizon": dims.get("horizon"), "t_ini": dims.get("t_ini", 0),
               "nu": dims.get("nu"), "ny": dims.get("ny"), "nx": dims.get("nx")}
     if header["dt_s"] is None:
