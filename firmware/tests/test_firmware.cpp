@@ -10,25 +10,13 @@
 #include "core/firmware.h"
 #include "hal/host/hal_host.h"
 #include "softloop_dbc.h"
+#include "fw_msgs.h"
 
 namespace {
 
-std::vector<sl_msg_t> g_sent;
-
-sl_err_t capture(const sl_msg_t *m, void *) {
-    g_sent.push_back(*m);
-    return SL_OK;
-}
-
-template <typename T, typename PackFn>
-sl_msg_t make(uint16_t id, const T &s, PackFn pack) {
-    sl_msg_t m{};
-    m.id = id;
-    const int n = pack(m.data, &s, sizeof m.data);
-    EXPECT_GE(n, 0);
-    m.len = static_cast<uint8_t>(n);
-    return m;
-}
+using fwt::capture;
+using fwt::g_sent;
+using fwt::make;
 
 sl_msg_t mode(uint8_t mode_value) {
     softloop_dbc_mode_cmd_t s{};
