@@ -191,6 +191,17 @@ def check_input_map(T, name: str = "T") -> np.ndarray:
     return T
 
 
+def _check_bounds(out: dict, v: str, what: str) -> None:
+    """{v}_min <= {v}_max and d{v}_max >= 0 per input, else CodegenError naming the input."""
+    lo, hi, d = out[f"{v}_min"], out[f"{v}_max"], out[f"d{v}_max"]
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise CodegenError(f"{v}_min > {v}_max for {what} {j} ({lo[j]} > {hi[j]})")
+    if np.any(d < 0):
+        j = int(np.argmax(d < 0))
+        raise CodegenError(f"d{v}_max is negative for {what} {j} ({d[j]})")
+
+
 def _check_hessian(H32: np.ndarray, hint: str) -> None:
     H = H32.astype(float)
     asym = float(np.max(np.abs(H - H.T)))
@@ -278,13 +289,7 @@ def _validate_rom(meta: dict, arrays: dict) -> tuple[dict, dict]:
     out = _shaped(arrays, ROM_CONTRACT_ARRAYS, shapes, qm, note)
     check_input_map(out["T"])
     _check_hessian(out["H"], "give the inputs a weight (Wu or Wdu > 0) or weight outputs the inputs reach")
-    lo, hi = out["v_min"], out["v_max"]
-    if np.any(lo > hi):
-        j = int(np.argmax(lo > hi))
-        raise CodegenError(f"v_min > v_max for independent input {j} ({lo[j]} > {hi[j]})")
-    if np.any(out["dv_max"] < 0):
-        j = int(np.argmax(out["dv_max"] < 0))
-        raise CodegenError(f"dv_max is negative for independent input {j} ({out['dv_max'][j]})")
+    _check_bounds(out, "v", "independent input")
     if qm > 0:
         want = np.eye(qn, dtype=np.float32) - np.eye(qn, k=-nu, dtype=np.float32)
         if not np.array_equal(out["A_con"], want):
@@ -346,13 +351,7 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
     out = _shaped(arrays, CONTRACT_ARRAYS, shapes, qm,
                   f"nu={nu}, ny={ny}, t_ini={ti}, horizon={nh}, qp_n={qn}, qp_m={qm}")
     _check_hessian(out["H"], "increase R or lambda_g")
-    lo, hi = out["u_min"], out["u_max"]
-    if np.any(lo > hi):
-        j = int(np.argmax(lo > hi))
-        raise CodegenError(f"u_min > u_max for input {j} ({lo[j]} > {hi[j]})")
-    if np.any(out["du_max"] < 0):
-        j = int(np.argmax(out["du_max"] < 0))
-        raise CodegenError(f"du_max is negative for input {j} ({out['du_max'][j]})")
+    _check_bounds(out, "u", "input")
     h = model_hash(dims, out)
     _check_meta_hash(meta, h)
     return dims, out
