@@ -164,7 +164,6 @@ def _workspace(ds: Dataset, oi, output_names):
     if ds.m != 1 or len(oi) < 2 or not ds.train:
         return None
     try:
-        return workspace_from_data([tr.u for tr in ds.train], [tr.y[:, oi] for tr in ds.train], output_names,
-                                   list(ds.input_names))
+        return workspace_from_data([tr.u for tr in ds.train], [tr.y[:, oi] for tr in ds.train], output_names)
     except DataError:
         return None

@@ -30,7 +30,7 @@ def _pick(names, want: str, default: int) -> int:
     return names.index(want) if names and want in names else default
 
 
-def workspace_from_data(us, ys, output_names=None, input_names=None) -> dict:
+def workspace_from_data(us, ys, output_names=None) -> dict:
     """The Z-X coupling and the static input map of a one-input arm from (u, y) trials.
 
     us, ys : lists of (T, m) and (T, p) arrays (p >= 2: x and z outputs, named tip_x / tip_z when
