@@ -33,6 +33,9 @@ REQUIRED_FAMILIES = (
     "FAULT",
     "HIL_SENSOR",
     "HIL_ACTUATOR",
+    "POSITION_SETPOINT",
+    "MOTOR_TELEMETRY",
+    "HIL_ENCODER",
 )
 
 
@@ -73,6 +76,39 @@ def test_dbc_loads_strict_with_required_families():
         assert 0 <= m.frame_id <= 0x7FF, m.name
         assert 1 <= m.length <= 8, m.name
     assert len({m.frame_id for m in db.messages}) == len(db.messages)
+
+
+def test_param_id_tables_agree_and_cover_the_id_signal():
+    db = dbc.load_db()
+    tables = []
+    for name in ("PARAM_SET", "PARAM_GET", "PARAM_VALUE"):
+        sig = db.get_message_by_name(name).get_signal_by_name("ID")
+        ids = {int(k): str(v) for k, v in sig.choices.items()}
+        assert sorted(ids) == list(range(len(ids))), name  # dense, from 0
+        assert sig.maximum == max(ids), name
+        tables.append(ids)
+    assert tables[0] == tables[1] == tables[2]
+    assert tables[0][32] == "ACTUATOR_KIND" and tables[0][53] == "POSITION_MAX_M_7"
+
+
+def test_motor_messages_layout():
+    """POSITION_SETPOINT: 3 per group, 8 channels, 1 um, at least +-0.5 m; HIL_ENCODER: signed
+    counts of at least 21 bits; MOTOR_TELEMETRY at PRESSURE_TELEMETRY's cycle time."""
+    db = dbc.load_db()
+    ps = db.get_message_by_name("POSITION_SETPOINT")
+    pos = [s for s in ps.signals if s.name.startswith("POSITION_")]
+    assert len(pos) == 8
+    for s in pos:
+        assert s.is_signed and s.scale == 1e-6 and s.minimum <= -0.5 and s.maximum >= 0.5, s.name
+        assert s.multiplexer_ids == [int(s.name.split("_")[1]) // 3], s.name
+    enc = db.get_message_by_name("HIL_ENCODER")
+    counts = [s for s in enc.signals if s.name.startswith("COUNTS_")]
+    assert len(counts) == 8 and all(s.is_signed and s.length >= 21 and s.scale == 1 for s in counts)
+    mt = db.get_message_by_name("MOTOR_TELEMETRY")
+    assert {s.name for s in mt.signals} >= {f"POSITION_{c}" for c in range(8)} | {f"DUTY_{c}" for c in range(8)}
+    assert mt.cycle_time == db.get_message_by_name("PRESSURE_TELEMETRY").cycle_time
+    assert enc.cycle_time == db.get_message_by_name("HIL_SENSOR").cycle_time
+    assert db.get_message_by_name("FAULT").get_signal_by_name("CODE").choices[7] == "OVER_TRAVEL"
 
 
 def test_load_db_is_cached_and_lengths_match():

@@ -20,7 +20,9 @@ TEST(Params, DefaultsAreConsistentAndNamed) {
     EXPECT_STREQ(sl_param_name(0), "N_CHAMBERS");
     EXPECT_STREQ(sl_param_name(16), "CAP_PA_0");
     EXPECT_STREQ(sl_param_name(31), "SETPOINT_MAX_PA_7");
-    EXPECT_STREQ(sl_param_name(32), "unknown");
+    EXPECT_STREQ(sl_param_name(32), "ACTUATOR_KIND");
+    EXPECT_STREQ(sl_param_name(SL_PARAM_COUNT - 1u), "POSITION_MAX_M_7");
+    EXPECT_STREQ(sl_param_name(SL_PARAM_COUNT), "unknown");
 }
 
 TEST(Params, SetRefusesWithoutChangingAnything) {

@@ -32,6 +32,15 @@ class Codec:
         self._sensor = self._by_name["HIL_SENSOR"]
         self._actuator_id = self.id["HIL_ACTUATOR"]
         self._actuator = self._by_id[self._actuator_id]
+        self._encoder = self._by_name["HIL_ENCODER"]
+        self._motor_tm = self._by_name["MOTOR_TELEMETRY"]
+        self._position_sp = self._by_name["POSITION_SETPOINT"]
+        sig = self._encoder.get_signal_by_name("COUNTS_0")
+        #: raw range of one HIL_ENCODER count (22-bit signed)
+        self.encoder_range = (int(sig.minimum), int(sig.maximum))
+        sig = self._position_sp.get_signal_by_name("POSITION_0")
+        #: physical range of one POSITION_SETPOINT position, m
+        self.position_range = (float(sig.minimum), float(sig.maximum))
 
     def message(self, name: str):
         """The cantools message object of ``name``."""
@@ -82,6 +91,63 @@ class Codec:
     @property
     def sensor_id(self) -> int:
         return self._sensor.frame_id
+
+    def hil_encoder_payloads(self, tick: int, counts) -> list[bytes]:
+        """HIL_ENCODER payloads for one tick (ACTUATOR_KIND MOTOR): two signed encoder counts
+        per group, LAST on the final one. Counts beyond the 22-bit signal saturate (the firmware
+        then sees the channel past any travel limit and latches OVER_TRAVEL)."""
+        n = len(counts)
+        lo, hi = self.encoder_range
+        out = []
+        encode = self._encoder.encode
+        groups = (n + 1) // 2
+        for g in range(groups):
+            sig = {"TICK": tick & 0xFFFF, "GROUP": g, "LAST": int(g == groups - 1)}
+            for j in range(2):
+                c = 2 * g + j
+                v = int(counts[c]) if c < n else 0
+                sig[f"COUNTS_{c}"] = lo if v < lo else hi if v > hi else v
+            out.append(encode(sig, scaling=False, strict=False))
+        return out
+
+    def hil_encoder_frames(self, tick: int, counts) -> list[can.Message]:
+        """The HIL_ENCODER frames of :meth:`hil_encoder_payloads` as python-can messages."""
+        fid = self._encoder.frame_id
+        return [can.Message(arbitration_id=fid, data=d, is_extended_id=False)
+                for d in self.hil_encoder_payloads(tick, counts)]
+
+    @property
+    def encoder_id(self) -> int:
+        return self._encoder.frame_id
+
+    def position_setpoint_signals(self, metres) -> list[dict]:
+        """POSITION_SETPOINT signal dicts (physical, m at 1 um), three channels per group.
+
+        Raises
+        ------
+        ValueError
+            A position is not finite or outside the message's range (+-0.524 m).
+        """
+        n = len(metres)
+        lo, hi = self.position_range
+        out = []
+        names = {s.name for s in self._position_sp.signals}
+        for g in range((n + 2) // 3):
+            sig = {"GROUP": g}
+            for j in range(3):
+                c = 3 * g + j
+                name = f"POSITION_{c}"
+                if name not in names:
+                    if c < n:
+                        raise ValueError(f"POSITION_SETPOINT carries channels 0..{c - 1}, got {n} positions")
+                    continue
+                x = float(metres[c]) if c < n else 0.0
+                if not (lo <= x <= hi):
+                    raise ValueError(f"position set-point {c} = {x!r} m is outside POSITION_SETPOINT's "
+                                     f"range [{lo}, {hi}] m")
+                sig[name] = round(x * 1e6) / 1e6
+            out.append(sig)
+        return out
 
     def decode_actuator(self, data: bytes) -> dict:
         """Raw signals of a HIL_ACTUATOR payload."""

@@ -17,10 +17,14 @@ from host.errors import LinkError, LockstepTimeout
 from host.link.codec import Codec
 
 STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT", "PREDICTIVE")
-MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3, "predictive": 4}
+#: MODE_CMD values. "pressure" is the set-point mode of either actuator kind (pressure PID for
+#: chambers, position PID for motors); "position" is its alias for ACTUATOR_KIND MOTOR.
+MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3, "predictive": 4, "position": 2}
+#: ACTUATOR_KIND parameter values
+ACTUATOR_KINDS = {"pneumatic": 0, "motor": 1}
 PARAM_STATUS = ("OK", "UNKNOWN_ID", "OUT_OF_RANGE", "NOT_FINITE", "BUSY")
 FAULT_NAMES = {1: "OVERPRESSURE", 2: "HEARTBEAT_LOST", 3: "SENSOR_RANGE", 4: "NONFINITE", 5: "HIL_SEQUENCE",
-               6: "SOLVER"}
+               6: "SOLVER", 7: "OVER_TRAVEL"}
 #: SOLVER_STATUS.STATUS (the DBC's value table; predict/predictor.h sl_pred_status_t)
 SOLVER_STATUS = ("UNSOLVED", "SOLVED", "MAX_ITER_REACHED", "DEADLINE_REACHED", "PRIMAL_INFEASIBLE",
                  "DUAL_INFEASIBLE", "WARMUP", "NO_MEASUREMENT", "NO_REFERENCE", "REFUSED")
@@ -39,6 +43,10 @@ class Telemetry:
     n_chambers: int = 0
     pressure_pa: dict = field(default_factory=dict)
     duty_pct: dict = field(default_factory=dict)
+    #: ACTUATOR_KIND MOTOR (MOTOR_TELEMETRY): position (m) and signed H-bridge duty (%) by channel
+    position_m: dict = field(default_factory=dict)
+    motor_duty_pct: dict = field(default_factory=dict)
+    motor_telemetry_count: int = 0
     faults: list = field(default_factory=list)
     rx_ok: int = 0
     rx_dropped: int = 0
@@ -94,6 +102,16 @@ class FirmwareLink:
                 c = 3 * g + j
                 sig[f"SETPOINT_{c}"] = round(float(pa[c]) / 10.0) * 10.0 if c < n else 0.0
             self.send("PRESSURE_SETPOINT", **sig)
+
+    def set_positions(self, metres) -> None:
+        """Position set-points in m (ACTUATOR_KIND MOTOR), one per motor channel, 1 um resolution.
+
+        Sent as POSITION_SETPOINT, three channels per group; the firmware clamps each to its
+        +-POSITION_MAX_M_c. Raises ValueError for a non-finite value, one outside +-0.524 m,
+        or more than 8 channels.
+        """
+        for sig in self.codec.position_setpoint_signals(metres):
+            self.send("POSITION_SETPOINT", **sig)
 
     def send_measurement(self, y) -> None:
         """Measurement vector y (m), two elements per MEASUREMENT frame."""
@@ -168,6 +186,14 @@ class FirmwareLink:
                 if f"PRESSURE_{c}" in s:
                     tm.pressure_pa[c] = float(s[f"PRESSURE_{c}"])
                     tm.duty_pct[c] = float(s[f"DUTY_{c}"])
+        elif name == "MOTOR_TELEMETRY":
+            g = int(s["GROUP"])
+            tm.motor_telemetry_count += 1
+            for j in range(2):
+                c = 2 * g + j
+                if f"POSITION_{c}" in s:
+                    tm.position_m[c] = float(s[f"POSITION_{c}"])
+                    tm.motor_duty_pct[c] = float(s[f"DUTY_{c}"])
         elif name == "FW_HEARTBEAT":
             seq = int(s["SEQ"])
             if tm.heartbeat_seq >= 0 and seq != (tm.heartbeat_seq + 1) & 0xFF:
@@ -281,16 +307,37 @@ class FirmwareLink:
             timeout = 0.0
 
     # ------------------------------------------------------------------ lockstep
-    def lockstep_tick(self, tick: int, counts, timeout: float = 1.0, retries: int = 3):
-        """Run firmware tick ``tick`` with these ADC counts.
+    def lockstep_tick(self, tick: int, counts, timeout: float = 1.0, retries: int = 3, *,
+                      encoders=None):
+        """Run firmware tick ``tick`` with these ADC counts (and encoder counts).
 
-        Returns ``(inlet_us, exhaust_us)``: lists, per chamber, of the microseconds each valve
-        is open during the tick. Messages that arrive meanwhile update :attr:`tm`. If the answer
-        does not come within ``timeout`` wall seconds the sensor frames are sent again (the
-        firmware answers a repeated tick without running it twice), up to ``retries`` times.
+        Parameters
+        ----------
+        tick : int
+            The tick number (sent modulo 65536).
+        counts : sequence of int, or None
+            Raw ADC counts per chamber (HIL_SENSOR). With ``encoders`` it may be None (or
+            empty): zeros, one per encoder (motor channels have no pressure sensor; HIL_SENSOR's
+            LAST frame still runs the tick).
+        encoders : sequence of int, optional
+            Signed encoder counts per motor channel (ACTUATOR_KIND MOTOR), sent as HIL_ENCODER
+            frames before the HIL_SENSOR frames (and again with them on a retry).
+
+        Returns ``(inlet_us, exhaust_us)``: lists, per channel, of the microseconds each valve
+        (for a motor: the forward / reverse H-bridge output) is on during the tick. Messages
+        that arrive meanwhile update :attr:`tm`. If the answer does not come within ``timeout``
+        wall seconds the frames are sent again (the firmware answers a repeated tick without
+        running it twice), up to ``retries`` times.
         """
+        if encoders is not None and not counts:
+            counts = [0] * len(encoders)
         n = len(counts)
         payloads = self.codec.hil_sensor_payloads(tick, counts)
+        if encoders is not None:
+            enc_id = self.codec.encoder_id
+            frames = [(enc_id, d) for d in self.codec.hil_encoder_payloads(tick, encoders)]
+        else:
+            frames = []
         sensor_id = self.codec.sensor_id
         inlet = [0] * n
         exhaust = [0] * n
@@ -301,6 +348,11 @@ class FirmwareLink:
         # a bus with the raw fast path (the framed serial link) skips python-can Message objects
         fast = hasattr(bus, "recv_frame")
         for attempt in range(retries + 1):
+            for fid, d in frames:  # HIL_ENCODER first: the HIL_SENSOR LAST frame runs the tick
+                if fast:
+                    bus.send_frame(fid, d)
+                else:
+                    bus.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
             for d in payloads:
                 if fast:
                     bus.send_frame(sensor_id, d)

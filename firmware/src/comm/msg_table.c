@@ -15,8 +15,10 @@ int sl_msg_dbc_length(uint16_t id)
         SL_MSG_CASE(HOST_HEARTBEAT);
         SL_MSG_CASE(MODE_CMD);
         SL_MSG_CASE(PRESSURE_SETPOINT);
+        SL_MSG_CASE(POSITION_SETPOINT);
         SL_MSG_CASE(REFERENCE);
         SL_MSG_CASE(PRESSURE_TELEMETRY);
+        SL_MSG_CASE(MOTOR_TELEMETRY);
         SL_MSG_CASE(MEASUREMENT);
         SL_MSG_CASE(MODEL_INFO);
         SL_MSG_CASE(SOLVER_STATUS);
@@ -28,6 +30,7 @@ int sl_msg_dbc_length(uint16_t id)
         SL_MSG_CASE(PARAM_VALUE);
         SL_MSG_CASE(HIL_SENSOR);
         SL_MSG_CASE(HIL_ACTUATOR);
+        SL_MSG_CASE(HIL_ENCODER);
     default:
         return -1;
     }

@@ -24,6 +24,9 @@
 #define HIL_VALVES_PER_FRAME 2u
 #define TELEMETRY_PER_FRAME 2u
 #define SETPOINTS_PER_FRAME 3u
+#define POSITIONS_PER_FRAME 3u
+#define HIL_ENC_PER_FRAME 2u
+#define MOTOR_TM_PER_FRAME 2u
 
 static sl_fw_state_t g;
 static sl_pid_t g_pid[SL_MAX_CHAMBERS];
@@ -31,6 +34,11 @@ static uint16_t g_hil_adc[SL_MAX_CHAMBERS];
 static bool g_hil_active;
 static bool g_hil_have_tick;
 static uint16_t g_hil_tick;
+/* motor kind: encoder counts from HIL_ENCODER frames, and which groups of which tick arrived */
+static int32_t g_hil_enc[SL_MAX_CHAMBERS];
+static bool g_hil_enc_active;
+static uint16_t g_hil_enc_tick;
+static uint8_t g_hil_enc_mask;
 static uint8_t g_hb_seq;
 static sl_job_t g_jobs[4];
 /* sensor transfer counts -> Pa as one multiply-add (sl_params_counts_to_pa, precomputed) */
@@ -90,9 +98,16 @@ static uint16_t pressure_raw(float pa)
     return softloop_dbc_pressure_telemetry_pressure_0_encode(pa);
 }
 
+static bool motor_kind(void) { return g.params.actuator_kind == (uint8_t)SL_ACTUATOR_MOTOR; }
+static void send_motor_telemetry(void);
+
 static void send_telemetry(uint32_t tick)
 {
     (void)tick; /* the scheduler runs this job every telemetry_period_ms */
+    if (motor_kind()) {
+        send_motor_telemetry();
+        return;
+    }
     const uint8_t n = g.params.n_chambers;
     for (uint8_t grp = 0; grp * TELEMETRY_PER_FRAME < n; ++grp) {
         struct softloop_dbc_pressure_telemetry_t t;
@@ -121,6 +136,51 @@ static void send_telemetry(uint32_t tick)
         }
         send(SOFTLOOP_DBC_PRESSURE_TELEMETRY_FRAME_ID, buf,
              softloop_dbc_pressure_telemetry_pack(buf, &t, sizeof buf));
+    }
+}
+
+/* Telemetry position as its DBC raw value (1 um), saturated to the signal's range. */
+static int32_t position_raw(float m)
+{
+    if (!isfinite(m)) {
+        m = 0.0f;
+    }
+    if (m > 2.097151f) m = 2.097151f;
+    if (m < -2.097152f) m = -2.097152f;
+    return (int32_t)lroundf(m * 1.0e6f);
+}
+
+/* MOTOR_TELEMETRY, instead of PRESSURE_TELEMETRY in ACTUATOR_KIND MOTOR. */
+static void send_motor_telemetry(void)
+{
+    const uint8_t n = g.params.n_chambers;
+    for (uint8_t grp = 0; grp * MOTOR_TM_PER_FRAME < n; ++grp) {
+        struct softloop_dbc_motor_telemetry_t t;
+        uint8_t buf[8];
+        const uint8_t c0 = (uint8_t)(grp * MOTOR_TM_PER_FRAME);
+        const uint8_t c1 = (uint8_t)(c0 + 1u);
+        softloop_dbc_motor_telemetry_init(&t);
+        t.group = grp;
+        switch (grp) {
+        case 0:
+            t.position_0 = position_raw(g.position_m[c0]); t.duty_0 = duty_percent(c0);
+            t.position_1 = position_raw(g.position_m[c1]); t.duty_1 = duty_percent(c1);
+            break;
+        case 1:
+            t.position_2 = position_raw(g.position_m[c0]); t.duty_2 = duty_percent(c0);
+            t.position_3 = position_raw(g.position_m[c1]); t.duty_3 = duty_percent(c1);
+            break;
+        case 2:
+            t.position_4 = position_raw(g.position_m[c0]); t.duty_4 = duty_percent(c0);
+            t.position_5 = position_raw(g.position_m[c1]); t.duty_5 = duty_percent(c1);
+            break;
+        default:
+            t.position_6 = position_raw(g.position_m[c0]); t.duty_6 = duty_percent(c0);
+            t.position_7 = position_raw(g.position_m[c1]); t.duty_7 = duty_percent(c1);
+            break;
+        }
+        send(SOFTLOOP_DBC_MOTOR_TELEMETRY_FRAME_ID, buf,
+             softloop_dbc_motor_telemetry_pack(buf, &t, sizeof buf));
     }
 }
 
@@ -254,8 +314,13 @@ static void send_hil_actuator(uint16_t tick)
 
 static void apply_params(void)
 {
-    const sl_pid_config_t cfg = { g.params.pid_kp, g.params.pid_ki, g.params.pid_kd,
-                                  g.params.pid_d_tau_s, -1.0f, 1.0f, 1.0f / (float)SL_TICK_HZ };
+    /* one PID per channel: pressure gains (output per Pa) for chambers, motor gains (duty per
+     * metre) for motors; a pneumatic parameter set is never reinterpreted */
+    const sl_pid_config_t cfg_pa = { g.params.pid_kp, g.params.pid_ki, g.params.pid_kd,
+                                     g.params.pid_d_tau_s, -1.0f, 1.0f, 1.0f / (float)SL_TICK_HZ };
+    const sl_pid_config_t cfg_m = { g.params.motor_kp, g.params.motor_ki, g.params.motor_kd,
+                                    g.params.motor_d_tau_s, -1.0f, 1.0f, 1.0f / (float)SL_TICK_HZ };
+    const sl_pid_config_t cfg = motor_kind() ? cfg_m : cfg_pa;
     for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
         (void)sl_pid_init(&g_pid[c], &cfg); /* cfg validated by sl_params_check */
     }
@@ -329,6 +394,10 @@ void fw_init(sl_clock_mode_t clock)
 {
     memset(&g, 0, sizeof g);
     memset(g_hil_adc, 0, sizeof g_hil_adc);
+    memset(g_hil_enc, 0, sizeof g_hil_enc);
+    g_hil_enc_active = false;
+    g_hil_enc_tick = 0u;
+    g_hil_enc_mask = 0u;
     g_hil_active = false;
     g_hil_have_tick = false;
     g_hil_tick = 0u;
@@ -350,10 +419,42 @@ const sl_fw_state_t *fw_state(void) { return &g; }
 
 /* ------------------------------------------------------------------ control tick */
 
+/* ACTUATOR_KIND MOTOR: the position PID drives each motor's H-bridge through the valve PWM
+ * path (u > 0 forward = inlet output, u < 0 reverse = exhaust output). Every supervisor action
+ * but PID (IDLE, VENT, FAULT, heartbeat loss, BOOT) stops the motors: duty 0 on both outputs,
+ * never "vent" (a vent would drive a motor to its end). */
+static void run_motors(sl_action_t act)
+{
+    const uint8_t n = g.params.n_chambers;
+    for (uint8_t c = 0; c < n; ++c) {
+        sl_valve_duty_t d = { 0.0f, 0.0f };
+        float u = 0.0f;
+        if (act == SL_ACT_PID) {
+            const float lim = g.params.position_max_m[c];
+            float sp = g.position_setpoint_m[c];
+            if (sp > lim) sp = lim;
+            if (sp < -lim) sp = -lim;
+            if (sl_pid_step(&g_pid[c], sp, g.position_m[c], &u) != SL_OK ||
+                sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
+                raise_fault(SL_FAULT_NONFINITE, c, 0);
+                d.inlet = 0.0f;
+                d.exhaust = 0.0f;
+                u = 0.0f;
+            }
+        }
+        g.command[c] = u;
+        hal_valves_set(c, d.inlet, d.exhaust, g.params.pwm.period_s);
+    }
+}
+
 static void run_actuators(void)
 {
     const sl_action_t act = sl_sup_action(&g.sup);
     const uint8_t n = g.params.n_chambers;
+    if (motor_kind()) {
+        run_motors(act);
+        return;
+    }
     /* chambers beyond n_chambers are closed once, by apply_params */
     for (uint8_t c = 0; c < n; ++c) {
         sl_valve_duty_t d = { 0.0f, 0.0f };
@@ -423,7 +524,24 @@ void fw_tick(void)
 
     sl_safety_inputs_t in;
     memset(&in, 0, sizeof in);
-    for (uint8_t c = 0; c < g.params.n_chambers; ++c) {
+    const bool motor = motor_kind();
+    for (uint8_t c = 0; motor && c < g.params.n_chambers; ++c) {
+        int32_t counts = g.encoder_counts[c];
+        if (g_hil_enc_active) {
+            counts = g_hil_enc[c];
+        } else {
+            const sl_err_t err = hal_encoder_read(c, &counts);
+            if (err != SL_OK) {
+                /* no encoder (or it failed): the position is unknown, the motors stop */
+                counts = g.encoder_counts[c];
+                raise_fault(SL_FAULT_SENSOR_RANGE, c, (int32_t)err);
+            }
+        }
+        g.encoder_counts[c] = counts;
+        g.position_m[c] = (float)counts * g.params.encoder_m_per_count;
+        in.position_m[c] = g.position_m[c];
+    }
+    for (uint8_t c = 0; !motor && c < g.params.n_chambers; ++c) {
         uint16_t counts = 0u;
         if (g_hil_active) {
             counts = g_hil_adc[c];
@@ -441,7 +559,10 @@ void fw_tick(void)
         { g.params.cap_pa[0], g.params.cap_pa[1], g.params.cap_pa[2], g.params.cap_pa[3],
           g.params.cap_pa[4], g.params.cap_pa[5], g.params.cap_pa[6], g.params.cap_pa[7] },
         g.params.adc_min_counts, g.params.adc_max_counts, g.params.heartbeat_timeout_ms,
-        g.params.n_chambers };
+        g.params.n_chambers, motor,
+        { g.params.travel_max_m[0], g.params.travel_max_m[1], g.params.travel_max_m[2],
+          g.params.travel_max_m[3], g.params.travel_max_m[4], g.params.travel_max_m[5],
+          g.params.travel_max_m[6], g.params.travel_max_m[7] } };
     {
         const sl_state_t before = g.sup.state;
         if (sl_sup_check(&g.sup, &cfg, &in) > 0) {
@@ -487,8 +608,10 @@ static bool on_mode_cmd(const uint8_t *d, uint8_t len)
         SL_EV_CMD_CLEAR,    /* ..._CLEAR_FAULT_CHOICE */
         SL_EV_CMD_PREDICTIVE, /* ..._PREDICTIVE_CHOICE */
     };
-    if (k_mode_event[m.mode] == SL_EV_CMD_PREDICTIVE && !g.pred_ok) {
-        /* no predictive model in this image (or it failed its check at boot): refused */
+    if (k_mode_event[m.mode] == SL_EV_CMD_PREDICTIVE && (!g.pred_ok || motor_kind())) {
+        /* no predictive model in this image (or it failed its check at boot): refused. PREDICTIVE
+         * is pneumatic-only: its models map chamber pressures to outputs, and its inputs are
+         * pressure set-points; in ACTUATOR_KIND MOTOR it is refused the same way. */
         if (g.sup.rejected_events < UINT16_MAX) g.sup.rejected_events++;
         return true;
     }
@@ -525,6 +648,62 @@ static bool on_pressure_setpoint(const uint8_t *d, uint8_t len)
         (void)set_setpoint(c, raw[j]);
     }
     return true;
+}
+
+/* POSITION_SETPOINT (ACTUATOR_KIND MOTOR; stored in either kind, used by the motor PID). */
+static bool on_position_setpoint(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_position_setpoint_t s;
+    if (softloop_dbc_position_setpoint_unpack(&s, d, len) != 0) return false;
+    int32_t raw[POSITIONS_PER_FRAME] = { 0, 0, 0 };
+    uint8_t k = POSITIONS_PER_FRAME;
+    switch (s.group) {
+    case 0: raw[0] = s.position_0; raw[1] = s.position_1; raw[2] = s.position_2; break;
+    case 1: raw[0] = s.position_3; raw[1] = s.position_4; raw[2] = s.position_5; break;
+    case 2: raw[0] = s.position_6; raw[1] = s.position_7; k = 2u; break; /* 8 channels */
+    default: return false;
+    }
+    for (uint8_t j = 0; j < k; ++j) {
+        if (!softloop_dbc_position_setpoint_position_0_is_in_range(raw[j])) return false;
+    }
+    for (uint8_t j = 0; j < k; ++j) {
+        const uint8_t c = (uint8_t)(s.group * POSITIONS_PER_FRAME + j);
+        g.position_setpoint_m[c] = softloop_dbc_position_setpoint_position_0_decode(raw[j]);
+    }
+    return true;
+}
+
+/* HIL_ENCODER: the simulator's encoder counts for tick TICK, before its HIL_SENSOR frames. */
+static bool on_hil_encoder(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_hil_encoder_t e;
+    if (softloop_dbc_hil_encoder_unpack(&e, d, len) != 0) return false;
+    int32_t v[HIL_ENC_PER_FRAME];
+    switch (e.group) {
+    case 0: v[0] = e.counts_0; v[1] = e.counts_1; break;
+    case 1: v[0] = e.counts_2; v[1] = e.counts_3; break;
+    case 2: v[0] = e.counts_4; v[1] = e.counts_5; break;
+    case 3: v[0] = e.counts_6; v[1] = e.counts_7; break;
+    default: return false;
+    }
+    if (!g_hil_enc_active || e.tick != g_hil_enc_tick) {
+        g_hil_enc_tick = e.tick;
+        g_hil_enc_mask = 0u;
+    }
+    for (uint8_t j = 0; j < HIL_ENC_PER_FRAME; ++j) {
+        g_hil_enc[e.group * HIL_ENC_PER_FRAME + j] = v[j];
+    }
+    g_hil_enc_mask = (uint8_t)(g_hil_enc_mask | (1u << e.group));
+    g_hil_enc_active = true;
+    return true;
+}
+
+/* Lockstep, MOTOR kind: every group of HIL_ENCODER for tick `tick` arrived before the tick. */
+static bool hil_encoders_fresh(uint16_t tick)
+{
+    const uint8_t groups = (uint8_t)((g.params.n_chambers + HIL_ENC_PER_FRAME - 1u) / HIL_ENC_PER_FRAME);
+    const uint8_t need = (uint8_t)((1u << groups) - 1u);
+    return g_hil_enc_active && g_hil_enc_tick == tick && (g_hil_enc_mask & need) == need;
 }
 
 static bool on_measurement(const uint8_t *d, uint8_t len)
@@ -621,6 +800,10 @@ static bool on_hil_sensor(const uint8_t *d, uint8_t len)
     if (g_hil_have_tick && s.tick != (uint16_t)(g_hil_tick + 1u)) {
         raise_fault(SL_FAULT_HIL_SEQUENCE, 0xFFu, (int32_t)s.tick);
     }
+    if (motor_kind() && !hil_encoders_fresh(s.tick)) {
+        /* a motor tick on stale (or no) encoder counts: the motors stop */
+        raise_fault(SL_FAULT_HIL_SEQUENCE, 0xFFu, (int32_t)s.tick);
+    }
     g_hil_have_tick = true;
     g_hil_tick = s.tick;
     g.counters.hil_ticks++;
@@ -645,6 +828,8 @@ static const rx_entry_t k_rx[] = {
     { SOFTLOOP_DBC_PARAM_SET_FRAME_ID, on_param_set },
     { SOFTLOOP_DBC_PARAM_GET_FRAME_ID, on_param_get },
     { SOFTLOOP_DBC_HIL_SENSOR_FRAME_ID, on_hil_sensor },
+    { SOFTLOOP_DBC_POSITION_SETPOINT_FRAME_ID, on_position_setpoint },
+    { SOFTLOOP_DBC_HIL_ENCODER_FRAME_ID, on_hil_encoder },
 };
 
 void fw_on_message(const sl_msg_t *msg)

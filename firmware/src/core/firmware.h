@@ -16,7 +16,8 @@ extern "C" {
 
 typedef enum {
     SL_CLOCK_REALTIME = 0, /* the platform's timer calls fw_tick() at 1 kHz */
-    SL_CLOCK_LOCKSTEP = 1  /* HIL: the HIL_SENSOR frame with LAST=1 runs the tick */
+    SL_CLOCK_LOCKSTEP = 1  /* HIL: the HIL_SENSOR frame with LAST=1 runs the tick (in ACTUATOR_KIND
+                            * MOTOR after the HIL_ENCODER frames of the same tick) */
 } sl_clock_mode_t;
 
 typedef struct {
@@ -47,6 +48,10 @@ typedef struct {
     uint8_t pred_fail_streak;        /* consecutive failed steps */
     uint8_t pred_last_status;        /* sl_pred_status_t of the last step */
     uint32_t pred_status_counts[SL_PRED_STATUS_COUNT]; /* steps by status since boot */
+    /* ACTUATOR_KIND MOTOR (params.actuator_kind): channel c is a DC motor with an encoder */
+    float position_m[SL_MAX_CHAMBERS];          /* encoder counts x ENCODER_M_PER_COUNT */
+    float position_setpoint_m[SL_MAX_CHAMBERS]; /* last POSITION_SETPOINT (clamped when used) */
+    int32_t encoder_counts[SL_MAX_CHAMBERS];    /* counts used by the last tick */
 } sl_fw_state_t;
 
 void fw_init(sl_clock_mode_t clock);

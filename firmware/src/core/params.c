@@ -18,6 +18,10 @@ typedef struct {
 #define F(field) offsetof(sl_params_t, field)
 #define CAP(c) { "CAP_PA_" #c, F(cap_pa[c]), PT_F32, 0.0f, 1.0e6f }
 #define SPM(c) { "SETPOINT_MAX_PA_" #c, F(setpoint_max_pa[c]), PT_F32, 0.0f, 1.0e6f }
+/* travel limits up to 2 m: MOTOR_TELEMETRY and HIL_ENCODER (22 bits at 1 um) carry +-2.097 m */
+#define TRV(c) { "TRAVEL_MAX_M_" #c, F(travel_max_m[c]), PT_F32, 0.0f, 2.0f }
+/* POSITION_SETPOINT carries +-0.524 m */
+#define PSM(c) { "POSITION_MAX_M_" #c, F(position_max_m[c]), PT_F32, 0.0f, 0.5f }
 
 /* Indexed by the DBC's PARAM_SET.ID value table. */
 static const param_desc_t k_params[SL_PARAM_COUNT] = {
@@ -39,6 +43,14 @@ static const param_desc_t k_params[SL_PARAM_COUNT] = {
     { "TELEMETRY_PERIOD_MS", F(telemetry_period_ms), PT_U16, 1.0f, 10000.0f },
     CAP(0), CAP(1), CAP(2), CAP(3), CAP(4), CAP(5), CAP(6), CAP(7),
     SPM(0), SPM(1), SPM(2), SPM(3), SPM(4), SPM(5), SPM(6), SPM(7),
+    { "ACTUATOR_KIND", F(actuator_kind), PT_U8, 0.0f, 1.0f },
+    { "ENCODER_M_PER_COUNT", F(encoder_m_per_count), PT_F32, 1.0e-9f, 1.0e-3f },
+    { "MOTOR_KP", F(motor_kp), PT_F32, 0.0f, 1.0e6f },
+    { "MOTOR_KI", F(motor_ki), PT_F32, 0.0f, 1.0e7f },
+    { "MOTOR_KD", F(motor_kd), PT_F32, 0.0f, 1.0e4f },
+    { "MOTOR_D_TAU_S", F(motor_d_tau_s), PT_F32, 0.0f, 1.0f },
+    TRV(0), TRV(1), TRV(2), TRV(3), TRV(4), TRV(5), TRV(6), TRV(7),
+    PSM(0), PSM(1), PSM(2), PSM(3), PSM(4), PSM(5), PSM(6), PSM(7),
 };
 SL_STATIC_ASSERT(sizeof(k_params) / sizeof(k_params[0]) == SL_PARAM_COUNT, param_table_in_sync);
 /* The table order is the DBC's id table. */
@@ -46,7 +58,12 @@ SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_N_CHAMBERS_CHOICE == 0u, param_id_n_c
 SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_TELEMETRY_PERIOD_MS_CHOICE == 15u, param_id_telemetry);
 SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_CAP_PA_0_CHOICE == 16u, param_id_cap0);
 SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_0_CHOICE == 24u, param_id_spm0);
-SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_7_CHOICE == SL_PARAM_COUNT - 1u, param_id_last);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_7_CHOICE == 31u, param_id_spm7);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_ACTUATOR_KIND_CHOICE == 32u, param_id_kind);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_MOTOR_D_TAU_S_CHOICE == 37u, param_id_motor_tau);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_TRAVEL_MAX_M_0_CHOICE == 38u, param_id_travel0);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_POSITION_MAX_M_0_CHOICE == 46u, param_id_psm0);
+SL_STATIC_ASSERT(SOFTLOOP_DBC_PARAM_SET_ID_POSITION_MAX_M_7_CHOICE == SL_PARAM_COUNT - 1u, param_id_last);
 
 /* The sensor ADC's resolution of the image: 12 (host, STM32) unless the target says otherwise
  * (the ATmega2560's ADC has 10 bits). The sensor band follows it: 5 % .. 95 % of full scale. */
@@ -81,6 +98,18 @@ void sl_params_default(sl_params_t *p)
     for (unsigned c = 0; c < SL_MAX_CHAMBERS; ++c) {
         p->cap_pa[c] = 655000.0f;          /* 95 psi, below the sensor's 100 psi */
         p->setpoint_max_pa[c] = 620528.0f; /* 90 psi, the paper's input limit */
+    }
+    /* motor kind: the tendon-driven extensible arm (Neural-ODE paper: rods pushed and pulled by
+     * lead-screw DC motors, a few mm around their 0.1 m initial length) */
+    p->actuator_kind = (uint8_t)SL_ACTUATOR_PNEUMATIC;
+    p->encoder_m_per_count = 1.0e-6f;
+    p->motor_kp = 8000.0f; /* duty per metre: 125 um of error saturates */
+    p->motor_ki = 4000.0f;
+    p->motor_kd = 40.0f;
+    p->motor_d_tau_s = 0.005f;
+    for (unsigned c = 0; c < SL_MAX_CHAMBERS; ++c) {
+        p->travel_max_m[c] = 0.05f;
+        p->position_max_m[c] = 0.04f;
     }
 }
 
@@ -136,7 +165,7 @@ sl_err_t sl_params_check(const sl_params_t *p)
         return SL_ERR_RANGE;
     }
     for (unsigned c = 0; c < SL_MAX_CHAMBERS; ++c) {
-        if (p->setpoint_max_pa[c] > p->cap_pa[c]) {
+        if (p->setpoint_max_pa[c] > p->cap_pa[c] || p->position_max_m[c] > p->travel_max_m[c]) {
             return SL_ERR_RANGE;
         }
     }
@@ -147,7 +176,13 @@ sl_err_t sl_params_check(const sl_params_t *p)
     sl_pid_t probe;
     const sl_pid_config_t cfg = { p->pid_kp, p->pid_ki, p->pid_kd, p->pid_d_tau_s, -1.0f, 1.0f,
                                   1.0f / (float)SL_TICK_HZ };
-    return sl_pid_init(&probe, &cfg);
+    err = sl_pid_init(&probe, &cfg);
+    if (err != SL_OK) {
+        return err;
+    }
+    const sl_pid_config_t mcfg = { p->motor_kp, p->motor_ki, p->motor_kd, p->motor_d_tau_s, -1.0f,
+                                   1.0f, 1.0f / (float)SL_TICK_HZ };
+    return sl_pid_init(&probe, &mcfg);
 }
 
 sl_param_status_t sl_params_get(const sl_params_t *p, uint16_t id, float *value)

@@ -28,7 +28,21 @@ typedef struct {
     uint16_t telemetry_period_ms;
     float cap_pa[SL_MAX_CHAMBERS];          /* hard cap: above it the supervisor vents and faults */
     float setpoint_max_pa[SL_MAX_CHAMBERS]; /* set-points are clamped to this (< cap) */
+    /* actuator kind (ids 32..53): the same image drives pneumatic chambers or DC motors */
+    uint8_t actuator_kind;        /* sl_actuator_kind_t */
+    float encoder_m_per_count;    /* rod travel per encoder count, m */
+    float motor_kp, motor_ki, motor_kd, motor_d_tau_s; /* position PID: duty/m, duty/(m s), duty s/m, s */
+    float travel_max_m[SL_MAX_CHAMBERS];   /* hard travel limit +-: beyond it OVER_TRAVEL, motors stop */
+    float position_max_m[SL_MAX_CHAMBERS]; /* position set-points are clamped to +- this (<= travel) */
 } sl_params_t;
+
+/* ACTUATOR_KIND values. Channel c (0..n_chambers-1) is a pneumatic chamber (ADC -> pressure PID
+ * -> inlet/exhaust valve PWM) or a DC motor with a quadrature encoder (encoder counts -> position
+ * PID -> H-bridge PWM: u > 0 forward on the inlet output, u < 0 reverse on the exhaust output). */
+typedef enum {
+    SL_ACTUATOR_PNEUMATIC = 0,
+    SL_ACTUATOR_MOTOR = 1
+} sl_actuator_kind_t;
 
 typedef enum {
     SL_PARAM_OK = 0,        /* DBC PARAM_VALUE.STATUS values */
@@ -38,11 +52,12 @@ typedef enum {
     SL_PARAM_BUSY = 4
 } sl_param_status_t;
 
-#define SL_PARAM_COUNT 32u
+#define SL_PARAM_COUNT 54u
 
 /* Defaults: the planar two-chamber arm (host/hil_sim/robots/planar_arm.toml). */
 void sl_params_default(sl_params_t *p);
-/* Whole-set consistency (ranges, setpoint_max <= cap, adc_min < adc_max, PWM and PID configs). */
+/* Whole-set consistency (ranges, setpoint_max <= cap, position_max <= travel_max, adc_min <
+ * adc_max, PWM, pressure PID and motor PID configs). */
 sl_err_t sl_params_check(const sl_params_t *p);
 /* Reads parameter id as a float. */
 sl_param_status_t sl_params_get(const sl_params_t *p, uint16_t id, float *value);

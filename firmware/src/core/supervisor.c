@@ -68,7 +68,7 @@ SL_STATIC_ASSERT(sizeof(k_event_names) / sizeof(k_event_names[0]) == SL_EV_COUNT
 
 static const char *const k_fault_names[] = {"NONE",           "OVERPRESSURE", "HEARTBEAT_LOST",
                                             "SENSOR_RANGE",   "NONFINITE",    "HIL_SEQUENCE",
-                                            "SOLVER"};
+                                            "SOLVER",         "OVER_TRAVEL"};
 SL_STATIC_ASSERT(sizeof(k_fault_names) / sizeof(k_fault_names[0]) == SL_FAULT_COUNT,
                  fault_names_in_sync);
 
@@ -173,7 +173,20 @@ int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_s
     if (n > SL_MAX_CHAMBERS) {
         n = SL_MAX_CHAMBERS;
     }
-    for (i = 0u; i < n; ++i) {
+    for (i = 0u; cfg->motor && i < n; ++i) {
+        const float x = in->position_m[i];
+        const float ax = (x < 0.0f) ? -x : x; /* not fabsf: avr-libc's returns double */
+        const uint8_t ch = (uint8_t)i;
+
+        if (!isfinite(x)) {
+            int32_t kind = isnan(x) ? 0 : ((x > 0.0f) ? 1 : -1);
+            fresh += sl_sup_raise(sup, SL_FAULT_NONFINITE, ch, kind) ? 1 : 0;
+        } else if (!(ax <= cfg->travel_max_m[i])) {
+            /* !(|x| <= limit): a NaN limit trips too */
+            fresh += sl_sup_raise(sup, SL_FAULT_OVER_TRAVEL, ch, pa_to_i32(x * 1.0e6f)) ? 1 : 0;
+        }
+    }
+    for (i = 0u; !cfg->motor && i < n; ++i) {
         const float p = in->pressure_pa[i];
         const uint16_t counts = in->adc[i];
         const uint8_t ch = (uint8_t)i;

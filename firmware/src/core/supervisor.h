@@ -8,7 +8,8 @@
  * BOOT_DONE outside BOOT is refused.
  * The state decides what the actuators do (sl_sup_action): BOOT/IDLE hold (all valves
  * closed), PRESSURE and PREDICTIVE run the PID (in PREDICTIVE on the predictor's set-points),
- * VENT and FAULT open the exhausts.
+ * VENT and FAULT open the exhausts (firmware.c: in ACTUATOR_KIND MOTOR every action but PID
+ * stops the motors).
  * Faults latch a bit in fault_bits (bit code-1) and stay until CLEAR.
  * State and fault numbering equal the DBC's value tables (FW_HEARTBEAT.STATE, FAULT.CODE).
  */
@@ -53,6 +54,7 @@ typedef enum {
     SL_FAULT_NONFINITE = 4,      /* a NaN/Inf reached a control input */
     SL_FAULT_HIL_SEQUENCE = 5,   /* lockstep frames out of order */
     SL_FAULT_SOLVER = 6,         /* the predictive step failed SL_PREDICT_FAIL_LIMIT times in a row */
+    SL_FAULT_OVER_TRAVEL = 7,    /* a motor channel beyond its hard travel limit (ACTUATOR_KIND MOTOR) */
     SL_FAULT_COUNT
 } sl_fault_t;
 
@@ -70,6 +72,10 @@ typedef struct {
     uint16_t adc_max;                /* highest valid sensor reading, counts */
     uint32_t heartbeat_timeout_ms;   /* host silence that trips the watchdog */
     uint8_t n_chambers;              /* active chambers, 1..SL_MAX_CHAMBERS */
+    /* ACTUATOR_KIND MOTOR: channels are DC motors with encoders. Then the ADC band and the
+     * pressure cap are not checked; position_m must be finite and |position_m| <= travel_max_m. */
+    bool motor;
+    float travel_max_m[SL_MAX_CHAMBERS]; /* hard travel limit per channel, m (symmetric) */
 } sl_safety_config_t;
 
 typedef struct {
@@ -77,6 +83,7 @@ typedef struct {
     uint16_t adc[SL_MAX_CHAMBERS];       /* raw counts */
     uint32_t ms_since_heartbeat;         /* time since the last host heartbeat */
     bool heartbeat_seen;                 /* watchdog is armed by the first heartbeat */
+    float position_m[SL_MAX_CHAMBERS];   /* motor kind: encoder position, m */
 } sl_safety_inputs_t;
 
 typedef struct {
@@ -84,7 +91,7 @@ typedef struct {
     uint16_t fault_bits;       /* latched faults */
     sl_fault_t last_fault;     /* most recent fault code */
     uint8_t last_chamber;      /* chamber of the most recent fault (0xFF: none) */
-    int32_t last_value;        /* offending value (Pa, counts or ms) */
+    int32_t last_value;        /* offending value (Pa, counts, ms or um) */
     uint8_t fault_count;       /* faults latched since boot, saturating */
     uint16_t rejected_events;  /* events the table refused, saturating */
 } sl_supervisor_t;
@@ -104,6 +111,9 @@ bool sl_sup_raise(sl_supervisor_t *sup, sl_fault_t code, uint8_t chamber, int32_
  *   adc outside [adc_min, adc_max]  -> SENSOR_RANGE, value = counts
  *   pressure not finite             -> NONFINITE, value = 0 (NaN), +1 (+Inf), -1 (-Inf)
  *   !(pressure <= cap) otherwise    -> OVERPRESSURE, value = Pa rounded (a NaN cap trips too)
+ * With cfg->motor (ACTUATOR_KIND MOTOR) instead, per channel:
+ *   position not finite             -> NONFINITE, value as above
+ *   !(|position| <= travel_max)     -> OVER_TRAVEL, value = micrometres rounded (saturated)
  * heartbeat_seen && ms_since_heartbeat > heartbeat_timeout_ms -> HEARTBEAT_LOST, chamber 0xFF,
  * value = ms. Returns the number of newly latched faults, or -1 if an argument is NULL. */
 int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_safety_inputs_t *in);

@@ -16,7 +16,12 @@ extern "C" {
 void hal_tick_begin(uint32_t tick);
 /* Raw pressure-sensor reading of a chamber, ADC counts. */
 sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts);
+/* Signed quadrature count of a motor channel's encoder (ACTUATOR_KIND MOTOR; zero at power-up).
+ * A channel with no encoder wired returns SL_ERR_IO (the firmware latches SENSOR_RANGE). */
+sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts);
 /* Valve duties of a chamber's inlet/exhaust pair, each in [0, 1], for PWM period period_s.
+ * In ACTUATOR_KIND MOTOR the pair is the H-bridge of motor `chamber`: inlet = forward,
+ * exhaust = reverse (the firmware never drives both).
  * The PWM timer latches a new duty at the start of its next period. */
 void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float period_s);
 /* Microseconds each valve of a chamber was open during the tick that just ran (HIL frames). */

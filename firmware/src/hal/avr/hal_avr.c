@@ -13,6 +13,10 @@
  *              chamber 5  inlet OC4C (PH5, D8)   exhaust OC5C (PL5, D44)
  *            Chambers 6 and 7 have no hardware PWM channel left on this part: their valves stay
  *            closed (an image for more than 6 chambers needs the STM32 target).
+ *   PCINT2   motor encoders (ACTUATOR_KIND MOTOR): quadrature A/B of motor c on PK(2c)/PK(2c+1)
+ *            (A8..A15, unused by the ADC scan), c = 0..3, internal pull-ups; the pin-change
+ *            interrupt decodes x4 with a transition table (an invalid two-bit jump counts 0).
+ *            Motors 4..7 have no encoder pins: hal_encoder_read returns SL_ERR_IO (SENSOR_RANGE)
  *   USART0   framed serial link (PE0 RXD0 / PE1 TXD0, the Mega's USB serial), 8N1, U2X,
  *            SL_UART_BAUD; RX interrupt into a 128-byte ring, TX from a 256-byte ring drained by
  *            the UDRE interrupt.
@@ -147,6 +151,55 @@ sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts)
     *counts = g_adc[chamber];
     SREG = sreg;
 #endif
+    return SL_OK;
+}
+
+/* ------------------------------------------------------------------ motor encoders */
+
+#define AVR_ENCODERS 4u
+static volatile int32_t g_enc[AVR_ENCODERS];
+static volatile uint8_t g_enc_pins; /* PINK at the last interrupt */
+
+/* (previous AB << 2 | new AB) -> step: Gray-code order 00 -> 01 -> 11 -> 10 is +1 */
+static const int8_t k_quad[16] = { 0, 1, -1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 0, -1, 1, 0 };
+
+ISR(PCINT2_vect)
+{
+    const uint8_t now = PINK;
+    const uint8_t was = g_enc_pins;
+    g_enc_pins = now;
+    for (uint8_t c = 0; c < AVR_ENCODERS; ++c) {
+        const uint8_t sh = (uint8_t)(2u * c);
+        const uint8_t idx = (uint8_t)((((was >> sh) & 3u) << 2) | ((now >> sh) & 3u));
+        g_enc[c] += k_quad[idx];
+    }
+}
+
+static void encoder_init(void)
+{
+    DDRK = 0u;      /* inputs */
+    PORTK = 0xFFu;  /* pull-ups (open-collector encoder outputs) */
+    DIDR2 = 0u;     /* digital input buffers on ADC8..15 */
+    g_enc_pins = PINK;
+    PCMSK2 = 0xFFu; /* PCINT16..23 */
+    PCICR = (uint8_t)(PCICR | (1u << PCIE2));
+}
+
+sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts)
+{
+    if (counts == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (channel >= SL_MAX_CHAMBERS) {
+        return SL_ERR_RANGE;
+    }
+    if (channel >= AVR_ENCODERS) {
+        return SL_ERR_IO; /* no encoder pins left */
+    }
+    const uint8_t sreg = SREG;
+    cli();
+    *counts = g_enc[channel];
+    SREG = sreg;
     return SL_OK;
 }
 
@@ -443,6 +496,7 @@ void hal_avr_init(void)
     TIMSK0 = (uint8_t)(1u << OCIE0A);
     pwm_init();
     adc_init();
+    encoder_init();
     uart_init();
     sei();
     /* the first tick must not see a channel that was never converted (SENSOR_RANGE fault) */

@@ -13,6 +13,8 @@
 static hal_host_tx_fn g_tx;
 static void *g_tx_ctx;
 static uint16_t g_adc[SL_MAX_CHAMBERS] = { 410, 410, 410, 410, 410, 410, 410, 410 };
+static int32_t g_enc[SL_MAX_CHAMBERS];
+static uint8_t g_enc_fail; /* bit c: channel c reads as not wired */
 static hal_host_pwm_t g_inlet[SL_MAX_CHAMBERS];
 static hal_host_pwm_t g_exhaust[SL_MAX_CHAMBERS];
 static uint16_t g_on_in[SL_MAX_CHAMBERS];
@@ -31,6 +33,33 @@ void hal_host_set_adc(uint8_t chamber, uint16_t counts)
     if (chamber < SL_MAX_CHAMBERS) {
         g_adc[chamber] = counts;
     }
+}
+
+void hal_host_set_encoder(uint8_t channel, int32_t counts, int ok)
+{
+    if (channel < SL_MAX_CHAMBERS) {
+        g_enc[channel] = counts;
+        if (ok) {
+            g_enc_fail = (uint8_t)(g_enc_fail & ~(1u << channel));
+        } else {
+            g_enc_fail = (uint8_t)(g_enc_fail | (1u << channel));
+        }
+    }
+}
+
+sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts)
+{
+    if (counts == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (channel >= SL_MAX_CHAMBERS) {
+        return SL_ERR_RANGE;
+    }
+    if (g_enc_fail & (1u << channel)) {
+        return SL_ERR_IO;
+    }
+    *counts = g_enc[channel];
+    return SL_OK;
 }
 
 void hal_host_pwm_init(hal_host_pwm_t *t)

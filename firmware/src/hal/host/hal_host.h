@@ -16,6 +16,9 @@ void hal_host_set_link(hal_host_tx_fn fn, void *ctx);
 
 /* Counts returned by hal_adc_read when no HIL frames arrive (0 Pa on the default sensor). */
 void hal_host_set_adc(uint8_t chamber, uint16_t counts);
+/* Counts returned by hal_encoder_read when no HIL_ENCODER frames arrive (tests inject them;
+ * 0 at start). ok = 0 makes the channel read as not wired (SL_ERR_IO). */
+void hal_host_set_encoder(uint8_t channel, int32_t counts, int ok);
 
 /* Host PWM timer model: edge-aligned PWM, a new duty is latched at the start of each period,
  * the valve is open for the first duty*period of the period. Returns the open time, in

@@ -10,7 +10,14 @@
  *   valves   PWM mode 1, preloaded CCR/ARR (a new duty starts with the next period):
  *            chambers 0,1 TIM8 CH1..4 PC6..PC9   chambers 2,3 TIM3 CH1..4 PA6 PA7 PB0 PB1
  *            chambers 4,5 TIM2 CH1..4 PA0 PA1 PB10 PB11   chambers 6,7 TIM1 CH1..4 PA8..PA11
- *            (inlet = odd channel, exhaust = the next one)
+ *            (inlet = odd channel, exhaust = the next one; in ACTUATOR_KIND MOTOR the pair is
+ *            a motor's H-bridge: inlet = forward, exhaust = reverse)
+ *   TIM4     encoder interface mode 3 (x4) on PB6 (CH1, A) / PB7 (CH2, B), AF2: motor channel 0's
+ *            quadrature encoder; the 16-bit counter is extended to 32 bits in hal_encoder_read
+ *            (called every tick: at most 32767 counts per ms). Channels 1..7 have no encoder
+ *            on this pin map (TIM5's PA0/PA1 carry TIM2's PWM of chambers 4, 5; TIM1..3, TIM8
+ *            drive the valves): hal_encoder_read returns SL_ERR_IO and a MOTOR image latches
+ *            SENSOR_RANGE on them
  *   USART2   PA2 TX / PA3 RX, 8N1, SL_UART_BAUD: the framed serial link; RX interrupt into a
  *            512-byte ring, TX from a 1 KB ring drained by the TXE interrupt
  *   bxCAN1   PB8 RX / PB9 TX, SL_CAN_BITRATE, classic 11-bit frames, all ids into FIFO 0
@@ -196,6 +203,46 @@ sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts)
     *counts = (uint16_t)(ADC_DR(ADC1_BASE) & 0x0FFFu);
     return SL_OK;
 #endif
+}
+
+/* ------------------------------------------------------------------ motor encoders (TIM4) */
+
+static uint16_t g_enc_last;  /* TIM4 CNT at the last read */
+static int32_t g_enc_count;  /* 32-bit extension of TIM4 CNT */
+
+static void encoder_init(void)
+{
+    gpio_mode(GPIOB_BASE, 6u, GPIO_MODE_AF, 2u); /* TIM4_CH1 */
+    gpio_mode(GPIOB_BASE, 7u, GPIO_MODE_AF, 2u); /* TIM4_CH2 */
+    TIM_CR1(TIM4_BASE) = 0u;
+    TIM_SMCR(TIM4_BASE) = TIM_SMCR_SMS_ENCODER3;
+    /* inputs on TI1/TI2, filter fDTS/1 N=8 (IC1F = IC2F = 0011) against contact bounce */
+    TIM_CCMR1(TIM4_BASE) = TIM_CCMR_CC1S_TI1 | (3u << 4) | TIM_CCMR_CC2S_TI2 | (3u << 12);
+    TIM_CCER(TIM4_BASE) = 0u; /* both non-inverted */
+    TIM_PSC(TIM4_BASE) = 0u;
+    TIM_ARR(TIM4_BASE) = 0xFFFFu;
+    TIM_CNT(TIM4_BASE) = 0u;
+    TIM_CR1(TIM4_BASE) = TIM_CR1_CEN;
+    g_enc_last = 0u;
+    g_enc_count = 0;
+}
+
+sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts)
+{
+    if (counts == NULL) {
+        return SL_ERR_NULL;
+    }
+    if (channel >= SL_MAX_CHAMBERS) {
+        return SL_ERR_RANGE;
+    }
+    if (channel != 0u) {
+        return SL_ERR_IO; /* no encoder wired on this pin map */
+    }
+    const uint16_t cnt = (uint16_t)(TIM_CNT(TIM4_BASE) & 0xFFFFu);
+    g_enc_count += (int32_t)(int16_t)(uint16_t)(cnt - g_enc_last); /* wraps: signed 16-bit delta */
+    g_enc_last = cnt;
+    *counts = g_enc_count;
+    return SL_OK;
 }
 
 /* ------------------------------------------------------------------ valve PWM */
@@ -514,7 +561,7 @@ void hal_stm32_init(void)
 {
     clock_init();
     RCC_AHB1ENR |= RCC_AHB1ENR_GPIOA | RCC_AHB1ENR_GPIOB | RCC_AHB1ENR_GPIOC;
-    RCC_APB1ENR |= RCC_APB1ENR_TIM2 | RCC_APB1ENR_TIM3 | RCC_APB1ENR_USART2 | (SL_STM32_CAN ? RCC_APB1ENR_CAN1 : 0u);
+    RCC_APB1ENR |= RCC_APB1ENR_TIM2 | RCC_APB1ENR_TIM3 | RCC_APB1ENR_TIM4 | RCC_APB1ENR_USART2 | (SL_STM32_CAN ? RCC_APB1ENR_CAN1 : 0u);
     RCC_APB2ENR |= RCC_APB2ENR_TIM1 | RCC_APB2ENR_TIM8 | RCC_APB2ENR_ADC1;
     (void)RCC_APB2ENR; /* the enables take effect before the first peripheral access */
 
@@ -524,6 +571,7 @@ void hal_stm32_init(void)
 
     adc_init();
     pwm_init();
+    encoder_init();
     uart_init();
 #if SL_STM32_CAN
     can_init();

@@ -54,6 +54,7 @@
 #define RCC_AHB1ENR_GPIOC (1u << 2)
 #define RCC_APB1ENR_TIM2 (1u << 0)
 #define RCC_APB1ENR_TIM3 (1u << 1)
+#define RCC_APB1ENR_TIM4 (1u << 2)
 #define RCC_APB1ENR_USART2 (1u << 17)
 #define RCC_APB1ENR_CAN1 (1u << 25)
 #define RCC_APB2ENR_TIM1 (1u << 0)
@@ -118,6 +119,11 @@
 #define TIM8_BASE 0x40010400u
 #define TIM2_BASE 0x40000000u
 #define TIM3_BASE 0x40000400u
+#define TIM4_BASE 0x40000800u /* encoder interface (ACTUATOR_KIND MOTOR, channel 0) */
+#define TIM_SMCR(b) REG32((b) + 0x08u)
+#define TIM_SMCR_SMS_ENCODER3 3u    /* SMS = 011: count on TI1 and TI2 edges (x4) */
+#define TIM_CCMR_CC1S_TI1 (1u << 0) /* IC1 mapped on TI1 */
+#define TIM_CCMR_CC2S_TI2 (1u << 8) /* IC2 mapped on TI2 */
 #define TIM_CR1(b) REG32((b) + 0x00u)
 #define TIM_EGR(b) REG32((b) + 0x14u)
 #define TIM_CCMR1(b) REG32((b) + 0x18u)
