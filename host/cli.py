@@ -89,18 +89,36 @@ def cmd_run(args) -> int:
     if args.duration <= 0:
         raise SoftLoopError("--duration must be > 0")
     cfg = load_robot(args.robot)
+    kind = "position" if getattr(cfg.robot, "actuator", "pneumatic") == "motor" else "pressure"
+    if args.mode is not None and args.mode != kind:
+        raise SoftLoopError(f"{cfg.robot.name} has {'motors' if kind == 'position' else 'pressure chambers'}: "
+                            f"use --mode {kind} (got --mode {args.mode})")
     program, label = None, "steps+sine"
     if args.setpoints:
+        if kind == "position":
+            raise SoftLoopError("--setpoints takes chamber pressures; it is not available for a motor robot")
         program, label = CsvProgram(args.setpoints, len(cfg.chambers)), str(args.setpoints)
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty())
-    res = run_hil(rc)
     out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
+    from host.hil_sim.runner import SimulationUnstableError
+
+    try:
+        res = run_hil(rc)
+    except SimulationUnstableError as exc:
+        part = getattr(exc, "result", None)
+        if part is not None:
+            write_log_csv(part.log, out / "log.csv")
+            write_json(dict(part.metrics), out / "metrics.json")
+            raise SoftLoopError(f"the simulation went unstable and was stopped: {exc}; the log up to then is in "
+                                f"{out / 'log.csv'}") from None
+        raise
     n = len(cfg.chambers)
     write_log_csv(res.log, out / "log.csv")
-    plot_run(res.log, n, out / "pressure.png", f"{cfg.robot.name}: HIL pressure run over {args.link}")
+    png = out / ("position.png" if kind == "position" else "pressure.png")
+    plot_run(res.log, n, png, f"{cfg.robot.name}: HIL {kind} run over {args.link}")
     m = dict(res.metrics)
-    m["files"] = {"log": str(out / "log.csv"), "plot": str(out / "pressure.png"), "metrics": str(out / "metrics.json")}
+    m["files"] = {"log": str(out / "log.csv"), "plot": str(png), "metrics": str(out / "metrics.json")}
     write_json(m, out / "metrics.json")
     if args.json:
         print(json.dumps(m))
@@ -116,12 +134,22 @@ def _fmt(v, spec=".3f"):
 def _print_run(m: dict) -> None:
     print(f"robot {m['robot']}  link {m['link']}  {m['duration_s']} simulated s  program {m['program']}")
     st = m["settle_step"]
+    motor = m.get("actuator") == "motor"
+    unit = "mm" if motor else "kpa"
     if st:
-        print(f"  step {st['from_kpa']:.0f} -> {st['to_kpa']:.0f} kPa at {st['t_s']:.2f} s: "
+        print(f"  step {st['from_' + unit]:.{2 if motor else 0}f} -> {st['to_' + unit]:.{2 if motor else 0}f} "
+              f"{'mm' if motor else 'kPa'} at {st['t_s']:.2f} s: "
               f"settled within {m['settle_band'] * 100:.0f} % in {_fmt(m['settle_time_s'])} s")
-    print("  pressure RMSE (kPa): " + ", ".join(f"chamber {i} {_fmt(v)}" for i, v in enumerate(m["pressure_rmse_kpa"])))
-    print(f"  cap exceeded: {m['cap_exceeded_samples']} samples; frames dropped: {m['frames_dropped']}; "
-          f"final state {m['final_state']}; faults: {[f['name'] for f in m['faults']] or 'none'}")
+    if motor:
+        print("  position RMSE (mm): " + ", ".join(f"motor {i} {_fmt(v, '.4f')}" for i, v in enumerate(m["position_rmse_mm"])))
+        print(f"  travel exceeded: {m['travel_exceeded_samples']} samples; frames dropped: {m['frames_dropped']}; "
+              f"final state {m['final_state']}; faults: {[f['name'] for f in m['faults']] or 'none'}")
+    else:
+        print("  pressure RMSE (kPa): " + ", ".join(f"chamber {i} {_fmt(v)}" for i, v in enumerate(m["pressure_rmse_kpa"])))
+        print(f"  cap exceeded: {m['cap_exceeded_samples']} samples; frames dropped: {m['frames_dropped']}; "
+              f"final state {m['final_state']}; faults: {[f['name'] for f in m['faults']] or 'none'}")
+    if "base_displacement_m" in m:
+        print("  base displacement (mm): " + ", ".join(f"{v * 1e3:.1f}" for v in m["base_displacement_m"]))
     print(f"  real-time factor {m['real_time_factor']:.1f} (wall {m['wall_s']:.2f} s)")
     for k, v in m["files"].items():
         print(f"  {k}: {v}")
@@ -212,21 +240,91 @@ def _parse_options(items) -> dict:
     return out
 
 
+def robots_table() -> list[dict]:
+    """Every shipped robot with its actuators, inputs, outputs and sensors."""
+    from host.hil_sim.actuation import InputSpace
+    from host.hil_sim.chain_config import ChainRobotConfig
+    from host.hil_sim.robot_config import list_robots, load_robot
+
+    out = []
+    for name in list_robots():
+        cfg = load_robot(name)
+        sp = InputSpace(cfg)
+        chain = isinstance(cfg, ChainRobotConfig)
+        motor = chain and cfg.robot.actuator == "motor"
+        sensors = [f"motion capture {cfg.mocap.rate_hz:g} Hz"]
+        if chain and cfg.mocap.points == "centerline":
+            sensors[0] += f" ({cfg.mocap.n_points} centerline points)"
+        if not motor:
+            sensors.append(f"pressure {cfg.sensor.model or 'sensor'} x{cfg.n_chambers}")
+        else:
+            sensors.append(f"encoders x{len(cfg.rods)} ({cfg.motor.m_per_count * 1e9:.1f} nm/count)")
+        if chain and cfg.camera is not None:
+            c = cfg.camera
+            sensors.append(f"camera {c.width}x{c.height} {'grey' if c.grey else 'RGB'} {c.rate_hz:g} Hz")
+        if chain and cfg.aruco is not None:
+            sensors.append(f"ArUco marker {cfg.aruco.size_m * 1e3:g} mm on the tip")
+        if chain:
+            for im in cfg.imus:
+                sensors.append(f"IMU {im.name} at {im.segment}'s tip {im.rate_hz:g} Hz")
+        entry = {
+            "name": name,
+            "description": cfg.robot.description,
+            "actuator": "motor" if motor else "pneumatic",
+            "mode": "position" if motor else "pressure",
+            "channels": cfg.n_chambers,
+            "inputs": list(cfg.robot.inputs),
+            "input_unit": sp.unit,
+            "input_range": [[lo, hi] for lo, hi in zip(sp.lo, sp.hi)],
+            "outputs": list(cfg.robot.outputs),
+            "sensors": sensors,
+            "segments": [s.name for s in cfg.segments] if chain else ["arm"],
+            "file": cfg.source,
+        }
+        if sp.pairs:
+            entry["antagonistic_pairs"] = [[cfg.chambers[a].name, cfg.chambers[b].name] for a, b in sp.pairs]
+            entry["fill_pressure_pa"] = sp.bias
+        out.append(entry)
+    return out
+
+
+def cmd_robots(args) -> int:
+    rows = robots_table()
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    for r in rows:
+        outs = r["outputs"]
+        out_s = ", ".join(outs) if len(outs) <= 6 else f"{', '.join(outs[:4])}, ... {outs[-1]} ({len(outs)})"
+        print(f"{r['name']}: {r['description']}")
+        print(f"  actuator {r['actuator']} ({r['channels']} channels, run --mode {r['mode']}); "
+              f"inputs ({r['input_unit']}): {', '.join(r['inputs'])}")
+        if "antagonistic_pairs" in r:
+            print(f"  antagonistic pairs {r['antagonistic_pairs']} about {r['fill_pressure_pa'] / 1e3:g} kPa")
+        print(f"  outputs: {out_s}")
+        print(f"  sensors: {'; '.join(r['sensors'])}")
+    return 0
+
+
 def cmd_collect(args) -> int:
     from host.learn.collect import collect
     from host.learn.datasets import save_dataset
 
     ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
                  sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
-                 progress=not args.no_progress)
-    path = save_dataset(ds, args.out)
+                 progress=not args.no_progress, images=args.images, full_state=not args.no_state)
+    out = args.out or DEFAULT_OUT / "datasets" / f"{ds.robot}_babble.npz"
+    path = save_dataset(ds, out)
     n = sum(len(tr) for tr in ds.trials)
     info = {"dataset": str(path), "robot": ds.robot, "trials": len(ds.trials), "train": len(ds.train),
             "val": len(ds.val), "samples": n, "dt": ds.dt, "inputs": ds.input_names,
-            "outputs": ds.output_names, "states": len(ds.state_names)}
+            "outputs": ds.output_names, "states": len(ds.state_names),
+            "images": list(ds.trials[0].images.shape[1:]) if ds.has_images else None}
     print(json.dumps(info) if args.json else
           f"wrote {path}: {len(ds.train)} train + {len(ds.val)} val trials, {n} samples at {1 / ds.dt:.0f} Hz, "
-          f"inputs {ds.input_names}, outputs {ds.output_names}, {len(ds.state_names)} state components")
+          f"inputs {ds.input_names}, outputs {ds.output_names if len(ds.output_names) <= 6 else str(len(ds.output_names)) + ' outputs'}, "
+          f"{len(ds.state_names)} state components"
+          + (f", images {ds.trials[0].images.shape[1:]}" if ds.has_images else ""))
     return 0
 
 
@@ -404,8 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Start fw_emu, run a pressure set-point sequence in lockstep with the "
                                    "simulator, write a log (CSV), a plot (PNG) and metrics (JSON).")
     _add_run_args(r)
-    r.add_argument("--mode", choices=["pressure"], default="pressure",
-                   help="pressure: the firmware's pressure PID follows set-points (default)")
+    r.add_argument("--mode", choices=["pressure", "position"], default=None,
+                   help="pressure: the firmware's pressure PID follows set-points (pneumatic robots); position: "
+                        "its motor position PID follows rod set-points (the tendon arm); default: the robot's kind")
     r.add_argument("--setpoints", type=Path, default=None, metavar="CSV",
                    help="set-points from a CSV (header t_s,chamber_0_kpa,...; zero-order hold) "
                         "instead of the default steps and sine")
@@ -444,20 +543,32 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_solver_args(b)
     b.set_defaults(fn=cmd_bench)
 
+    rb = sub.add_parser("robots", help="list the simulated robots with their inputs, outputs and sensors",
+                        description="Every robot file in host/hil_sim/robots/: its actuators (pressure chambers "
+                                    "or motors), inputs (name and unit), outputs and sensors.")
+    rb.add_argument("--json", action="store_true", help="print a JSON list")
+    rb.set_defaults(fn=cmd_robots)
+
     c = sub.add_parser("collect", help="motor babbling through the firmware into a dataset",
-                       description="Lockstep HIL runs whose pressure set-points babble (random targets over "
-                                   "random 1-5 s ramps); writes a dataset (.npz) with u, y and the full state.")
+                       description="Lockstep HIL runs whose inputs babble (random targets over random 1-5 s "
+                                   "ramps, the visuo-dynamic paper's procedure; antagonistic pairs move together, "
+                                   "motors in the input space); writes a dataset (.npz) with u, y, the full state "
+                                   "and, with --images, camera frames.")
     c.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
     c.add_argument("--duration", type=float, default=30.0, metavar="S", help="simulated seconds per trial (default 30)")
     c.add_argument("--trials", type=int, default=4, help="trials (default 4)")
     c.add_argument("--val-trials", type=int, default=1, help="of which the last N are validation (default 1)")
-    c.add_argument("--sample-hz", type=float, default=100.0, help="dataset sample rate (default 100 Hz)")
+    c.add_argument("--sample-hz", type=float, default=None,
+                   help="dataset sample rate (default 100 Hz; with --images the camera's rate)")
+    c.add_argument("--images", action="store_true",
+                   help="also record a camera frame per sample (robots with a camera: six_input_arm, tendon_arm)")
+    c.add_argument("--no-state", action="store_true", help="leave the simulator's full state x out of the dataset")
     c.add_argument("--max-fraction", type=float, default=1.0,
                    help="babble up to this fraction of each chamber's set-point limit (default 1)")
     c.add_argument("--link", default="serial-socket", help="emulator link (default serial-socket)")
     c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--out", type=Path, default=DEFAULT_OUT / "datasets" / "planar_arm_babble.npz", metavar="FILE",
-                   help="dataset file (.npz; default out/datasets/planar_arm_babble.npz)")
+    c.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="dataset file (.npz; default out/datasets/ROBOT_babble.npz)")
     c.add_argument("--json", action="store_true", help="print a JSON summary")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(fn=cmd_collect)

@@ -59,8 +59,7 @@ __all__ = ["PlanarArmSim", "SimulationUnstableError"]
 _MAX_JOINT_VELOCITY = 1000.0  # rad/s, PyBullet's clamp (set per joint; its default is 100)
 
 
-class SimulationUnstableError(SoftLoopError, RuntimeError):
-    """The simulated state became non-finite or left its sanity limits."""
+from .errors import SimulationUnstableError  # noqa: E402 - re-exported here
 
 
 def _disconnect(cid: int) -> None:

@@ -275,6 +275,7 @@ _SCHEMA: dict[str, dict[str, _P]] = {
         "description": _P("str", required=False, default=""),
         "inputs": _P("strlist", _nonempty),
         "outputs": _P("strlist", _nonempty),
+        "kind": _P("str", _one_of("planar"), required=False, default="planar"),
     },
     "arm": {
         "length_m": _FLOAT_GT0,
@@ -458,9 +459,9 @@ class _Reader:
         return _error(self.path, self.line(dotted), dotted, problem)
 
     def table(self, data: dict, schema_name: str, dotted: str,
-              subtables: tuple[str, ...] = ()) -> dict[str, Any]:
+              subtables: tuple[str, ...] = (), schema: dict | None = None) -> dict[str, Any]:
         """Validate one table: unknown keys, missing keys, types, single-value checks."""
-        schema = _SCHEMA[schema_name]
+        schema = _SCHEMA[schema_name] if schema is None else schema
         known = set(schema) | set(subtables)
         for key in data:
             if key not in known:
@@ -507,6 +508,24 @@ class _Reader:
             if len(set(v)) != len(v):
                 raise self.fail(name, f"must not repeat a name (got {v!r})")
             return tuple(v)
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise self.fail(name, f"must be true or false (got {type(v).__name__} {v!r})")
+            return v
+        if kind in ("vec3", "floatlist"):
+            if (not isinstance(v, list) or (kind == "vec3" and len(v) != 3)
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+                what = "a list of three numbers [x, y, z]" if kind == "vec3" else "a list of numbers"
+                raise self.fail(name, f"must be {what} (got {v!r})")
+            if not all(math.isfinite(float(x)) for x in v):
+                raise self.fail(name, f"must be finite (got {v!r})")
+            return tuple(float(x) for x in v)
+        if kind == "pairlist":
+            if (not isinstance(v, list) or not all(
+                    isinstance(pr, list) and len(pr) == 2 and all(isinstance(x, str) for x in pr)
+                    for pr in v)):
+                raise self.fail(name, f"must be a list of [name, name] pairs (got {v!r})")
+            return tuple((a, b) for a, b in v)
         if kind == "intpair":
             if (not isinstance(v, list) or len(v) != 2
                     or not all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
@@ -576,6 +595,13 @@ def load_robot(name_or_path: str | Path) -> RobotConfig:
         where = f"{path.name}:{line}" if line else path.name
         raise RobotConfigError(f"{where}: not valid TOML: {exc}", path=spath, line=line) from None
     r = _Reader(spath, _scan_lines(text))
+    kind = data.get("robot", {}).get("kind", "planar") if isinstance(data.get("robot"), dict) else "planar"
+    if kind == "chain":
+        from .chain_config import load_chain
+
+        return load_chain(data, r, spath)
+    if kind != "planar":
+        raise r.fail("robot.kind", f"must be one of planar, chain (got {kind!r})")
 
     for key in data:
         if key not in _TOP_TABLES:
@@ -662,7 +688,7 @@ def load_robot(name_or_path: str | Path) -> RobotConfig:
                                        f"beam (got {arm[key]:g})")
 
     return RobotConfig(
-        robot=RobotInfo(**robot),
+        robot=RobotInfo(**{k: v for k, v in robot.items() if k != "kind"}),
         arm=ArmConfig(**arm),
         pneumatics=PneumaticsConfig(**pn, **valves),
         chambers=tuple(chambers),

@@ -56,6 +56,7 @@ class Trial:
     x: np.ndarray | None = None
     name: str = ""
     split: str = "train"
+    images: np.ndarray | None = None  # (N, H, W) grey or (N, H, W, 3) RGB, uint8, one per sample
 
     def __len__(self) -> int:
         return len(self.t)
@@ -82,6 +83,10 @@ class Dataset:
     @property
     def p(self) -> int:
         return self.trials[0].y.shape[1]
+
+    @property
+    def has_images(self) -> bool:
+        return bool(self.trials) and all(tr.images is not None for tr in self.trials)
 
     @property
     def has_state(self) -> bool:
@@ -137,6 +142,14 @@ class Dataset:
                                     f"(first at sample {k}); remove or repair them before fitting")
             if len(tr.t) < 2:
                 raise DataError(f"{label}: needs at least 2 samples, has {len(tr.t)}")
+            if tr.images is not None:
+                im = tr.images
+                if im.dtype != np.uint8 or im.ndim not in (3, 4) or (im.ndim == 4 and im.shape[3] != 3):
+                    raise DataError(f"{label}: 'images' must be uint8 (N, H, W) grey or (N, H, W, 3) RGB, "
+                                    f"got {im.dtype} {im.shape}")
+                if len(im) != len(tr.t):
+                    raise DataError(f"{label}: 'images' has {len(im)} frames but 't' has {len(tr.t)} samples; "
+                                    "one frame per sample")
             shapes = (tr.u.shape[1], tr.y.shape[1], None if tr.x is None else tr.x.shape[1])
             if m is None:
                 m, p, n = shapes
@@ -171,7 +184,8 @@ def save_dataset(ds: Dataset, path: str | Path) -> Path:
     meta = {"format": "softloop-dataset", "version": FORMAT_VERSION, "robot": ds.robot, "dt": ds.dt,
             "input_names": ds.input_names, "output_names": ds.output_names, "state_names": ds.state_names,
             "units": ds.units, "source": ds.source, "notes": ds.notes,
-            "trials": [{"name": tr.name, "split": tr.split, "has_state": tr.x is not None} for tr in ds.trials]}
+            "trials": [{"name": tr.name, "split": tr.split, "has_state": tr.x is not None,
+                        "has_images": tr.images is not None} for tr in ds.trials]}
     arrays = {"meta": np.array(json.dumps(meta))}
     for i, tr in enumerate(ds.trials):
         arrays[f"t_{i}"] = tr.t
@@ -179,6 +193,8 @@ def save_dataset(ds: Dataset, path: str | Path) -> Path:
         arrays[f"y_{i}"] = tr.y
         if tr.x is not None:
             arrays[f"x_{i}"] = tr.x
+        if tr.images is not None:
+            arrays[f"images_{i}"] = tr.images
     atomic_savez(path, arrays)
     return path
 
@@ -200,8 +216,11 @@ def _load_npz(path: Path) -> Dataset:
                 if f"{f}_{i}" not in z:
                     raise DataError(f"{path}: trial {i} has no field '{f}' ({f}_{i})")
             x = z[f"x_{i}"] if tm.get("has_state") else None
+            if tm.get("has_images") and f"images_{i}" not in z:
+                raise DataError(f"{path}: trial {i} says it has images but holds no images_{i}")
+            images = z[f"images_{i}"] if tm.get("has_images") else None
             trials.append(Trial(t=z[f"t_{i}"], u=z[f"u_{i}"], y=z[f"y_{i}"], x=x, name=tm.get("name", ""),
-                                split=tm.get("split", "train")))
+                                split=tm.get("split", "train"), images=images))
     return Dataset(trials=trials, dt=float(meta["dt"]), robot=meta.get("robot", ""),
                    input_names=meta.get("input_names", []), output_names=meta.get("output_names", []),
                    state_names=meta.get("state_names", []), units=meta.get("units", {}),
