@@ -43,6 +43,8 @@ demo: firmware
 bench: firmware
 	@mkdir -p out/bench
 	$(PY) -m host.cli bench hil --robot planar_arm --json | tee out/bench/hil.json
+	for r in swimmer six_input_arm tendon_arm eight_chamber_arm; do \
+	  $(PY) -m host.cli bench hil --robot $$r --json --link serial-socket | tee out/bench/hil_$$r.json || exit 1; done
 	$(PY) -m host.cli bench learn --json | tee out/bench/learn.json
 	$(PY) -m host.cli bench solver --json | tee out/bench/solver.json
 

@@ -38,18 +38,26 @@ def tick_instructions(n_ticks: int = 20000) -> dict:
             "tick_instructions_tool": "valgrind --tool=callgrind (Ir, inclusive of fw_tick)"}
 
 
+#: the issue's real-time goals at the 1 kHz lockstep tick (simulated s per wall s)
+HIL_GOALS = {"planar_arm": 10.0, "swimmer": 2.0}
+CAMERA_FPS_GOAL = 100.0
+
+
 def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, repeats: int = 3) -> dict:
     """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link.
 
     Each link runs ``repeats`` times and reports the median (this machine is a small virtual
     machine whose scheduling varies from run to run) with every run's value beside it.
-    ``real_time_factor`` is the first link's median.
+    ``real_time_factor`` is the first link's median. A robot with a camera also reports
+    ``camera_fps``: frames rendered per wall second at its own resolution and at 128x128 grey.
     """
     from statistics import median
 
+    from host.hil_sim.robot_config import load_robot
     from host.hil_sim.runner import RunConfig, run_hil
 
-    out: dict = {"robot": robot, "duration_s": duration_s, "tick_hz": 1000, "repeats": repeats}
+    cfg = load_robot(robot)
+    out: dict = {"robot": cfg.robot.name, "duration_s": duration_s, "tick_hz": 1000, "repeats": repeats}
     per_link = {}
     for link in links:
         runs = [run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, seed=seed)).metrics
@@ -61,9 +69,38 @@ def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, re
     out["real_time_factor_by_link"] = per_link
     out["link"] = links[0]
     out["real_time_factor"] = per_link[links[0]]["real_time_factor"]
-    out["goal_real_time_factor"] = 10.0
+    goal = HIL_GOALS.get(cfg.robot.name)
+    out["goal_real_time_factor"] = goal
+    out["meets_goal"] = None if goal is None else out["real_time_factor"] >= goal
+    if getattr(cfg, "camera", None) is not None:
+        out.update(bench_camera(cfg, seed=seed))
     out.update(tick_instructions())
     return out
+
+
+def bench_camera(cfg, seed: int = 0, n_frames: int = 200) -> dict:
+    """Camera frames per wall second: the robot's own camera, and the same view at 128x128 grey
+    (the issue's goal: 100 frames per second)."""
+    import dataclasses
+
+    from host.hil_sim.camera import Camera, CameraConfig, camera_fps
+    from host.hil_sim.runner import make_sim
+
+    sim = make_sim(cfg, seed=seed, camera=True)
+    try:
+        sim.render()
+        own = camera_fps(sim.camera, n_frames=n_frames)
+        c = sim.camera.cfg
+        small = Camera(sim.client_id, dataclasses.replace(c, width=128, height=128, grey=True, supersample=1),
+                       seed=seed)
+        fps128 = camera_fps(small, n_frames=n_frames)
+    finally:
+        sim.close()
+    cam = cfg.camera
+    return {"camera_fps": own, "camera": f"{cam.width}x{cam.height} {'grey' if cam.grey else 'RGB'}"
+                                         f"{f' x{cam.supersample} supersampled' if cam.supersample > 1 else ''}",
+            "camera_fps_128_grey": fps128, "goal_camera_fps_128": CAMERA_FPS_GOAL,
+            "camera_meets_goal": fps128 >= CAMERA_FPS_GOAL}
 
 
 def synthetic_dataset(n: int = 300, m: int = 3, p: int = 2, samples: int = 10_000, seed: int = 0):

@@ -133,3 +133,19 @@ def test_collect_with_images_records_one_camera_frame_per_sample(tmp_path):
         assert (dark > 50).all()                                  # the black arm on white
     with pytest.raises(Exception, match="no camera"):
         collect(robot="swimmer", duration_s=1.0, trials=2, images=True, progress=False)
+
+
+@pytest.mark.parametrize("robot", ["swimmer", "six_input_arm"])
+def test_bench_hil_reports_each_robots_real_time_factor_and_camera_rate(robot):
+    """The benchmark's JSON for a robot (numbers are benchmarks; only their presence and sanity
+    are tested, never a speed)."""
+    r = subprocess.run([sys.executable, "-m", "host.cli", "bench", "hil", "--robot", robot, "--json",
+                        "--link", "serial-socket", "--repeats", "1", "--duration", "0.5"],
+                       capture_output=True, text=True, check=True)
+    d = json.loads(r.stdout)
+    assert d["robot"] == robot and d["tick_hz"] == 1000
+    assert d["real_time_factor"] > 0 and d["real_time_factor_by_link"]["serial-socket"]["frames_dropped"] == 0
+    if robot == "swimmer":
+        assert d["goal_real_time_factor"] == 2.0 and "camera_fps" not in d
+    else:
+        assert d["camera"] == "128x128 grey" and d["camera_fps"] > 0 and d["goal_camera_fps_128"] == 100.0

@@ -126,7 +126,11 @@ class ChainSim:
             self.close()
             raise
         self._read_state()
-        self._imu_prev = {}
+        self._imu_prev: dict = {}
+        self._imu_last: dict = {}
+        seg_index = {sg.name: i for i, sg in enumerate(cfg.segments)}
+        self._imu_link = [self._seg_tip[seg_index[im.segment]][0] for im in cfg.imus]
+        self._imu_every = [max(1, int(round(1.0 / (im.rate_hz * self.dt)))) for im in cfg.imus]
 
     # ------------------------------------------------------------------ layout
 
@@ -530,6 +534,10 @@ class ChainSim:
         p.stepSimulation(physicsClientId=cid)
         self._ticks += 1
         self._read_state()
+        if self._imu_every:
+            due = [k for k, e in enumerate(self._imu_every) if self._ticks % e == 0]
+            if due:
+                self._sample_imus(due)
 
     def _motor_step(self, fwd, rev) -> np.ndarray:
         h = self.dt
@@ -704,32 +712,39 @@ class ChainSim:
     def base_position(self) -> tuple[float, float, float]:
         return tuple(self._base_frame_origin().tolist())
 
-    def imu(self) -> list[dict]:
-        """Each IMU: specific force (m/s^2) and angular rate (rad/s) in its segment-tip frame,
-        with bias and white noise. Acceleration by finite difference since the last call."""
-        out = []
+    def _sample_imus(self, due: list[int]) -> None:
         cid = self.client_id
         g = np.array([0.0, 0.0, -self._g])
         t = self.time
-        for k, im in enumerate(self.cfg.imus):
-            si = next(i for i, s in enumerate(self.cfg.segments) if s.name == im.segment)
-            li, _ = self._seg_tip[si]
+        for k in due:
+            im = self.cfg.imus[k]
+            li = self._imu_link[k]
             st = p.getLinkState(self.body_id, li, computeLinkVelocity=1, computeForwardKinematics=1,
                                 physicsClientId=cid)
             R = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
             v = np.array(st[6])
             w = np.array(st[7])
             prev = self._imu_prev.get(k)
+            # acceleration: the velocity difference over the IMU's own sample period
             a = (v - prev[1]) / (t - prev[0]) if prev is not None and t > prev[0] else np.zeros(3)
             self._imu_prev[k] = (t, v)
-            f = R.T @ (a - g) + np.array(im.accel_bias_m_s2) + self._np_imu.normal(0.0, im.accel_noise_m_s2, 3) \
-                if im.accel_noise_m_s2 > 0 else R.T @ (a - g) + np.array(im.accel_bias_m_s2)
+            f = R.T @ (a - g) + np.array(im.accel_bias_m_s2)
             gy = R.T @ w + np.array(im.gyro_bias_rad_s)
+            if im.accel_noise_m_s2 > 0:
+                f = f + self._np_imu.normal(0.0, im.accel_noise_m_s2, 3)
             if im.gyro_noise_rad_s > 0:
                 gy = gy + self._np_imu.normal(0.0, im.gyro_noise_rad_s, 3)
-            out.append({"name": im.name, "accel_m_s2": f.tolist(), "gyro_rad_s": gy.tolist(),
-                        "orientation_true": R.tolist()})
-        return out
+            self._imu_last[k] = {"name": im.name, "t": t, "accel_m_s2": f.tolist(), "gyro_rad_s": gy.tolist(),
+                                 "orientation_true": R.tolist()}
+
+    def imu(self) -> list[dict]:
+        """The latest sample of each IMU (taken every 1 / rate_hz of simulated time, held in
+        between): specific force (m/s^2) and angular rate (rad/s) in its segment-tip frame, with
+        bias and white noise, its time ``t`` and (for tests) the true orientation."""
+        missing = [k for k in range(len(self.cfg.imus)) if k not in self._imu_last]
+        if missing:
+            self._sample_imus(missing)
+        return [dict(self._imu_last[k]) for k in range(len(self.cfg.imus))]
 
     #: the marker's face sits this far beyond the tip, along the arm's axis (the plate's thickness)
     MARKER_STANDOFF_M = 0.001
