@@ -250,11 +250,6 @@ class ChainRobotConfig:
         return _error(self.source, self.line_of(parameter), parameter, problem)
 
 
-_VALVE = {
-    "sonic_conductance_m3_per_s_pa": _FLOAT_GT0,
-    "critical_pressure_ratio": _P("float", _in(0, 1, hi_open=True)),
-}
-
 _CHAIN: dict[str, dict[str, _P]] = {
     "robot": {
         "name": _P("str", _nonempty),
@@ -287,17 +282,9 @@ _CHAIN: dict[str, dict[str, _P]] = {
         "axial_stiffness_n_per_m": _P("float", _gt(0), required=False),
         "axial_damping_ns_per_m": _P("float", _in(0, 1e9), required=False, default=0.0),
     },
-    "pneumatics": {
-        "supply_pa": _FLOAT_GT0,
-        "atmosphere_pa": _P("float", _in(1e3, 2e5)),
-        "temperature_k": _P("float", _in(200, 400)),
-        "polytropic_index": _P("float", _in(1.0, 1.4)),
-        "chamber_volume_m3": _FLOAT_GT0,
-        "chamber_compliance_m3_per_pa": _FLOAT_GE0,
-        "bending_moment_nm_per_pa": _FLOAT_GT0,
-    },
-    "pneumatics.inlet_valve": _VALVE,
-    "pneumatics.exhaust_valve": _VALVE,
+    "pneumatics": _SCHEMA["pneumatics"],   # as the planar arm's
+    "pneumatics.inlet_valve": _SCHEMA["pneumatics.inlet_valve"],
+    "pneumatics.exhaust_valve": _SCHEMA["pneumatics.exhaust_valve"],
     "chambers": {
         "name": _P("str", _nonempty),
         "segment": _P("str", _nonempty),
