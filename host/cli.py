@@ -370,6 +370,8 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_experiment(args) -> int:
+    if args.name.startswith("visuo-"):
+        return cmd_experiment_visuo(args)
     if args.name != "rom-sweep":  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown experiment {args.name}")
     from host.learn.collect import collect
@@ -409,6 +411,60 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_experiment_visuo(args) -> int:
+    from host.control.visuo_experiments import ExperimentOptions, run_visuo_experiment
+
+    if args.knots < 1:
+        raise SoftLoopError(f"--knots must be >= 1 (got {args.knots})")
+    opts = ExperimentOptions(model=args.model or DEFAULT_OUT / "visuo" / "model.pt",
+                             dataset=args.dataset or DEFAULT_OUT / "datasets" / "six_input_arm_images.npz",
+                             out=args.out or DEFAULT_OUT / args.name, knots=args.knots, horizon_s=args.horizon_s,
+                             maxiter=args.maxiter, maxfun=args.maxfun, seed=args.seed, link=args.link,
+                             loop=not args.no_loop, progress=not args.no_progress)
+    res = run_visuo_experiment(args.name, opts)
+    if args.json:
+        print(json.dumps(res["rows"]))
+    else:
+        print(res["table"])
+        for k, v in res["files"].items():
+            print(f"{k}: {', '.join(v) if isinstance(v, list) else v}")
+    return 0
+
+
+def cmd_train_visuo(args) -> int:
+    from host.learn.datasets import load_dataset
+    from host.learn.visuo import VisuoConfig, train_visuo
+
+    cfg = VisuoConfig.tiny() if args.tiny else VisuoConfig.default()
+    kw = {"seed": args.seed, "device": args.device}
+    if args.image_size is not None:
+        kw["image_size"] = args.image_size
+    if args.epochs is not None:
+        kw["epochs"] = args.epochs
+    if args.time_limit is not None:
+        kw["time_limit_s"] = args.time_limit
+    cfg = cfg.replace(**kw)
+    ds = load_dataset(args.dataset)
+    out = args.out or DEFAULT_OUT / "visuo"
+    res = train_visuo(ds, cfg, out_dir=out, resume=args.resume, progress=not args.no_progress)
+    info = {"model": str(res.paths["model"]), "checkpoint": str(res.paths["checkpoint"]),
+            "history": str(res.paths["history"]), "frames_png": str(res.paths["frames"]),
+            "epochs": len(res.history), "val_mse": res.val_mse, "train_mse": res.history[-1]["train_mse"],
+            "baseline_mean_image_mse": res.baseline_mean_image_mse, "image_size": cfg.image_size,
+            "seconds": sum(h["seconds"] for h in res.history)}
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print("| epoch | train MSE | val MSE | s |\n|---|---|---|---|")
+    for h in res.history:
+        print(f"| {h['epoch']} | {h['train_mse']:.5f} | {h['val_mse']:.5f} | {h['seconds']:.1f} |")
+    print(f"validation MSE {res.val_mse:.5f} (the paper's satisfactory threshold 0.05; the mean image of the "
+          f"training frames scores {res.baseline_mean_image_mse:.5f})")
+    for k in ("model", "frames_png", "history"):
+        print(f"{k}: {info[k]}")
+    return 0
+
+
 def _floats(text, name):
     """'0.1' or '1,0.5' -> a float or a list of floats (one per channel)."""
     if text is None:
@@ -425,6 +481,10 @@ def cmd_train(args) -> int:
     from host.learn.datasets import load_dataset
     from host.learn.model import save_artifact
 
+    if args.method == "visuo":
+        return cmd_train_visuo(args)
+    if args.out is None:
+        raise SoftLoopError(f"train {args.method} needs --out FILE (the model artifact to write)")
     if args.method == "rom-mpc":
         from host.codegen.rom_artifact import cmd_train_rom
 
@@ -593,9 +653,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "softloop codegen. Defaults are the DeePC paper's (section IV-C): T_ini 30, N 45, "
                                    "r 200, lambda_y 1000, lambda_g 300, Q 0.1, R 1e-5; the weights act in the "
                                    "dataset's units. Input bounds default to the training inputs' range.")
-    t.add_argument("method", choices=["deepc", "rom-mpc"],
+    t.add_argument("method", choices=["deepc", "rom-mpc", "visuo"],
                    help="deepc: DeePC data matrices, condensed; rom-mpc: a reduced model (ERA or DMDc) + observer + "
-                        "condensed MPC (pass --horizon and --r: their defaults are DeePC's)")
+                        "condensed MPC (pass --horizon and --r: their defaults are DeePC's); visuo: the visuo-dynamic "
+                        "image model (LSTM + Gaussian latent + transposed-CNN decoder, torch) from a dataset with "
+                        "images (softloop collect --robot six_input_arm --images)")
     t.add_argument("--dataset", required=True, type=Path, help="a .npz dataset (softloop collect) or the soft arm's .mat")
     t.add_argument("--t-ini", type=int, default=30, help="past samples T_ini (default 30)")
     t.add_argument("--horizon", type=int, default=45, help="prediction horizon N in samples (default 45)")
@@ -611,8 +673,21 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--outputs", default=None, help="comma-separated output names or indices (default: all)")
     t.add_argument("--n", type=int, default=None,
                    help="state dimension for the persistency check of order T_ini + N + n (default: order T_ini + N)")
-    t.add_argument("--out", required=True, type=Path, metavar="FILE", help="model artifact to write (.npz)")
+    t.add_argument("--out", default=None, type=Path, metavar="FILE",
+                   help="model artifact to write (.npz; required for deepc and rom-mpc); visuo: the output folder "
+                        "(default out/visuo: model.pt, checkpoint.pt, history.json, frames.png)")
     t.add_argument("--json", action="store_true", help="print a JSON summary")
+    v = t.add_argument_group("visuo")
+    v.add_argument("--image-size", type=int, choices=[128, 64], default=None,
+                   help="visuo: frame size the model predicts (default 128, the paper's; 64 for fast runs)")
+    v.add_argument("--epochs", type=int, default=None, help="visuo: epochs (default: the documented default's)")
+    v.add_argument("--tiny", action="store_true", help="visuo: the tiny configuration the tests use (seconds)")
+    v.add_argument("--resume", action="store_true", help="visuo: continue from the output folder's checkpoint")
+    v.add_argument("--device", default="cpu", help="visuo: cpu (default) or cuda (where an accelerator is present)")
+    v.add_argument("--seed", type=int, default=0, help="visuo: seed (same seed, same weights on the CPU)")
+    v.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="visuo: stop after the epoch that passes S wall seconds (not reproducible across machines)")
+    v.add_argument("--no-progress", action="store_true", help="visuo: no progress bar")
     from host.codegen.rom_artifact import add_train_rom_args
 
     add_train_rom_args(t)
@@ -648,8 +723,15 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("experiment", help="rerun a paper's experiment and print its table",
                        description="rom-sweep: prediction error against ROM dimension r and against the amount "
                                    "of training data for ERA, DMDc, OpInf and LOpInf (the ROM paper's Fig. 4a/4b), "
-                                   "as a table (JSON with --json) and a PNG.")
-    x.add_argument("name", choices=["rom-sweep"], help="the experiment")
+                                   "as a table (JSON with --json) and a PNG. visuo-static / visuo-dynamic / "
+                                   "visuo-obstacle: the visuo-dynamic paper's shape control on the six-input arm "
+                                   "(targets: held-out frame, drawn PNG shape, tip point, constraints; a sequence of "
+                                   "shapes; a box to go around and a gap between walls): dual annealing on the "
+                                   "model, then the inputs through the firmware on the simulator; a table of target, "
+                                   "predicted MSE, achieved MSE, time to optimise, and PNGs. visuo-analysis: decay "
+                                   "to steady state and the limit-cycle test, model against simulator.")
+    x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis"],
+                   help="the experiment")
     x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
     x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
     x.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds per collected trial (default 30)")
@@ -660,6 +742,16 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default out/rom-sweep-ROBOT)")
     x.add_argument("--json", action="store_true", help="print the table as JSON")
     x.add_argument("--no-progress", action="store_true", help="no progress bars")
+    vx = x.add_argument_group("visuo-*")
+    vx.add_argument("--model", type=Path, default=None,
+                    help="visuo: the trained model (default out/visuo/model.pt, softloop train visuo)")
+    vx.add_argument("--knots", type=int, default=4, help="visuo: knots per input of the piecewise-linear inputs (default 4)")
+    vx.add_argument("--horizon-s", type=float, default=3.0, help="visuo: control horizon after the 100 settle steps (default 3 s)")
+    vx.add_argument("--maxiter", type=int, default=20, help="visuo: dual annealing iterations (default 20)")
+    vx.add_argument("--maxfun", type=int, default=600, help="visuo: model evaluations per target at most (default 600)")
+    vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed")
+    vx.add_argument("--link", default="serial-socket", help="visuo: emulator link for closing the loop (default serial-socket)")
+    vx.add_argument("--no-loop", action="store_true", help="visuo: only optimise on the model, do not run the simulator")
     x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
