@@ -14,7 +14,7 @@ import numpy as np
 
 from host.errors import SoftLoopError
 
-__all__ = ["HeldInputs", "run_inputs", "decay_sequences", "oscillation_inputs"]
+__all__ = ["HeldInputs", "run_inputs", "decay_sequences"]
 
 
 class HeldInputs:
@@ -61,20 +61,6 @@ def run_inputs(U: np.ndarray, dt: float, robot: str = "six_input_arm", link: str
     if len(frames) < T:
         raise SoftLoopError(f"the run returned {len(frames)} frames for {T} inputs")
     return frames, res.metrics
-
-
-def oscillation_inputs(T: int, dt: float, u_max, period_s: float = 2.0, noise_std: float = 0.0,
-                       noise_until_s: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """The limit-cycle test's inputs: phase-shifted sines on every input, (clean, noisy) with
-    Gaussian noise (std in Pa) on the first ``noise_until_s`` seconds, clipped to [0, u_max]."""
-    u_max = np.asarray(u_max, dtype=float)
-    m = len(u_max)
-    t = np.arange(T) * dt
-    ph = 2 * np.pi * np.arange(m) / m
-    clean = 0.5 * u_max * (1 + np.sin(2 * np.pi * t[:, None] / period_s + ph[None, :]))
-    rng = np.random.default_rng(seed)
-    noisy = clean + rng.normal(0.0, noise_std, clean.shape) * (t < noise_until_s)[:, None]
-    return clean, np.clip(noisy, 0.0, u_max)
 
 
 def decay_sequences(n: int, dt: float, u_max, drive_s: float = 3.0, settle_s: float = 4.0,
