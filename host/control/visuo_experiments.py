@@ -133,13 +133,15 @@ def _close_loop(opts, model, res, target, obstacles, name, out: Path):
     return row, detail
 
 
-def _optimise(opts, model, target, *, obstacles=(), fraction=1.0, disabled=(), horizon_s=None):
+def _optimise(opts, model, target, *, obstacles=(), fraction=1.0, disabled=(), horizon_s=None,
+              maxfun_scale: float = 1.0):
     from host.control.visuo_control import PiecewiseLinearInputs, optimise_inputs
 
     H = int(round((horizon_s or opts.horizon_s) / model.dt))
     inp = PiecewiseLinearInputs(opts.knots, H, model.n_inputs, model.u_range[1])
+    maxfun = None if opts.maxfun is None else int(opts.maxfun * maxfun_scale)
     return optimise_inputs(model, target, inp, obstacles=obstacles, fraction=fraction, disabled=disabled,
-                           maxiter=opts.maxiter, maxfun=opts.maxfun, seed=opts.seed)
+                           maxiter=int(opts.maxiter * maxfun_scale), maxfun=maxfun, seed=opts.seed)
 
 
 def _static(opts, model, frames, rest, out):
@@ -174,22 +176,39 @@ def _dynamic(opts, model, frames, rest, out):
 
 
 def _obstacle(opts, model, frames, rest, out):
-    from host.control.visuo_targets import ShapeTarget, TipTarget, box_obstacle, gap_obstacle, otsu_mask, tip_pixel
+    """A box placed on the path the unconstrained solution takes to a held-out shape (off the
+    shape itself): the constrained search must find a detour; and a tip target between two walls."""
+    from host.control.visuo_targets import (ShapeTarget, TipTarget, box_obstacle, gap_obstacle, otsu_mask,
+                                            otsu_masks, tip_pixel)
 
     n = model.image_size
     i0 = _pick_frames(frames, rest, 1, 1)[0]
     goal = otsu_mask(frames[i0])
+    free = _optimise(opts, model, ShapeTarget(goal, n, name="unconstrained"))
+    import cv2
+
+    h = max(2, n // 20)
+    # off the goal and off the rest pose (the arm must not start inside the box), with a margin
+    k = np.ones((2 * h + 3, 2 * h + 3), np.uint8)
+    keep_out = cv2.dilate((goal | rest).astype(np.uint8), k).astype(bool)
+    path = otsu_masks(free.frames) & ~keep_out[None]
+    # the box: a square of n/10 around the centroid of the pixels the free path sweeps off the goal,
+    # in its lower half (where the arm moves most)
+    ys, xs = np.nonzero(path.any(0))
+    keep = ys > np.median(ys) if ys.size else ys
+    if ys.size and keep.any():
+        cy, cx = int(np.mean(ys[keep])), int(np.mean(xs[keep]))
+    else:
+        cy, cx = int(0.6 * n), int(0.6 * n)
+    box = box_obstacle(n, max(cx - h, 0), max(cy - h, 0), min(cx + h, n - 1), min(cy + h, n - 1)) & ~goal & ~rest
     tip = tip_pixel(goal, (n / 2, 0.0))
-    # a box between the rest pose and the goal's tip, below the arm's middle
-    side = 1 if tip[0] > n / 2 else -1
-    x0 = int(n / 2 + side * n * 0.04)
-    box = box_obstacle(n, min(x0, x0 + side * n // 8), int(0.55 * n), max(x0, x0 + side * n // 8), int(0.65 * n))
-    box &= ~goal
     gap_y = int(min(tip[1], n - 4))
-    gap = gap_obstacle(n, max(gap_y - 2, 0), int(tip[0] - n * 0.06), int(tip[0] + n * 0.06), 3)
+    half = max(4, n // 10)
+    gap = gap_obstacle(n, max(gap_y - 2, 0), int(max(tip[0] - half, 0)), int(min(tip[0] + half, n - 1)), 3)
+    more = {"maxfun_scale": 2.5}
     return [
-        ("go around a box to a held-out shape", ShapeTarget(goal, n, name="box"), {"obstacles": (box,)}),
-        ("tip into the gap between two walls", TipTarget(n, point=tip, name="gap"), {"obstacles": (gap,)}),
+        ("go around a box to a held-out shape", ShapeTarget(goal, n, name="box"), {"obstacles": (box,), **more}),
+        ("tip into the gap between two walls", TipTarget(n, point=tip, name="gap"), {"obstacles": (gap,), **more}),
     ]
 
 
@@ -221,6 +240,8 @@ def run_visuo_experiment(name: str, opts: ExperimentOptions) -> dict:
         _say(opts, f"  {res.message} ({res.optimise_s:.1f} s, {res.n_evaluations} evaluations)"
                    + ("; closing the loop on the simulator" if opts.loop and res.usable else ""))
         row, det = _close_loop(opts, model, res, target, kw.get("obstacles", ()), f"{k + 1}_{_slug(label)}", out)
+        if "maxfun_scale" in kw:
+            det["search_scale"] = kw["maxfun_scale"]
         row["target"] = label
         rows.append(row)
         details[label] = det
