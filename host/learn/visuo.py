@@ -675,11 +675,19 @@ def save_frames_png(model, u, images, path, n_times: int = 6, burn_in: int = 0, 
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    return save_figure(fig, path, dpi=80)
+
+
+def save_figure(fig, path, dpi: int = 90) -> Path:
+    """Write a matplotlib figure as a PNG whole or not at all (temp file + os.replace); closes it."""
+    import matplotlib.pyplot as plt
+
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
     os.close(fd)
     try:
-        fig.savefig(tmp, dpi=80)
+        fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
     finally:
         plt.close(fig)

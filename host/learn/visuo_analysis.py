@@ -263,24 +263,9 @@ def limit_cycle_from_images(noisy_images, clean_images, dt: float, settle_frac: 
 
 
 def _save_fig(fig, path):
-    import os
-    import tempfile
-    from pathlib import Path
+    from host.learn.visuo import save_figure
 
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def plot_decay(result: DecayResult, path, real: DecayResult | None = None):
