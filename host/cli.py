@@ -372,6 +372,22 @@ def cmd_evaluate(args) -> int:
 def cmd_experiment(args) -> int:
     if args.name.startswith("visuo-"):
         return cmd_experiment_visuo(args)
+    if args.name == "hybrid":
+        from host.hil_sim.runner import quiet_c_output
+
+        with quiet_c_output():  # pybullet's banner would precede the table (or the JSON)
+            import host.hil_sim.chain  # noqa: F401
+        from host.control.hybrid import run_hybrid_experiment
+
+        res = run_hybrid_experiment(args.out or DEFAULT_OUT / "hybrid", seed=args.seed, quick=args.quick,
+                                    progress=not args.no_progress)
+        if args.json:
+            print(json.dumps(res["rows"]))
+        else:
+            print(res["table"])
+            for k, v in res.get("files", {}).items():
+                print(f"{k}: {v}")
+        return 0
     if args.name != "rom-sweep":  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown experiment {args.name}")
     from host.learn.collect import collect
@@ -729,8 +745,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "shapes; a box to go around and a gap between walls): dual annealing on the "
                                    "model, then the inputs through the firmware on the simulator; a table of target, "
                                    "predicted MSE, achieved MSE, time to optimise, and PNGs. visuo-analysis: decay "
-                                   "to steady state and the limit-cycle test, model against simulator.")
-    x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis"],
+                                   "to steady state and the limit-cycle test, model against simulator. hybrid: the "
+                                   "hybrid paper's PCC feedforward and Gaussian-process correction on the "
+                                   "eight-chamber arm (IMU sensing, stiffness line fit, A(q)), circular tip paths at "
+                                   "10, 12 and 15 degrees: RMS errors of feedforward alone and hybrid, a box plot.")
+    x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",
+                                    "hybrid"],
                    help="the experiment")
     x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
     x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
@@ -752,6 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
     vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed")
     vx.add_argument("--link", default="serial-socket", help="visuo: emulator link for closing the loop (default serial-socket)")
     vx.add_argument("--no-loop", action="store_true", help="visuo: only optimise on the model, do not run the simulator")
+    x.add_argument("--quick", action="store_true", help="hybrid: the 10-degree path only, fewer points (seconds)")
     x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
