@@ -90,9 +90,10 @@ def cmd_run(args) -> int:
         raise SoftLoopError("--duration must be > 0")
     cfg = load_robot(args.robot)
     kind = "position" if getattr(cfg.robot, "actuator", "pneumatic") == "motor" else "pressure"
-    if args.mode is not None and args.mode != kind:
+    mode = getattr(args, "mode", None)
+    if mode is not None and mode != kind:
         raise SoftLoopError(f"{cfg.robot.name} has {'motors' if kind == 'position' else 'pressure chambers'}: "
-                            f"use --mode {kind} (got --mode {args.mode})")
+                            f"use --mode {kind} (got --mode {mode})")
     program, label = None, "steps+sine"
     if args.setpoints:
         if kind == "position":
@@ -192,7 +193,7 @@ def cmd_demo(args) -> int:
     print(f"SoftLoop demo: planar arm, fw_emu in lockstep over {args.link}, {args.duration} simulated s", flush=True)
     run_args = argparse.Namespace(robot="planar_arm", link=args.link, duration=args.duration, seed=0,
                                   out=out / "pressure", json=False, no_progress=args.no_progress,
-                                  setpoints=None, controller="pressure")
+                                  setpoints=None, controller="pressure", mode="pressure")
     cmd_run(run_args)
     print(f"pressure run done: plot, log and metrics are in {out / 'pressure'}", flush=True)
     if args.no_deepc:

@@ -178,3 +178,17 @@ def test_collect_then_rom_sweep(tmp_path):
             assert row[m] is not None and 0 < row[m] < 0.2, (row, r["failures"])  # metres, at 1 s
     assert r["failures"] == []
     assert (tmp_path / "sweep" / "rom_sweep.png").stat().st_size > 0
+
+
+def test_demo_pressure_part_runs_as_the_readme_says(tmp_path):
+    """`softloop demo --no-deepc`: the HIL pressure run of make demo (the DeePC part is covered
+    by tests/test_predictive.py and tests/test_deepc.py)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "host.cli", "demo", "--no-deepc", "--duration", "1.5", "--out",
+                        str(tmp_path), "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "pressure run done" in r.stdout
+    for f in ("pressure.png", "log.csv", "metrics.json"):
+        assert (tmp_path / "pressure" / f).exists()
