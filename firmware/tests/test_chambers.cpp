@@ -18,8 +18,7 @@ namespace {
 using fwt::capture;
 using fwt::g_sent;
 using fwt::make;
-
-void deliver(const sl_msg_t &m) { fw_on_message(&m); }
+using fwt::deliver;
 
 uint16_t counts_for(double pa) {  // default sensor: 12 bit, 10-90 %, 689476 Pa
     return static_cast<uint16_t>(std::lround((0.1 + 0.8 * pa / 689476.0) * 4095.0));

@@ -25,19 +25,9 @@ namespace {
 using fwt::capture;
 using fwt::g_sent;
 using fwt::make;
-
-void deliver(const sl_msg_t &m) { fw_on_message(&m); }
-
-void mode(uint8_t v) {
-    softloop_dbc_mode_cmd_t s{};
-    s.mode = v;
-    deliver(make(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, s, softloop_dbc_mode_cmd_pack));
-}
-
-void heartbeat() {
-    softloop_dbc_host_heartbeat_t s{};
-    deliver(make(SOFTLOOP_DBC_HOST_HEARTBEAT_FRAME_ID, s, softloop_dbc_host_heartbeat_pack));
-}
+using fwt::deliver;
+using fwt::mode;
+using fwt::heartbeat;
 
 // PARAM_SET; returns the PARAM_VALUE status
 uint8_t param(uint16_t id, float v) {

@@ -30,6 +30,7 @@ from .robot_config import (
     _FLOAT_GT0,
     _SCHEMA,
     BoardConfig,
+    LocatedConfig,
     PidConfig,
     PneumaticsConfig,
     RobotConfigError,
@@ -206,7 +207,7 @@ class ImuConfig:
 
 
 @dataclass(frozen=True)
-class ChainRobotConfig:
+class ChainRobotConfig(LocatedConfig):
     robot: ChainRobotInfo
     base: BaseConfig
     segments: tuple[SegmentConfig, ...]
@@ -239,15 +240,6 @@ class ChainRobotConfig:
     def length_m(self) -> float:
         return sum(s.length_m for s in self.segments)
 
-    def line_of(self, parameter: str) -> int | None:
-        while parameter:
-            if parameter in self.lines:
-                return self.lines[parameter]
-            parameter = parameter.rpartition(".")[0]
-        return None
-
-    def error(self, parameter: str, problem: str) -> RobotConfigError:
-        return _error(self.source, self.line_of(parameter), parameter, problem)
 
 
 _CHAIN: dict[str, dict[str, _P]] = {

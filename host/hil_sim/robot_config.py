@@ -195,8 +195,25 @@ class SimConfig:
     max_joint_angle_rad: float  # sanity limit: beyond it the simulation is declared unstable
 
 
+class LocatedConfig:
+    """Mixin of a loaded robot: errors about a parameter located at its line in the source file
+    (needs ``source`` and ``lines``: dotted parameter -> line)."""
+
+    def line_of(self, parameter: str) -> int | None:
+        """Line of ``parameter`` (dotted) in the source file, or of its table; None if unknown."""
+        while parameter:
+            if parameter in self.lines:
+                return self.lines[parameter]
+            parameter = parameter.rpartition(".")[0]
+        return None
+
+    def error(self, parameter: str, problem: str) -> RobotConfigError:
+        """A RobotConfigError about ``parameter`` located in this config's source file."""
+        return _error(self.source, self.line_of(parameter), parameter, problem)
+
+
 @dataclass(frozen=True)
-class RobotConfig:
+class RobotConfig(LocatedConfig):
     robot: RobotInfo
     arm: ArmConfig
     pneumatics: PneumaticsConfig
@@ -213,17 +230,6 @@ class RobotConfig:
     def n_chambers(self) -> int:
         return len(self.chambers)
 
-    def line_of(self, parameter: str) -> int | None:
-        """Line of ``parameter`` (dotted) in the source file, or of its table; None if unknown."""
-        while parameter:
-            if parameter in self.lines:
-                return self.lines[parameter]
-            parameter = parameter.rpartition(".")[0]
-        return None
-
-    def error(self, parameter: str, problem: str) -> RobotConfigError:
-        """A RobotConfigError about ``parameter`` located in this config's source file."""
-        return _error(self.source, self.line_of(parameter), parameter, problem)
 
 
 # --------------------------------------------------------------------------- schema

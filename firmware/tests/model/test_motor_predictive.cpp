@@ -13,14 +13,8 @@ namespace {
 using fwt::capture;
 using fwt::g_sent;
 using fwt::make;
-
-void deliver(const sl_msg_t &m) { fw_on_message(&m); }
-
-void mode(uint8_t v) {
-    softloop_dbc_mode_cmd_t s{};
-    s.mode = v;
-    deliver(make(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, s, softloop_dbc_mode_cmd_pack));
-}
+using fwt::deliver;
+using fwt::mode;
 
 void kind(float v) {
     softloop_dbc_param_set_t s{};

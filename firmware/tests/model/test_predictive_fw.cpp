@@ -24,19 +24,9 @@ namespace {
 using fwt::capture;
 using fwt::g_sent;
 using fwt::make;
-
-void deliver(const sl_msg_t &m) { fw_on_message(&m); }
-
-void mode(uint8_t v) {
-    softloop_dbc_mode_cmd_t s{};
-    s.mode = v;
-    deliver(make(SOFTLOOP_DBC_MODE_CMD_FRAME_ID, s, softloop_dbc_mode_cmd_pack));
-}
-
-void heartbeat() {
-    softloop_dbc_host_heartbeat_t s{};
-    deliver(make(SOFTLOOP_DBC_HOST_HEARTBEAT_FRAME_ID, s, softloop_dbc_host_heartbeat_pack));
-}
+using fwt::deliver;
+using fwt::mode;
+using fwt::heartbeat;
 
 void measurement(float y0, float y1) {
     softloop_dbc_measurement_t s{};
