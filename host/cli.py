@@ -373,6 +373,22 @@ def cmd_evaluate(args) -> int:
 def cmd_experiment(args) -> int:
     if args.name.startswith("visuo-"):
         return cmd_experiment_visuo(args)
+    if args.name == "node":
+        from host.hil_sim.runner import quiet_c_output
+
+        with quiet_c_output():
+            import host.hil_sim.chain  # noqa: F401
+        from host.control.node_experiment import run_node_experiment
+
+        res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
+                                  progress=not args.no_progress)
+        if args.json:
+            print(json.dumps(res["rows"], default=lambda o: None))
+        else:
+            print(Path(res["paths"]["md"]).read_text() if "md" in res.get("paths", {}) else res.get("goal", ""))
+            for k, v in res.get("paths", {}).items():
+                print(f"{k}: {v}")
+        return 0
     if args.name == "hybrid":
         from host.hil_sim.runner import quiet_c_output
 
@@ -749,9 +765,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "to steady state and the limit-cycle test, model against simulator. hybrid: the "
                                    "hybrid paper's PCC feedforward and Gaussian-process correction on the "
                                    "eight-chamber arm (IMU sensing, stiffness line fit, A(q)), circular tip paths at "
-                                   "10, 12 and 15 degrees: RMS errors of feedforward alone and hybrid, a box plot.")
+                                   "10, 12 and 15 degrees: RMS errors of feedforward alone and hybrid, a box plot. "
+                                   "node: the Neural-ODE paper's tables (static targets, trajectories, tip loads, "
+                                   "seen/unseen) for the Neural-ODE, FNN and NARX controllers on the tendon arm "
+                                   "(kinematic loop).")
     x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",
-                                    "hybrid"],
+                                    "hybrid", "node"],
                    help="the experiment")
     x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
     x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
@@ -773,7 +792,8 @@ def build_parser() -> argparse.ArgumentParser:
     vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed")
     vx.add_argument("--link", default="serial-socket", help="visuo: emulator link for closing the loop (default serial-socket)")
     vx.add_argument("--no-loop", action="store_true", help="visuo: only optimise on the model, do not run the simulator")
-    x.add_argument("--quick", action="store_true", help="hybrid: the 10-degree path only, fewer points (seconds)")
+    x.add_argument("--quick", action="store_true",
+                   help="hybrid: the 10-degree path only, fewer points; node: few samples and tasks (seconds)")
     x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
