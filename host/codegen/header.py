@@ -61,13 +61,12 @@ T_INI != 0, v_min > v_max, dv_max < 0.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from host.fileio import atomic_write_text
 from host.learn.errors import ModelError
 
 __all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "ROM_CONTRACT_ARRAYS", "ROM_DIM_KEYS",
@@ -569,17 +568,7 @@ def write_header(artifact: dict, out: str | Path, source: str, name: str | None 
     """Render and write the header atomically (temporary file + os.replace); returns the summary
     with ``header`` (the path) added. Nothing is written when the artifact is refused."""
     text, summary = render_header(artifact, source, name)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as f:
-            f.write(text)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    out = atomic_write_text(out, text, encoding="ascii", newline="\n")
     summary["header"] = str(out)
     return summary
 

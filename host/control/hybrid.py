@@ -59,15 +59,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from host.fileio import atomic_write_bytes
 from host.learn.pcc import (ActuationMap, SimRig, forward_kinematics, identify_actuation,
                             stiffness_load_test)
 
@@ -254,22 +253,6 @@ def run_path(rig: SimRig, ctrl: HybridController, theta_deg: float, n_points: in
 # ----------------------------------------------------------------------------- experiment
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str = "") -> None:
     import io
 
@@ -299,7 +282,7 @@ def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str =
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    _atomic_write(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _identify(rig: SimRig, mode: str, forces, levels, load_hold: float, id_hold: float, say) -> tuple:
@@ -455,7 +438,7 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
         md.append(f"Goal (hybrid <= 0.6 x FF at 10 deg, {goal['identification']}): bending angle ratio "
                   f"{goal['ratio_theta']:.2f} ({'met' if goal['met_theta'] else 'not met'}), tip ratio "
                   f"{goal['ratio_tip']:.2f} ({'met' if goal['met_tip'] else 'not met'}).")
-    _atomic_write(Path(files["table"]), ("\n".join(md) + "\n").encode())
-    _atomic_write(Path(files["json"]), json.dumps(res, indent=1, default=float).encode())
+    atomic_write_bytes(Path(files["table"]), ("\n".join(md) + "\n").encode())
+    atomic_write_bytes(Path(files["json"]), json.dumps(res, indent=1, default=float).encode())
     say(table)
     return res

@@ -31,13 +31,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from host.fileio import atomic_write_text
 
 __all__ = ["run_node_experiment", "LOST_RMSE_M", "LOST_MAX_M", "LOADS_G", "SEEN", "UNSEEN"]
 
@@ -184,18 +182,6 @@ def _markdown(res: dict) -> str:
     md += ["## Goal check", "", res["goal"], ""]
     md += [f"Timings: {res['timings_s']}", ""]
     return "\n".join(md)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _goal(rows: list[dict]) -> tuple[str, dict]:
@@ -351,8 +337,8 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     res = {"rows": rows, "static_targets": static_rows, "goal": goal, "goal_check": gcheck, "timings_s": timings,
            "config": config, "models_info": info}
     md_path, json_path = out_dir / "node.md", out_dir / "node.json"
-    _write_atomic(md_path, _markdown(res))
-    _write_atomic(json_path, json.dumps(res, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(md_path, _markdown(res))
+    atomic_write_text(json_path, json.dumps(res, indent=1, allow_nan=False) + "\n")
     res["paths"] = {"md": str(md_path), "json": str(json_path)}
     say(f"wrote {md_path} and {json_path}")
     return res

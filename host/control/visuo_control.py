@@ -33,7 +33,6 @@ from __future__ import annotations
 import inspect
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import Callable, Protocol, Sequence, runtime_checkable
 import numpy as np
 from scipy.optimize import OptimizeResult, dual_annealing
 
+from host.fileio import atomic_write_text, save_figure
 from host.control.visuo_targets import (ControlError, Target, check_mask, otsu_mask, otsu_masks)
 
 __all__ = ["ControlError", "VisuoModel", "PiecewiseLinearInputs", "VisuoObjective", "VisuoControlResult",
@@ -677,13 +677,7 @@ def plot_target_prediction_result(path, target_mask, predicted_frame, real_frame
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, p)
-    return p
+    return save_figure(fig, path, dpi=100)
 
 
 # --------------------------------------------------------------------------------------------
@@ -733,9 +727,4 @@ def rows_json(rows) -> str:
 
 def write_rows_json(path, rows) -> Path:
     """:func:`rows_json` written atomically."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(".tmp.json")
-    tmp.write_text(rows_json(rows))
-    os.replace(tmp, p)
-    return p
+    return atomic_write_text(path, rows_json(rows))

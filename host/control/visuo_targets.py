@@ -343,13 +343,13 @@ def read_png_mask(path, image_size: int, resize: bool = False) -> np.ndarray:
 
 def write_png_mask(path, mask) -> None:
     """A bool mask as an 8-bit PNG (robot black on white), written atomically."""
-    import os
-    p = Path(path)
+    from host.fileio import atomic_write_bytes
+
     img = np.where(np.asarray(mask, bool), 0, 255).astype(np.uint8)
-    tmp = p.with_suffix(".tmp.png")
-    if not cv2.imwrite(str(tmp), img):
-        raise ControlError(f"could not write {tmp}")
-    os.replace(tmp, p)
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise ControlError(f"could not encode the mask for {path}")
+    atomic_write_bytes(path, png.tobytes())
 
 
 def _int_in(v, lo: int, hi: int, what: str) -> int:

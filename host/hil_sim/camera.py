@@ -362,17 +362,9 @@ def _write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` unless it already holds exactly that (temp file + replace)."""
     if path.exists() and path.read_bytes() == data:
         return
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from host.fileio import atomic_write_bytes
+
+    atomic_write_bytes(path, data)
 
 
 def _plate_obj(u_white: float, v_white: float) -> str:

@@ -21,10 +21,10 @@ from that step to the end; the baseline is scored over the same window.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 from host.errors import SoftLoopError
+from host.fileio import save_figure
 
 T_SWITCH_S = 2.0  # pressure-PID pre-roll at the reference's start before PREDICTIVE
 
@@ -250,7 +250,4 @@ def plot_tracking(logs: dict, ref, t0: float, t_from: float, idx, path: Path, ti
     ax.set_xlabel("tip x (mm)")
     ax.set_ylabel("tip z (mm)")
     ax.legend(fontsize=8)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=110)

@@ -18,13 +18,13 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 from host.errors import LinkError, SoftLoopError
+from host.fileio import atomic_file, save_figure
 from host.link.bus import open_bus, parse_link
 from host.link.codec import Codec
 from host.link.emulator import Emulator
@@ -514,30 +514,18 @@ def compute_metrics(log: dict, n: int, dt: float, band: float = 0.02, value: str
 
 def write_log_csv(log: dict, path: Path) -> None:
     """Write the log atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     cols = list(log)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(cols)
-            for row in zip(*(log[c] for c in cols)):
-                w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    with atomic_file(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for row in zip(*(log[c] for c in cols)):
+            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
 
 
 def write_json(obj, path: Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
+    with atomic_file(path, "w") as f:
         json.dump(obj, f, indent=2)
         f.write("\n")
-    os.replace(tmp, path)
 
 
 def plot_run(log: dict, n: int, path: Path, title: str) -> None:
@@ -572,7 +560,4 @@ def plot_run(log: dict, n: int, path: Path, title: str) -> None:
     ax.set_ylabel("tip z (mm)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("tip path (motion capture frame)")
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=110)

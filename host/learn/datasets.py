@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from host.fileio import atomic_file
 from host.learn.errors import DataError
 
 FORMAT_VERSION = 1
@@ -162,17 +162,8 @@ class Dataset:
 
 def atomic_savez(path: Path, arrays: dict, compressed: bool = True) -> None:
     """Write ``arrays`` to ``path`` (.npz) whole or not at all: a temporary file renamed into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (np.savez_compressed if compressed else np.savez)(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "wb") as f:
+        (np.savez_compressed if compressed else np.savez)(f, **arrays)
 
 
 def save_dataset(ds: Dataset, path: str | Path) -> Path:

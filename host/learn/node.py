@@ -40,8 +40,6 @@ Public API::
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -51,6 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from host.fileio import atomic_file
 from host.learn.errors import DataError, ModelError
 
 __all__ = [
@@ -280,16 +279,8 @@ class _Scaled:
         box = getattr(self, "train_box", None)
         if box is not None:
             p["train_box"] = [[float(v) for v in box[0]], [float(v) for v in box[1]]]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            torch.save(p, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_file(path, "wb") as f:
+            torch.save(p, f)
         return path
 
 

@@ -4,9 +4,9 @@ against the amount of training data, for ERA, DMDc, OpInf and LOpInf."""
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
+from host.fileio import save_figure
 from host.learn import fit
 from host.learn.datasets import Dataset, Trial
 from host.learn.errors import SoftLoopError
@@ -115,10 +115,7 @@ def plot_sweep(res: dict, path: Path, title: str) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     fig.suptitle(title)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=110)
 
 
 def finite_or_none(v):

@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -51,6 +49,7 @@ import torch
 from torch import nn
 
 from host.errors import SoftLoopError
+from host.fileio import atomic_file, atomic_write_text, save_figure
 from host.learn.errors import DataError, ModelError
 
 FORMAT = "softloop-visuo"
@@ -439,32 +438,9 @@ def load_model(path, device: str = "cpu") -> VisuoDynamicModel:
 def _atomic_torch_save(obj, path: Path) -> None:
     """torch.save ``obj`` to ``path`` whole or not at all: a temporary file renamed into place."""
     torch = _torch()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "wb", durable=True) as f:
+        torch.save(obj, f)
 
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ----------------------------------------------------------------------------------------------
@@ -678,22 +654,6 @@ def save_frames_png(model, u, images, path, n_times: int = 6, burn_in: int = 0, 
     return save_figure(fig, path, dpi=80)
 
 
-def save_figure(fig, path, dpi: int = 90) -> Path:
-    """Write a matplotlib figure as a PNG whole or not at all (temp file + os.replace); closes it."""
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
 
 
 def train_visuo(dataset, cfg: VisuoConfig | None = None, out_dir="out/visuo", resume: bool = False,
@@ -780,7 +740,7 @@ def train_visuo(dataset, cfg: VisuoConfig | None = None, out_dir="out/visuo", re
         _atomic_torch_save({"format": CHECKPOINT_FORMAT, "epoch": epoch + 1, "config": cfg.to_dict(),
                             "model": model.to_payload(), "optimizer": opt.state_dict(), "history": history},
                            ckpt_path)
-        _atomic_write_text(paths["history"], json.dumps(
+        atomic_write_text(paths["history"], json.dumps(
             {"baseline_mean_image_mse": baseline, "config": cfg.to_dict(), "history": history}, indent=1))
     model.eval()
     model.save(paths["model"])

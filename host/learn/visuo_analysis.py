@@ -263,7 +263,7 @@ def limit_cycle_from_images(noisy_images, clean_images, dt: float, settle_frac: 
 
 
 def _save_fig(fig, path):
-    from host.learn.visuo import save_figure
+    from host.fileio import save_figure
 
     return save_figure(fig, path, dpi=90)
 
