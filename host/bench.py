@@ -83,7 +83,7 @@ def bench_camera(cfg, seed: int = 0, n_frames: int = 200) -> dict:
     (the issue's goal: 100 frames per second)."""
     import dataclasses
 
-    from host.hil_sim.camera import Camera, CameraConfig, camera_fps
+    from host.hil_sim.camera import Camera, camera_fps
     from host.hil_sim.runner import make_sim
 
     sim = make_sim(cfg, seed=seed, camera=True)

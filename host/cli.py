@@ -370,14 +370,20 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _import_pybullet_quietly() -> None:
+    """Import PyBullet (through the chain simulator) with its build banner kept off stdout, where
+    it would precede a table or the JSON."""
+    from host.hil_sim.runner import quiet_c_output
+
+    with quiet_c_output():
+        import host.hil_sim.chain  # noqa: F401
+
+
 def cmd_experiment(args) -> int:
     if args.name.startswith("visuo-"):
         return cmd_experiment_visuo(args)
     if args.name == "node":
-        from host.hil_sim.runner import quiet_c_output
-
-        with quiet_c_output():
-            import host.hil_sim.chain  # noqa: F401
+        _import_pybullet_quietly()
         from host.control.node_experiment import run_node_experiment
 
         res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
@@ -390,10 +396,7 @@ def cmd_experiment(args) -> int:
                 print(f"{k}: {v}")
         return 0
     if args.name == "hybrid":
-        from host.hil_sim.runner import quiet_c_output
-
-        with quiet_c_output():  # pybullet's banner would precede the table (or the JSON)
-            import host.hil_sim.chain  # noqa: F401
+        _import_pybullet_quietly()
         from host.control.hybrid import run_hybrid_experiment
 
         res = run_hybrid_experiment(args.out or DEFAULT_OUT / "hybrid", seed=args.seed, quick=args.quick,

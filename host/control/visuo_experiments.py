@@ -13,7 +13,6 @@ simulator's), time to optimise; PNGs of target, prediction and result.
 from __future__ import annotations
 
 import json
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path

@@ -392,7 +392,6 @@ class ChainSim:
             M = np.array(p.calculateMassMatrix(self.body_id, [0.0] * (self.n_dof + 7),
                                                physicsClientId=self.client_id))
             M = M[6:, 6:] if M.shape[0] == self.n_dof + 6 else M[-self.n_dof:, -self.n_dof:]
-        self._M0 = M
         w2 = np.linalg.eigvals(np.linalg.solve(M, self._K)).real
         self.natural_frequencies_hz = tuple(sorted(float(math.sqrt(max(x, 0.0)) / (2 * math.pi)) for x in w2))
         self.implicit = self._fixed
@@ -439,7 +438,7 @@ class ChainSim:
         self._q = np.array([st[j][0] for j in dj])
         self._qd = np.array([st[j][1] for j in dj])
         s = float(self._q.sum() + self._qd.sum())
-        if not math.isfinite(s) or np.abs(self._q).max() > self._lim_vec_max() or \
+        if not math.isfinite(s) or np.abs(self._q).max() > self._lim or \
                 np.abs(self._qd).max() > 0.99 * _MAX_JOINT_VELOCITY:
             self._diagnose()
         if not self._fixed:
@@ -449,9 +448,6 @@ class ChainSim:
             if not all(math.isfinite(v) for v in (*pos, *lin, *ang)):
                 raise SimulationUnstableError(f"t = {self.time:.3f} s: non-finite base state "
                                               f"(position {pos}, velocity {lin})")
-
-    def _lim_vec_max(self) -> float:
-        return self._lim
 
     def _diagnose(self) -> None:
         t = self.time
@@ -542,7 +538,6 @@ class ChainSim:
         m = self.cfg.motor
         v = m.supply_v * (np.asarray(fwd, float) - np.asarray(rev, float)) / h
         T = self._krod * (self._G @ self._q - self._x)          # rod tension, N (>0 stretched)
-        self._rod_tension = T
         # carriage: m x'' = f_v V + T - b x' (back-EMF and viscous damping implicit)
         xd = (self._xd + h * (self._f_per_v * v + T) / self._m_eff) / (1.0 + h * self._b_motor / self._m_eff)
         self._xd = xd
@@ -625,8 +620,6 @@ class ChainSim:
 
     def centerline(self) -> np.ndarray:
         """World points (k, 3) from the base joint through every node to the tip."""
-        cid = self.client_id
-        b = self.body_id
         pts = [self._base_frame_origin()]
         frames = self._link_frames()
         for st in frames:

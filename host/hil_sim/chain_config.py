@@ -33,7 +33,6 @@ from .robot_config import (
     LocatedConfig,
     PidConfig,
     PneumaticsConfig,
-    RobotConfigError,
     SensorConfig,
     SimConfig,
     ValveConfig,
@@ -462,8 +461,7 @@ def load_chain(data: dict, r: _Reader, spath: str) -> ChainRobotConfig:
     if actuator == "pneumatic":
         for key in ("motor", "rods"):
             if key in data:
-                raise r.fail(key, f"belongs to a motor robot; this one has [robot] actuator = "
-                                  f"\"pneumatic\"")
+                raise r.fail(key, 'belongs to a motor robot; this one has [robot] actuator = "pneumatic"')
         pn_data = r.sub(data, "pneumatics", "pneumatics")
         pn = r.table(pn_data, "pneumatics", "pneumatics", subtables=("inlet_valve", "exhaust_valve"),
                      schema=_CHAIN["pneumatics"])
@@ -532,8 +530,7 @@ def load_chain(data: dict, r: _Reader, spath: str) -> ChainRobotConfig:
     else:
         for key in ("pneumatics", "chambers", "sensor", "actuation"):
             if key in data:
-                raise r.fail(key, f"belongs to a pneumatic robot; this one has [robot] actuator = "
-                                  f"\"motor\"")
+                raise r.fail(key, 'belongs to a pneumatic robot; this one has [robot] actuator = "motor"')
         m = _tab(r, data, "motor")
         if m["setpoint_max_m"] > m["travel_m"]:
             raise r.fail("motor.setpoint_max_m", f"must be <= motor.travel_m = {m['travel_m']:g} m "

@@ -49,7 +49,6 @@ from typing import Sequence
 import numpy as np
 import pybullet as p
 
-from host.errors import SoftLoopError
 
 from .pneumatics import Chamber, PressureSensor
 from .robot_config import RobotConfig, load_robot
