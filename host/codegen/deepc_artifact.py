@@ -24,7 +24,7 @@ import numpy as np
 
 from host.codegen.header import INFTY, model_hash
 from host.learn.datasets import Dataset
-from host.learn.deepc import DeePC, deepc_data
+from host.learn.deepc import DeePC, deepc_data, truncate_columns
 from host.learn.errors import DataError, ModelError
 from host.learn.model import ARTIFACT_VERSION
 
@@ -66,7 +66,7 @@ def _per_channel(v, k: int, name: str) -> np.ndarray:
 
 def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: float = 1000.0,
                 lambda_g: float = 300.0, Q=0.1, R=1e-5, u_min=None, u_max=None, du_max=None, outputs=None,
-                n: int | None = None):
+                n: int | None = None, truncate: int | None = None):
     """DeePC from the training trials of ``ds``; returns (artifact, controller).
 
     Parameters
@@ -81,6 +81,8 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     du_max : scalar, (m,) or None (no rate limit)
     outputs : list of names / indices or None (all)
     n : int or None         state dimension for the persistency check (order T_ini + N + n)
+    truncate : int or None  keep only the first ``truncate`` Hankel columns (plain truncation, the
+                            paper's comparison for the SVD reduction; not with r)
 
     Raises NotPersistentlyExcitingError (too little / too poor data, with the ranks), ModelError.
     """
@@ -93,6 +95,11 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     data = deepc_data(trials, T_ini, N, n=n)
     rows, cols = data.H.shape
     r_given = r
+    if truncate is not None:
+        if r not in (None, 0, "auto"):
+            raise ModelError("truncation and SVD reduction are alternatives: give --truncate or --r, not both")
+        data = truncate_columns(data, truncate)
+        r = None
     if r == "auto":
         r = PAPER_DEFAULTS["r"] if min(rows, cols) > PAPER_DEFAULTS["r"] else None
     elif r is not None and int(r) == 0:
@@ -108,7 +115,7 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
                 "lambda_y": float(lambda_y), "lambda_g": float(lambda_g),
                 "Q": np.asarray(Q, dtype=float).tolist(), "R": np.asarray(R, dtype=float).tolist(),
                 "u_min": lo.tolist(), "u_max": hi.tolist(), "du_max": None if dmax is None else dmax.tolist(),
-                "n_check": n}
+                "n_check": n, "truncate": None if truncate is None else int(truncate)}
     extra = {"hankel_rows": int(rows), "hankel_columns": int(cols), "trial_columns": data.trial_columns,
              "train_trials": len(train), "output_index": oi,
              "pe_rank": None if data.pe is None else int(data.pe["rank"])}

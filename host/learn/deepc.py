@@ -18,6 +18,9 @@ Persistency of excitation: the fundamental lemma (also in its multi-trajectory f
 Hankel matrices) needs the input Hankel matrix of depth L + n to have full row rank m (L + n),
 n the state dimension; :func:`check_persistency` refuses data that does not, with the numbers.
 
+Plain truncation (:func:`truncate_columns`) keeps the first tr columns instead, the paper's
+comparison for the reduction.
+
 SVD reduction (eqs. 11-12): ``H = W Sigma V^T``, ``H_bar = H V_1 = W_1 Sigma_1`` (q1, r) replaces
 H and g_bar (r,) replaces g; with r >= rank H the range, hence the behaviour, is unchanged.
 
@@ -346,6 +349,24 @@ def svd_reduce(data: DeePCData, r: int) -> DeePCData:
     return DeePCData(Up=Hb[:mT], Uf=Hb[mT:mL], Yp=Hb[mL:mL + pT], Yf=Hb[mL + pT:], T_ini=data.T_ini, N=data.N,
                      m=data.m, p=data.p, trial_columns=list(data.trial_columns), singular_values=s, r=r,
                      pe=data.pe)
+
+
+def truncate_columns(data: DeePCData, tr: int) -> DeePCData:
+    """Plain truncation: the first ``tr`` columns of the data matrix, H_L[:, :tr] (the DeePC
+    paper's baseline for its SVD reduction, section IV-C). With a mosaic matrix the first
+    columns are the first trials' windows, so a short truncation sees only the start of the data.
+    """
+    if isinstance(tr, (bool, np.bool_)) or not isinstance(tr, (int, np.integer)):
+        raise ModelError(f"truncation must be an integer number of columns, got {tr!r}")
+    tr = int(tr)
+    if tr < 1 or tr > data.columns:
+        raise ModelError(f"truncation to {tr} columns is out of range: the data matrix has {data.columns} columns")
+    kept, left = [], tr
+    for c in data.trial_columns:
+        kept.append(min(c, left))
+        left -= kept[-1]
+    return DeePCData(Up=data.Up[:, :tr], Uf=data.Uf[:, :tr], Yp=data.Yp[:, :tr], Yf=data.Yf[:, :tr],
+                     T_ini=data.T_ini, N=data.N, m=data.m, p=data.p, trial_columns=kept, pe=data.pe)
 
 
 # ----------------------------------------------------------------------------------------------
