@@ -411,7 +411,8 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
     goal_row = next((r for r in rows if r["path_deg"] == 10.0 and r["identification"] == modes[0]), None)
     goal = None
     if goal_row is not None:
-        goal = {"rule": "hybrid RMS <= 0.6 x feedforward RMS at 10 deg", "identification": modes[0],
+        goal = {"rule": "hybrid RMS <= 0.6 x feedforward RMS at 10 deg", "metric": "bending angle (the paper's Fig. 11)",
+                "identification": modes[0],
                 "ratio_theta": goal_row["ratio_theta"], "ratio_tip": goal_row["ratio_tip"],
                 "met_theta": goal_row["ratio_theta"] <= 0.6, "met_tip": goal_row["ratio_tip"] <= 0.6}
     files = {"json": str(out / "hybrid.json"), "table": str(out / "hybrid.md"),
@@ -436,7 +437,8 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
     md += ["", table, ""]
     if goal:
         md.append(f"Goal (hybrid <= 0.6 x FF at 10 deg, {goal['identification']}): bending angle ratio "
-                  f"{goal['ratio_theta']:.2f} ({'met' if goal['met_theta'] else 'not met'}), tip ratio "
+                  f"{goal['ratio_theta']:.2f} ({'met' if goal['met_theta'] else 'not met'}; the paper's metric, "
+                  f"its Fig. 11: RMS error of the bending angle), tip ratio "
                   f"{goal['ratio_tip']:.2f} ({'met' if goal['met_tip'] else 'not met'}).")
     atomic_write_bytes(Path(files["table"]), ("\n".join(md) + "\n").encode())
     atomic_write_bytes(Path(files["json"]), json.dumps(res, indent=1, default=float).encode())
