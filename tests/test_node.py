@@ -11,7 +11,8 @@ pytest.importorskip("torchdiffeq")
 torch.set_num_threads(1)
 
 from host.control.node_control import (AnalyticPlant, KinematicLoop, NodeController,  # noqa: E402
-                                       damped_pinv, run_static_targets, run_task, trajectory)
+                                       STATIC_TARGETS_SMALL, damped_pinv, run_static_targets, run_task,
+                                       trajectory)
 from host.learn.errors import DataError  # noqa: E402
 from host.learn.node import (Demonstrations, MLPConfig, NodeConfig, TrainingPoints,  # noqa: E402
                              central_jacobian, collect_demonstrations, load_model, pick_indices,
@@ -140,7 +141,7 @@ def test_fnn_and_narx_baselines_close_the_loop_on_an_analytic_plant(tmp_path):
     for m in (fnn, narx):
         r = run_task(m, "static", plant, target=target, duration_s=10.0)
         assert r["status"] == "ok" and r["sse_norm"] < 0.05e-3, (m.kind, r)
-    t = run_static_targets(_Exact(), plant, duration_s=8.0)
+    t = run_static_targets(_Exact(), plant, offsets=STATIC_TARGETS_SMALL, duration_s=8.0)
     assert t["n_run"] == 9 and max(t["sse"]) < 0.05e-3 and max(t["settling_s"]) < 4.0, t
 
 
@@ -196,3 +197,156 @@ def test_closed_loop_static_target_on_the_simulated_tendon_arm():
         assert np.linalg.norm(r["final_error"]) < 0.3e-3, r
         assert max(r["sse"]) < 0.3e-3, r
     assert run_task(node, "static", loop, offset=(40e-3, 0, 0))["status"] == "unreachable"
+
+
+def test_task_sizes_are_the_papers_scaled_and_the_square_helix():
+    from host.control.node_control import SCALE_XY, SCALE_Z, TASK_DEFAULTS
+
+    # the paper's sizes (m) times this arm's scale: x-y 0.5, z 0.4
+    assert (SCALE_XY, SCALE_Z) == (0.5, 0.4)
+    assert TASK_DEFAULTS["circle"]["radius"] == pytest.approx(0.015)
+    assert TASK_DEFAULTS["square"]["side"] == pytest.approx(0.030)
+    assert TASK_DEFAULTS["eight"]["a"] == pytest.approx(0.015) and TASK_DEFAULTS["eight"]["b"] == pytest.approx(0.025)
+    assert TASK_DEFAULTS["helix"]["pitch"] == pytest.approx(0.008)
+    assert TASK_DEFAULTS["square_helix"]["side"] == pytest.approx(0.020)
+    assert TASK_DEFAULTS["square_helix"]["pitch"] == pytest.approx(0.004)
+    c = np.array([0.01, -0.02, -0.1])
+    p, T = trajectory("square_helix", c, side=0.03, pitch=0.004, period_s=40.0)
+    sq, _ = trajectory("square", c, side=0.03, period_s=40.0)
+    assert T == 40.0
+    ts = np.linspace(0.0, 40.0, 161)
+    P = np.array([p(t) for t in ts])
+    S = np.array([sq(t) for t in ts])
+    assert np.allclose(P[:, :2], S[:, :2], atol=1e-12)                     # the square in x-y ...
+    assert np.allclose(P[:, 2], c[2] + 0.004 * (ts / 40.0 - 0.5), atol=1e-12)   # ... z linear, one pitch a turn
+    # on the square's edges: max(|dx|, |dy|) = side / 2 everywhere, the corners visited
+    d = P[:, :2] - c[:2]
+    assert np.allclose(np.abs(d).max(axis=1), 0.015, atol=1e-12)
+    assert np.allclose(P[0, :2] - c[:2], [0.015, -0.015]) and np.allclose(p(10.0)[:2] - c[:2], [0.015, 0.015])
+    assert np.allclose(p(20.0)[:2] - c[:2], [-0.015, 0.015]) and np.allclose(p(30.0)[:2] - c[:2], [-0.015, -0.015])
+    with pytest.raises(Exception, match="no parameter"):
+        trajectory("square_helix", c, radius=0.01)
+    with pytest.raises(Exception, match="choose one of"):
+        trajectory("round_square", c)
+
+
+class _BiasedPlant(AnalyticPlant):
+    """The analytic map as the truth; the measurement has a constant offset and a 10 % scale
+    error about the rest tip (a miscalibrated camera)."""
+
+    def truth(self):
+        return np.asarray(self.f(self.u), float).ravel()
+
+    def measure(self):
+        x = self.truth()
+        x0 = np.asarray(self.f(np.zeros(3)), float).ravel()
+        return x + np.array([1e-3, -2e-3, 0.5e-3]) + 0.1 * (x - x0)
+
+
+def test_errors_are_scored_on_the_true_tip_not_the_measurement():
+    plant = _BiasedPlant(f_analytic, LO, HI, dt=1 / 15)
+    off = np.array([5e-3, -4e-3, 1e-3])
+    r = run_task(_Exact(), "static", plant, offset=off, duration_s=10.0)
+    assert r["scored_on"] == "true" and r["status"] == "ok"
+    # the controller drives its (scaled) measurement onto the target: the true tip stops short by
+    # off * (1 - 1/1.1); the constant offset at rest is a calibration constant, not counted
+    assert np.allclose(r["home_meas_error"], [1e-3, -2e-3, 0.5e-3], atol=1e-9)
+    assert max(r["sse_meas"]) < 0.02e-3, r["sse_meas"]
+    assert np.allclose(r["sse"], np.abs(off) * (1 - 1 / 1.1), rtol=0.05, atol=0.01e-3), r["sse"]
+    assert np.allclose(np.abs(r["meas_error_mean"]), np.abs(off) * (1 - 1 / 1.1), rtol=0.05, atol=0.01e-3)
+    # a plant without truth(): the measurement is scored
+    r = run_task(_Exact(), "static", AnalyticPlant(f_analytic, LO, HI), offset=off, duration_s=6.0)
+    assert r["scored_on"] == "measured" and "sse_meas" not in r and "meas_error_rms" not in r
+
+
+def _linear_arm():
+    """A crude linear model of the tendon arm (about the rest pose): x = 3.8 u_bx, y = 3.8 u_by,
+    z = -u_ext (the simulator's gains at small inputs), enough for the Jacobian controller."""
+    J = np.array([[0.0, 3.82, 0.0], [0.0, 0.0, 3.82], [-1.0, 0.0, 0.0]])
+
+    class Linear:
+        kind = "linear"
+
+        def predict(self, u):
+            u = np.asarray(u, float)
+            return u @ J.T + np.array([0.0, 0.0, -0.1])
+
+        def jacobian(self, u, x=None):
+            return J
+
+    return Linear()
+
+
+def test_firmware_loop_drives_the_tip_through_the_firmware_and_closes():
+    """A short HIL session (fw_emu in lockstep): the motor PID moves the rods, the Jacobian
+    controller brings the TRUE tip to a static target; the session (and fw_emu) is closed on
+    leaving the block, also when a task raises."""
+    pytest.importorskip("pybullet")
+    from host.control.node_control import FirmwareLoop
+    from host.errors import SoftLoopError
+    from host.link.emulator import find_fw_emu
+
+    try:
+        find_fw_emu()
+    except Exception as exc:    # not built here: `make firmware`
+        pytest.skip(str(exc))
+    with pytest.raises(SoftLoopError, match="feedback"):
+        FirmwareLoop(feedback="lidar")
+    with FirmwareLoop(feedback="mocap", settle_max_s=3.0) as loop:
+        emu = loop.session._emu
+        assert loop.dt == pytest.approx(0.067) and np.allclose(loop.hi, 5e-3)
+        x0 = loop.reset()
+        assert np.allclose(x0, loop.truth(), atol=2e-5) and abs(x0[2] + 0.1) < 1e-3
+        t0 = loop.t
+        off = np.array([4e-3, -3e-3, 1e-3])
+        r = run_task(_linear_arm(), "static", loop, offset=off, duration_s=4.0, window_s=1.0, keep_log=True)
+        assert loop.t - t0 >= 4.0                                     # simulated through the lockstep clock
+        assert r["loop"] == "FirmwareLoop" and r["scored_on"] == "true" and r["status"] == "ok", r
+        err0 = np.linalg.norm(off)
+        err = np.linalg.norm(r["final_error"])
+        assert err < 0.25e-3 < err0, r["final_error"]                # 5.1 mm -> under 0.25 mm
+        # the rods moved through the firmware's motor PID (encoders), bending toward +x and -y
+        rods = np.array(loop.sim.encoder_counts()) * loop.sim.cfg.motor.m_per_count
+        assert np.abs(rods).max() > 0.5e-3, rods
+        # the rods follow a set-point jump at the motors' limited speed (~2.5 mm/s): a 3 mm jump of
+        # bend_x moves rod px by < 0.3 mm in one control step, and is there within 0.05 mm after 2 s
+        mpc = loop.sim.cfg.motor.m_per_count
+        px0 = loop.sim.encoder_counts()[0] * mpc
+        u = np.array(r["log"]["u"][-1]) + np.array([0.0, -3e-3, 0.0])     # rod px = ext - bend_x
+        loop.apply(u)
+        px1 = loop.sim.encoder_counts()[0] * mpc
+        assert 0.02e-3 < px1 - px0 < 0.3e-3, (px0, px1)
+        loop.session.advance(2.0)
+        want = loop.space.to_channels(list(u))[0]
+        assert abs(loop.sim.encoder_counts()[0] * mpc - want) < 0.05e-3
+        with pytest.raises(RuntimeError, match="task failed"):
+            with loop:
+                raise RuntimeError("task failed")
+        assert loop.closed and emu.proc.poll() is not None           # fw_emu has exited
+    assert loop.closed
+
+
+def test_firmware_loop_camera_feedback_sees_the_tip():
+    pytest.importorskip("pybullet")
+    pytest.importorskip("cv2")
+    from host.control.node_control import FirmwareLoop
+    from host.errors import SoftLoopError
+    from host.link.emulator import find_fw_emu
+
+    try:
+        find_fw_emu()
+    except Exception as exc:
+        pytest.skip(str(exc))
+    with FirmwareLoop(feedback="mocap", camera=True, settle_max_s=2.0) as loop:
+        loop.reset()
+        loop.set_feedback("camera")
+        for _ in range(3):
+            loop.apply([0.0, 1e-3, 0.0])
+            xc, xt = loop.measure(), loop.truth()
+            assert np.linalg.norm(xc - xt) < 1.5e-3, (xc, xt)        # the ArUco tip, within ~1 mm
+        assert loop.frames == 3 and loop.missed_frames == 0
+        with pytest.raises(SoftLoopError, match="feedback"):
+            loop.set_feedback("sonar")
+    with FirmwareLoop(feedback="mocap", settle_max_s=2.0) as loop:
+        with pytest.raises(SoftLoopError, match="camera"):
+            loop.set_feedback("camera")

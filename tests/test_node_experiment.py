@@ -1,5 +1,6 @@
-"""The Neural-ODE paper's experiment tables (host/control/node_experiment.py), quick mode:
-one thread, one quick run shared by the tests (< 40 s)."""
+"""The Neural-ODE paper's experiment tables (host/control/node_experiment.py), quick mode
+(the kinematic loop, mocap feedback): one thread, one quick run shared by the tests (< 40 s).
+The firmware loop itself is tested in tests/test_node.py."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ pytest.importorskip("torchdiffeq")
 pytest.importorskip("pybullet")
 torch.set_num_threads(1)
 
-from host.control.node_experiment import run_node_experiment  # noqa: E402
+from host.control.node_experiment import UNSEEN, run_node_experiment  # noqa: E402
+from host.errors import SoftLoopError  # noqa: E402
 
 STATUSES = {"ok", "unreachable", "saturated"}
 
@@ -74,3 +76,26 @@ def test_markdown_has_the_tables_and_the_goal_line(quick):
     g = res["goal_check"]
     assert set(g["lost"]) | set(g["kept"]) == {"node", "fnn", "narx"} and isinstance(g["met"], bool)
     assert ("Goal MET" in res["goal"]) == g["met"] and ("Goal NOT MET" in res["goal"]) != g["met"]
+
+
+def test_quick_mode_defaults_and_true_tip_scoring(quick):
+    _, res = quick
+    cfg = res["config"]
+    assert cfg["loop"] == "kinematic" and set(cfg["feedback_per_table"].values()) == {"mocap"}
+    assert cfg["unseen"][0] == "square_helix" == UNSEEN[0]
+    for r in res["rows"]:
+        if r["ran"]:
+            assert r["scored_on"] == "true" and r["feedback"] == "mocap", r
+            assert r["meas_rms_mm"] is not None and r["meas_rms_mm"] < 1e-6, r   # mocap: exact
+    unseen = [r for r in res["rows"] if r["table"] == "IV" and r["task"].startswith("unseen")]
+    assert all(r["task"] == "unseen (square_helix)" and r["outside_demo"] for r in unseen)
+    # the goal line is computed from the rows: exactly the models whose row says lost_control
+    assert set(res["goal_check"]["lost"]) == {r["model"] for r in unseen if r["lost_control"]}
+
+
+@pytest.mark.parametrize("kw, match", [({"loop": "hardware"}, "loop"), ({"feedback": "lidar"}, "feedback"),
+                                       ({"period_s": -3.0}, "period_s"), ({"period_s": float("nan")}, "period_s")])
+def test_bad_options_are_refused_before_any_work(tmp_path, kw, match):
+    with pytest.raises(SoftLoopError, match=match):
+        run_node_experiment(tmp_path / "x", quick=True, progress=False, **kw)
+    assert not (tmp_path / "x").exists()

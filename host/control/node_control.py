@@ -17,16 +17,40 @@ to the input limits. Additions of ours, each reported in the metrics:
   model's training tips are flagged ``outside_demo`` (informational: the paper's point is
   that the NODE generalises beyond it).
 
-Plants (``loop``): :class:`KinematicLoop` (the simulated tendon arm at the kinematic level:
+Plants (``loop``): :class:`FirmwareLoop` (the simulated tendon arm through the firmware: fw_emu
+in lockstep with the simulator, the firmware's motor position PID driving the rods, the tip from
+the camera's ArUco marker or the mocap), :class:`KinematicLoop` (the arm at the kinematic level:
 rods set directly each control step, the arm's dynamics run ``1 kHz / rate`` ticks between
-steps, the tip from the mocap or the camera's ArUco marker) and :class:`AnalyticPlant` (a
-known function, for tests). Both have ``lo``, ``hi``, ``dt``, ``reset() -> x``,
-``apply(u)`` and ``measure() -> x``.
+steps) and :class:`AnalyticPlant` (a known function, for tests). All have ``lo``, ``hi``,
+``dt``, ``reset() -> x``, ``apply(u)`` and ``measure() -> x``; the simulator's loops also
+``truth()`` (the true tip: errors are scored on it), ``sim``, ``missed_frames``,
+``set_feedback()`` and ``close()``.
 
 Tasks (``run_task``): ``"static"`` (SSE, its deviation and settling time per axis) and the
-trajectories ``"circle"``, ``"square"``, ``"eight"``, ``"triangle"``, ``"helix"`` (RMSE and
-deviation per axis). The paper's sizes (circle r = 30 mm, ...) exceed this arm's workspace
-(about +-19 mm in x, y at +-5 mm inputs), so the defaults are scaled: see ``TASK_DEFAULTS``.
+trajectories ``"circle"``, ``"square"``, ``"eight"``, ``"triangle"``, ``"helix"`` and
+``"square_helix"`` (the paper's unseen task: the square in x-y, z rising linearly by one pitch
+a turn) (RMSE and deviation per axis).
+
+Task sizes (``TASK_DEFAULTS``): the paper's (circle r 30 mm, square and triangle side 60 mm,
+eight a 30 mm b 50 mm, helix r 30 mm pitch 20 mm, square helix side 40 mm pitch 10 mm) scaled
+to this arm in the proportion of the paper's tasks to its workspace. The paper draws its
+workspace (Fig. 1) without numbers; its largest tasks reach +-30 mm in x-y and +-10 mm in z,
+and we take them as 80 % of its reach (the margin a user leaves for the controller and the
+loads). This arm reaches +-19 mm in x-y (bend inputs at their +-5 mm limit; +-11.5 mm at the
+demonstrations' +-3 mm) and +-5 mm in z (the extension), so 80 % of that is +-15 mm and
++-4 mm: ``SCALE_XY = 15/30 = 0.5`` and ``SCALE_Z = 4/10 = 0.4``. The tip rises as the arm
+bends (~1.6 mm at 15 mm), so the experiment centres the helices that much higher in z.
+
+Speeds: the firmware's motor PID moves a rod at most ~2.5 mm/s (a 1 mm step settles in
+0.42 s), about 9.5 mm/s of tip in bending. The paper's tasks are slow (its eight: T = 100 s,
+peak tip speed ~3 mm/s); the default period here is 100 s too, the experiment runs 30 s
+(node_experiment.PERIOD_S, peak tip speeds 3-5 mm/s, a fifth to half of the motors' limit):
+measured on the 15 mm circle through the firmware with the FNN and mocap feedback, true-tip
+RMSE in x 0.016 / 0.031 / 0.051 / 0.076 mm at T = 100 / 50 / 30 / 20 s, and 0.044 mm in the
+kinematic loop at 30 s: the speed-dependent part is mostly the discrete control step's, not
+the motors' lag (the integrating controller takes a ramp's lag out), and at 30 s it stays far
+below the NODE's model error and the camera's error (0.1-0.4 mm). Faster tasks do meet the
+limit: the 15 mm circle at T = 6 s (15.7 mm/s) saturates through the firmware.
 """
 
 from __future__ import annotations
@@ -40,18 +64,24 @@ from host.errors import SoftLoopError
 
 __all__ = ["ControllerConfig", "NodeController", "KinematicLoop", "AnalyticPlant", "run_task",
            "check_reachable", "damped_pinv", "trajectory", "run_static_targets", "TASKS", "TASK_DEFAULTS",
-           "STATIC_TARGETS"]
+           "STATIC_TARGETS", "STATIC_TARGETS_SMALL", "FirmwareLoop", "SCALE_XY", "SCALE_Z"]
 
-TASKS = ("static", "circle", "square", "eight", "triangle", "helix")
+TASKS = ("static", "circle", "square", "eight", "triangle", "helix", "square_helix")
 
-#: trajectory sizes (m) and period (s); the paper's: circle r 0.03, square 0.06, eight a 0.03 b 0.05
-#: T 100, triangle 0.06, helix r 0.03 pitch 0.02 (too big for this arm)
+#: this arm's reach over the paper's (see the module docstring): x-y and z
+SCALE_XY = 0.5
+SCALE_Z = 0.4
+
+#: trajectory sizes (m) and period (s): the paper's (circle r 30 mm, square and triangle side
+#: 60 mm, eight a 30 b 50 mm, helix r 30 mm pitch 20 mm, square helix side 40 mm pitch 10 mm)
+#: times SCALE_XY in x-y and SCALE_Z in z; the paper's period for all (its eight: T = 100 s)
 TASK_DEFAULTS = {
-    "circle": {"radius": 8e-3, "period_s": 30.0},
-    "square": {"side": 12e-3, "period_s": 30.0},
-    "eight": {"a": 8e-3, "b": 12e-3, "period_s": 30.0},
-    "triangle": {"side": 12e-3, "period_s": 30.0},
-    "helix": {"radius": 8e-3, "pitch": 4e-3, "period_s": 30.0},
+    "circle": {"radius": 30e-3 * SCALE_XY, "period_s": 100.0},
+    "square": {"side": 60e-3 * SCALE_XY, "period_s": 100.0},
+    "eight": {"a": 30e-3 * SCALE_XY, "b": 50e-3 * SCALE_XY, "period_s": 100.0},
+    "triangle": {"side": 60e-3 * SCALE_XY, "period_s": 100.0},
+    "helix": {"radius": 30e-3 * SCALE_XY, "pitch": 20e-3 * SCALE_Z, "period_s": 100.0},
+    "square_helix": {"side": 40e-3 * SCALE_XY, "pitch": 10e-3 * SCALE_Z, "period_s": 100.0},
 }
 
 
@@ -174,30 +204,69 @@ class AnalyticPlant:
         return x + (self.rng.normal(0, self.noise, x.shape) if self.noise else 0.0)
 
 
-class KinematicLoop:
+def _check_feedback(feedback: str) -> None:
+    if feedback not in ("mocap", "camera"):
+        raise SoftLoopError(f"feedback {feedback!r}: use 'mocap' or 'camera'")
+
+
+class _TipFeedback:
+    """The measurement half of a loop: the mocap tip or the camera's ArUco tip (the last one
+    when a frame misses the marker, counted in ``missed_frames``), switchable between tasks
+    by :meth:`set_feedback` when the simulator has its camera."""
+
+    def _init_feedback(self, feedback: str) -> None:
+        _check_feedback(feedback)
+        self.feedback = feedback
+        self._tracker = self.sim.aruco_tracker() if getattr(self.sim, "camera", None) is not None else None
+        if feedback == "camera" and self._tracker is None:
+            raise SoftLoopError("feedback 'camera' needs the simulator built with its camera")
+        self._last = None
+        self.missed_frames = 0
+        self.frames = 0
+
+    def set_feedback(self, feedback: str) -> None:
+        """Switch the feedback ('mocap' / 'camera'; the camera needs the simulator's camera)."""
+        _check_feedback(feedback)
+        if feedback == "camera" and self._tracker is None:
+            raise SoftLoopError("feedback 'camera' needs the simulator built with its camera "
+                                "(camera=True)")
+        self.feedback = feedback
+
+    def _camera_tip(self):
+        self.frames += 1
+        det = self._tracker.detect(self.sim.render())
+        if det is None or det.position_world is None:
+            self.missed_frames += 1
+            if self._last is None:
+                raise SoftLoopError("the camera does not see the tip marker")
+            return self._last
+        self._last = np.asarray(self.sim.tip_from_marker(det), float)
+        return self._last
+
+
+class KinematicLoop(_TipFeedback):
     """The simulated tendon arm at the kinematic level: ``apply(u)`` sets the rods to
     ``input_map . u`` (the unpowered lead screws hold them) and runs the arm ``1/rate`` s;
     ``measure()`` is the mocap tip or (``feedback="camera"``) the ArUco tip (the last one
-    when a frame misses the marker). Not the firmware path (see host/hil_sim/runner.py)."""
+    when a frame misses the marker). Not the firmware path: see :class:`FirmwareLoop`.
+    ``camera``: build the simulator with its camera even for mocap feedback (to switch with
+    ``set_feedback`` later); default: only for camera feedback."""
 
     def __init__(self, robot: str = "tendon_arm", sim=None, rate_hz: float = 15.0,
-                 feedback: str = "mocap", settle_ticks: int = 1500):
+                 feedback: str = "mocap", settle_ticks: int = 1500, camera: bool | None = None):
         from host.hil_sim.actuation import InputSpace
         from host.hil_sim.chain import ChainSim
 
-        if feedback not in ("mocap", "camera"):
-            raise SoftLoopError(f"feedback {feedback!r}: use 'mocap' or 'camera'")
-        self.sim = sim if sim is not None else ChainSim(robot, camera=(feedback == "camera"))
+        _check_feedback(feedback)
+        cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
+        self.sim = sim if sim is not None else ChainSim(robot, camera=cam)
         self.space = InputSpace(self.sim.cfg)
         self.lo = np.array(self.space.lo)
         self.hi = np.array(self.space.hi)
         self.ticks = max(1, int(round(1.0 / (rate_hz * self.sim.dt))))
         self.dt = self.ticks * self.sim.dt
-        self.feedback = feedback
         self.settle_ticks = settle_ticks
-        self._tracker = self.sim.aruco_tracker() if feedback == "camera" else None
-        self._last = None
-        self.missed_frames = 0
+        self._init_feedback(feedback)
         self._z = [0.0] * self.sim.n_channels
 
     def _set(self, u):
@@ -218,17 +287,120 @@ class KinematicLoop:
     def measure(self):
         if self.feedback == "mocap":
             return np.asarray(self.sim.tip_position(), float)
-        det = self._tracker.detect(self.sim.render())
-        if det is None or det.position_world is None:
-            self.missed_frames += 1
-            if self._last is None:
-                raise SoftLoopError("the camera does not see the tip marker")
-            return self._last
-        self._last = np.asarray(self.sim.tip_from_marker(det), float)
-        return self._last
+        return self._camera_tip()
 
     def truth(self):
         return np.asarray(self.sim.tip_position(), float)
+
+    def close(self) -> None:
+        """Close the simulator (also one passed in)."""
+        self.sim.close()
+
+
+class FirmwareLoop(_TipFeedback):
+    """The simulated tendon arm through the firmware (HIL): a
+    :class:`host.hil_sim.lockstep.LockstepSession` (fw_emu in lockstep with the simulator).
+    ``apply(u)`` sends the rod set-points ``input_map . u`` (``set_inputs``) and runs the
+    lockstep clock ``1/rate`` s, the firmware's motor position PID driving the DC motors
+    (speed-limited: ~2.5 mm/s of rod, a 1 mm step settles in ~0.42 s); ``measure()`` is the
+    ArUco tip of a camera frame taken after the step (``feedback="camera"``, the last one
+    when a frame misses the marker, counted in ``missed_frames``) or the latest mocap sample
+    the firmware received (``"mocap"``); ``truth()`` the simulator's true tip.
+
+    ``camera``: build the simulator with its camera also for mocap feedback, to switch between
+    tasks with ``set_feedback`` (default: only for camera feedback).
+
+    ``reset()`` sends ``u = 0`` and runs the clock until the tip is still (at least
+    ``settle_min_s``, at most ``settle_max_s``: the motors need ~2 s to bring a rod back from
+    5 mm). A firmware fault raises :class:`SoftLoopError` (from ``advance``). Close it
+    (``close()``, or use it as a context manager): it owns an fw_emu process.
+
+    ``spin_s``: the host's busy-poll per lockstep round trip (the serial-socket bus's
+    ``spin_s``; 0 = sleep in select at once). The default 0 keeps the loop fast when the
+    machine's cores are shared (busy-polling both ends on a contended core costs ~8x),
+    at no cost on an idle machine; ``None`` keeps the bus's own default.
+    """
+
+    def __init__(self, robot: str = "tendon_arm", rate_hz: float = 15.0, feedback: str = "camera",
+                 seed: int = 0, link: str = "serial-socket", fw_binary: str | None = None,
+                 settle_min_s: float = 1.0, settle_max_s: float = 8.0, settle_tol_m: float = 2e-6,
+                 spin_s: float | None = 0.0, camera: bool | None = None):
+        from host.hil_sim.lockstep import LockstepSession
+
+        _check_feedback(feedback)
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise SoftLoopError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
+        self.session = LockstepSession(robot, link=link, seed=seed, camera=cam, fw_binary=fw_binary, spin_s=spin_s)
+        try:
+            s = self.session
+            self.sim = s.sim
+            self.space = s.space
+            self.lo = np.array(self.space.lo, float)
+            self.hi = np.array(self.space.hi, float)
+            self.ticks = max(1, int(round(1.0 / (rate_hz * s.dt))))
+            self.dt = self.ticks * s.dt
+            self._mocap_is_tip = len(s.mocap()) == 3
+            if feedback == "mocap" and not self._mocap_is_tip:
+                raise SoftLoopError(f"{robot}'s mocap gives {len(s.mocap())} numbers, not the tip's x, y, z: "
+                                    f"use feedback='camera'")
+            self._init_feedback(feedback)
+        except BaseException:
+            self.session.close()
+            raise
+        self.settle_min_s = float(settle_min_s)
+        self.settle_max_s = float(settle_max_s)
+        self.settle_tol_m = float(settle_tol_m)
+
+    @property
+    def t(self) -> float:
+        """The lockstep clock (simulated s)."""
+        return self.session.t
+
+    def reset(self):
+        s = self.session
+        s.set_inputs(np.zeros(len(self.lo)))
+        s.advance(self.settle_min_s)
+        t_end = s.t + max(0.0, self.settle_max_s - self.settle_min_s)
+        prev = self.truth()
+        while s.t < t_end:
+            s.advance(0.1)
+            x = self.truth()
+            if np.linalg.norm(x - prev) < self.settle_tol_m:
+                break
+            prev = x
+        return self.measure()
+
+    def apply(self, u):
+        self.session.set_inputs(np.clip(np.asarray(u, float), self.lo, self.hi))
+        self.session.advance(self.dt)
+
+    def set_feedback(self, feedback: str) -> None:
+        if feedback == "mocap" and not self._mocap_is_tip:
+            raise SoftLoopError("this robot's mocap is not the tip's x, y, z: use feedback='camera'")
+        super().set_feedback(feedback)
+
+    def measure(self):
+        if self.feedback == "mocap":
+            return np.asarray(self.session.mocap(), float)
+        return self._camera_tip()
+
+    def truth(self):
+        return np.asarray(self.session.tip_position(), float)
+
+    def close(self) -> None:
+        self.session.close()
+
+    @property
+    def closed(self) -> bool:
+        return self.session.sim is None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 # ============================================================================ tasks
@@ -266,9 +438,12 @@ def trajectory(task: str, center, **kw):
         r, h = o["radius"], o["pitch"]
         return (lambda t: c + np.array([r * math.cos(2 * math.pi * t / T), r * math.sin(2 * math.pi * t / T),
                                         h * (t / T - 0.5)])), T
-    if task == "square":
+    if task in ("square", "square_helix"):
         h = o["side"] / 2
         P = np.array([[h, -h, 0], [h, h, 0], [-h, h, 0], [-h, -h, 0]], float)
+        if task == "square_helix":   # the square in x-y, z rising linearly by one pitch a turn
+            dz = o["pitch"]
+            return (lambda t: c + _polyline(P, t / T) + np.array([0.0, 0.0, dz * (t / T - 0.5)])), T
     else:  # triangle, centroid at the centre
         R = o["side"] / math.sqrt(3)
         P = np.array([[R * math.cos(a), R * math.sin(a), 0] for a in
@@ -301,8 +476,15 @@ def run_task(model, task: str, loop, models: dict | None = None, cfg: Controller
     |x~_i| stays within ``max(settle_tol_m, 5 % of |x~_i(0)|)`` (NaN if never).
     trajectories: ``lead_s`` to reach the start point, then one period; ``rmse`` and
     ``sigma`` per axis of the error over the period.
-    Errors are of the measured tip (what the loop feeds back); with a loop that has
-    ``truth()`` (the simulator) also ``sse_true`` / ``final_error_true`` / ``rmse_true``.
+    The controller sees the measured tip and the targets in its frame (the measured rest tip
+    + ``offset``, as the paper's camera-frame tasks). With a loop that has ``truth()`` (the
+    simulator) the errors are scored on the TRUE tip (``scored_on = "true"``) against the
+    target in the world, ``x_d - (x_home_meas - x_home_true)`` (the measurement's offset at rest,
+    ``home_meas_error``, is a calibration constant, not counted); the same metrics of the
+    measured tip are in ``sse_meas`` / ``rmse_meas`` / ...; and the measurement's own error
+    over the scoring window, less its rest offset: ``meas_error_rms`` (per axis),
+    ``meas_error_mean`` (per axis) and ``meas_error_max`` (norm). Without ``truth()``
+    (``AnalyticPlant``) the measured tip is scored (``scored_on = "measured"``).
     Always: ``status`` ("ok", "unreachable", "saturated"), ``reachable``, ``reach_residual_m``,
     ``outside_demo``, ``damped_events``, ``saturated_steps``, ``saturated``."""
     if task not in TASKS:
@@ -311,6 +493,7 @@ def run_task(model, task: str, loop, models: dict | None = None, cfg: Controller
     cfg = cfg or ControllerConfig()
     x_home = loop.reset()
     loop_truth0 = loop.truth() if hasattr(loop, "truth") else None
+    missed0 = getattr(loop, "missed_frames", 0)
     dt = loop.dt
     if task == "static":
         xd_const = np.asarray(target, float) if target is not None else x_home + np.asarray(offset, float)
@@ -330,7 +513,8 @@ def run_task(model, task: str, loop, models: dict | None = None, cfg: Controller
     ok, res, _ = check_reachable(model, check, loop.lo, loop.hi, cfg.reach_tol_m)
     out = {"task": task, "model": getattr(model, "kind", type(model).__name__), "reachable": bool(ok.all()),
            "reach_residual_m": float(res.max()), "unreachable_points": int((~ok).sum()),
-           "damped_events": 0, "saturated_steps": 0, "saturated": False, "dt": dt}
+           "damped_events": 0, "saturated_steps": 0, "saturated": False, "dt": dt,
+           "loop": type(loop).__name__, "feedback": getattr(loop, "feedback", None)}
     lo_d = hi_d = None
     if hasattr(model, "train_box"):
         lo_d, hi_d = model.train_box
@@ -372,42 +556,64 @@ def run_task(model, task: str, loop, models: dict | None = None, cfg: Controller
         if truth is not None:
             XT.append(truth())
     ts, X, XD, U = map(np.array, (ts, X, XD, U))
-    E = XD - X
-    # the true tip's error (a camera-fed loop measures x with the camera's error), if known
-    ET = None
-    if truth is not None:
-        XT = np.vstack([loop_truth0, np.array(XT)[:-1]])
-        ET = XD - XT
+    EM = XD - X                     # the error the controller saw (measured tip)
     out.update(damped_events=ctl.damped_events, saturated_steps=ctl.saturated_steps,
                saturated=sat_flag_t is not None, saturated_at_s=sat_flag_t)
-    if task == "static":
-        w = ts >= total - window_s
-        band = np.maximum(settle_tol_m, 0.05 * np.abs(E[0]))
-        st = []
-        for i in range(E.shape[1]):
-            bad = np.flatnonzero(np.abs(E[:, i]) > band[i])
-            st.append(0.0 if len(bad) == 0 else (float(ts[bad[-1] + 1]) if bad[-1] + 1 < len(ts) else math.nan))
-        out.update(target=XD[0].tolist(), sse=np.abs(E[w]).mean(0).tolist(), sigma=E[w].std(0).tolist(),
-                   settling_s=st, final_error=E[-1].tolist(),
-                   sse_norm=float(np.linalg.norm(E[w], axis=1).mean()))
-        if ET is not None:
-            out.update(sse_true=np.abs(ET[w]).mean(0).tolist(), final_error_true=ET[-1].tolist())
+    if truth is not None:
+        XT = np.vstack([loop_truth0, np.array(XT)[:-1]])       # the true tip at each measurement
+        off = x_home - loop_truth0                              # the measurement's offset at rest
+        E = (XD - off) - XT
+        M = X - XT - off                                        # the measurement's error, less it
+        out.update(scored_on="true", home_meas_error=off.tolist())
     else:
-        w = ts >= t_lead
-        out.update(rmse=np.sqrt((E[w] ** 2).mean(0)).tolist(), sigma=E[w].std(0).tolist(),
-                   rmse_norm=float(np.sqrt((np.linalg.norm(E[w], axis=1) ** 2).mean())),
-                   max_error=float(np.linalg.norm(E[w], axis=1).max()))
-        if ET is not None:
-            out.update(rmse_true=np.sqrt((ET[w] ** 2).mean(0)).tolist())
+        E, M = EM, None
+        out["scored_on"] = "measured"
+    w = ts >= (total - window_s if task == "static" else t_lead)
+    if task == "static":
+        def static_metrics(E):
+            band = np.maximum(settle_tol_m, 0.05 * np.abs(E[0]))
+            st = []
+            for i in range(E.shape[1]):
+                bad = np.flatnonzero(np.abs(E[:, i]) > band[i])
+                st.append(0.0 if len(bad) == 0 else (float(ts[bad[-1] + 1]) if bad[-1] + 1 < len(ts) else math.nan))
+            return dict(sse=np.abs(E[w]).mean(0).tolist(), sigma=E[w].std(0).tolist(), settling_s=st,
+                        final_error=E[-1].tolist(), sse_norm=float(np.linalg.norm(E[w], axis=1).mean()))
+        out["target"] = XD[0].tolist()
+        out.update(static_metrics(E))
+        if M is not None:
+            out.update({k + "_meas": v for k, v in static_metrics(EM).items()})
+    else:
+        def traj_metrics(E):
+            return dict(rmse=np.sqrt((E[w] ** 2).mean(0)).tolist(), sigma=E[w].std(0).tolist(),
+                        rmse_norm=float(np.sqrt((np.linalg.norm(E[w], axis=1) ** 2).mean())),
+                        max_error=float(np.linalg.norm(E[w], axis=1).max()))
+        out.update(traj_metrics(E))
+        if M is not None:
+            out.update({k + "_meas": v for k, v in traj_metrics(EM).items()})
+    if M is not None:
+        out.update(meas_error_rms=np.sqrt((M[w] ** 2).mean(0)).tolist(), meas_error_mean=M[w].mean(0).tolist(),
+                   meas_error_max=float(np.linalg.norm(M[w], axis=1).max()))
+    if hasattr(loop, "missed_frames"):
+        out["missed_frames"] = int(loop.missed_frames - missed0)
     out["status"] = "saturated" if out["saturated"] else ("ok" if out["reachable"] else "unreachable")
     if keep_log:
         out["log"] = {"t": ts, "x": X, "x_d": XD, "u": U}
+        if truth is not None:
+            out["log"]["x_true"] = XT
     return out
 
 
-#: nine static targets (offsets from the rest tip, m) across the demonstration region and beyond
-STATIC_TARGETS = [(0.0, 0.0, -2e-3), (8e-3, 0.0, 0.0), (-8e-3, 0.0, 0.0), (0.0, 8e-3, 0.0), (0.0, -8e-3, 0.0),
+#: nine static targets (offsets from the rest tip, m) across the workspace (the paper's "9
+#: various static targets across the workspace"): the rest column extended 3 mm, four at 15 mm
+#: along the bending axes (80 % of the reach, outside the demonstration region, which ends at
+#: ~11.5 mm) and four at (+-6, +-6) mm inside it, with z offsets of up to 2 mm
+STATIC_TARGETS = [(0.0, 0.0, -3e-3), (15e-3, 0.0, 2e-3), (0.0, 15e-3, 0.0), (-15e-3, 0.0, 2e-3), (0.0, -15e-3, 0.0),
                   (6e-3, 6e-3, 1e-3), (-6e-3, 6e-3, -1e-3), (-6e-3, -6e-3, 1e-3), (6e-3, -6e-3, -1e-3)]
+
+#: the earlier nine (all within +-8 mm: inside the demonstration region), for plants of that size
+STATIC_TARGETS_SMALL = [(0.0, 0.0, -2e-3), (8e-3, 0.0, 0.0), (-8e-3, 0.0, 0.0), (0.0, 8e-3, 0.0),
+                        (0.0, -8e-3, 0.0), (6e-3, 6e-3, 1e-3), (-6e-3, 6e-3, -1e-3), (-6e-3, -6e-3, 1e-3),
+                        (6e-3, -6e-3, -1e-3)]
 
 
 def run_static_targets(model, loop, offsets=STATIC_TARGETS, **kw) -> dict:
