@@ -39,11 +39,14 @@ class LockstepSession:
 
     robot: a shipped robot name; link: ``serial-socket`` (default), ``serial``, ``slcan``;
     camera: build the simulator with its camera (``render()``, ArUco); fw_binary: a firmware
-    image (default build/host/fw_emu).
+    image (default build/host/fw_emu); spin_s: the host's busy-poll per lockstep round trip on
+    a serial link (default 0: sleep in select at once -- busy-polling both ends of the link on
+    shared cores slows the loop several times, and costs nothing measurable on an idle machine;
+    None: the bus's own default).
     """
 
     def __init__(self, robot: str, link: str = "serial-socket", seed: int = 0, camera: bool = False,
-                 fw_binary: str | None = None):
+                 fw_binary: str | None = None, spin_s: float | None = 0.0):
         from host.hil_sim.actuation import InputSpace
         from host.hil_sim.robot_config import load_robot
         from host.hil_sim.runner import firmware_params, make_sim, quiet_c_output, upload_params
@@ -60,6 +63,8 @@ class LockstepSession:
             self._emu = Emulator(spec.transport, iface=spec.target, lockstep=True, binary=fw_binary)
             target = self._emu.path if spec.transport != "socketcan" else spec.target
             self._bus = open_bus(spec.transport, target)
+            if spin_s is not None and hasattr(self._bus, "spin_s"):
+                self._bus.spin_s = float(spin_s)
             self.fw = FirmwareLink(self._bus, Codec())
             upload_params(self.fw, firmware_params(self.cfg))
             self.sim = make_sim(self.cfg, seed=seed, camera=camera)
