@@ -6,7 +6,9 @@ Every command works against the emulated target (fw_emu) and the HIL simulator b
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -379,6 +381,23 @@ def _import_pybullet_quietly() -> None:
         import host.hil_sim.chain  # noqa: F401
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """Send everything written to stdout meanwhile -- Python's and C's (OSQP prints its
+    polishing notes there, through sys.stdout and fd 1) -- to stderr, so that stdout holds only
+    the command's own table or JSON."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def cmd_experiment(args) -> int:
     if args.name.startswith("visuo-"):
         return cmd_experiment_visuo(args)
@@ -387,12 +406,27 @@ def cmd_experiment(args) -> int:
         from host.control.node_experiment import run_node_experiment
 
         res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
-                                  progress=not args.no_progress)
+                                  progress=not args.no_progress, loop=args.loop, feedback=args.feedback,
+                                  period_s=args.period)
         if args.json:
             print(json.dumps(res["rows"], default=lambda o: None))
         else:
             print(Path(res["paths"]["md"]).read_text() if "md" in res.get("paths", {}) else res.get("goal", ""))
             for k, v in res.get("paths", {}).items():
+                print(f"{k}: {v}")
+        return 0
+    if args.name == "deepc-table":
+        _import_pybullet_quietly()
+        from host.control.deepc_table import run_deepc_table
+
+        with _stdout_to_stderr():
+            res = run_deepc_table(args.out or DEFAULT_OUT / "deepc-table", quick=args.quick, seed=args.seed,
+                                  link=args.link, dataset=args.dataset, progress=not args.no_progress)
+        if args.json:
+            print(json.dumps({"rows": res["rows"], "goal": res["goal"]}, default=lambda o: None))
+        else:
+            print(Path(res["paths"]["md"]).read_text())
+            for k, v in res["paths"].items():
                 print(f"{k}: {v}")
         return 0
     if args.name == "hybrid":
@@ -533,7 +567,8 @@ def cmd_train(args) -> int:
     art, ctl = train_deepc(ds, T_ini=args.t_ini, N=args.horizon, r=r, lambda_y=args.lambda_y,
                            lambda_g=args.lambda_g, Q=_floats(args.q, "q"), R=_floats(args.r_weight, "r-weight"),
                            u_min=_floats(args.u_min, "u-min"), u_max=_floats(args.u_max, "u-max"),
-                           du_max=_floats(args.du_max, "du-max"), outputs=outputs, n=args.n)
+                           du_max=_floats(args.du_max, "du-max"), outputs=outputs, n=args.n,
+                           truncate=args.truncate)
     path = save_artifact(art, args.out)
     meta = art["meta"]
     info = {"model": str(path), "kind": "deepc", "dataset": str(args.dataset), "hash": meta["hash"],
@@ -546,7 +581,8 @@ def cmd_train(args) -> int:
         print(json.dumps(info))
     else:
         st = meta["settings"]
-        red = f"r {st['r']}" if st["r"] else "no SVD reduction"
+        red = f"r {st['r']}" if st["r"] else (f"truncated to {st['truncate']}" if st.get("truncate")
+                                              else "no SVD reduction")
         print(f"wrote {path}: DeePC from {meta['train_trials']} training trials ({meta['hankel_columns']} Hankel "
               f"columns, {red}), T_ini {meta['t_ini']}, N {meta['horizon']}, outputs {meta['output_names']}; "
               f"QP {meta['qp_n']} variables, {meta['qp_m']} rate rows; H eigenvalues "
@@ -699,6 +735,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--horizon", type=int, default=45, help="prediction horizon N in samples (default 45)")
     t.add_argument("--r", type=int, default=None,
                    help="SVD reduction to r columns; 0: none (default: 200 when the data matrix allows it, else none)")
+    t.add_argument("--truncate", type=int, default=None, metavar="TR",
+                   help="keep only the first TR Hankel columns instead of an SVD reduction (the DeePC paper's "
+                        "comparison; implies --r 0)")
     t.add_argument("--lambda-y", type=float, default=1000.0, help="slack weight lambda_y (default 1000)")
     t.add_argument("--lambda-g", type=float, default=300.0, help="g regularisation lambda_g (default 300)")
     t.add_argument("--q", default="0.1", help="output weight Q: one value or one per output (default 0.1)")
@@ -771,9 +810,18 @@ def build_parser() -> argparse.ArgumentParser:
                                    "10, 12 and 15 degrees: RMS errors of feedforward alone and hybrid, a box plot. "
                                    "node: the Neural-ODE paper's tables (static targets, trajectories, tip loads, "
                                    "seen/unseen) for the Neural-ODE, FNN and NARX controllers on the tendon arm "
-                                   "(kinematic loop).")
+                                   "through the firmware (HIL: fw_emu in lockstep with the simulator; --loop "
+                                   "kinematic sets the rods directly), the camera's ArUco tip as feedback for the "
+                                   "static targets and seen/unseen (--feedback), errors scored on the true tip; the "
+                                   "paper's tasks scaled to this arm (x-y 0.5, z 0.4), 30 s periods (--period); a full "
+                                   "run takes ~35-40 min. deepc-table: the DeePC paper's Table I and Fig. 7 on the planar "
+                                   "arm's sinusoid: the firmware's DeePC with full-size Hankel matrices of several "
+                                   "sizes, truncated ones and SVD-reduced ones (r = 225, 200, 150), KMPC (EDMD + MPC) "
+                                   "and a PCC model-based controller with feedback linearisation on the host; mean "
+                                   "Euclidean error of each, compute time against r, the goal ratio (DeePC / "
+                                   "model-based <= 0.5); --dataset reuses an 8 Hz planar_arm babbling set.")
     x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",
-                                    "hybrid", "node"],
+                                    "hybrid", "node", "deepc-table"],
                    help="the experiment")
     x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
     x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
@@ -782,9 +830,18 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--ranks", default="2,4,6,8,10,12", help="ROM dimensions (default 2,4,6,8,10,12)")
     x.add_argument("--fractions", default="0.1,0.25,0.5,1.0", help="fractions of the training data (default 0.1,0.25,0.5,1)")
     x.add_argument("--fraction-rank", type=int, default=6, help="r used in the training-data sweep (default 6)")
-    x.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default out/rom-sweep-ROBOT)")
+    x.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default out/rom-sweep-ROBOT; out/NAME for the others, e.g. out/deepc-table)")
     x.add_argument("--json", action="store_true", help="print the table as JSON")
     x.add_argument("--no-progress", action="store_true", help="no progress bars")
+    nx = x.add_argument_group("node")
+    nx.add_argument("--loop", choices=["firmware", "kinematic"], default=None,
+                    help="node: the control loop (default firmware: HIL through fw_emu; --quick: kinematic)")
+    nx.add_argument("--feedback", choices=["split", "camera", "mocap"], default=None,
+                    help="node: tip feedback (default split: camera for Tables II and IV, mocap for III and III-b; "
+                         "--quick: mocap)")
+    nx.add_argument("--period", type=float, default=None, metavar="S",
+                    help="node: trajectory period in s (default 30; --quick 6)")
     vx = x.add_argument_group("visuo-*")
     vx.add_argument("--model", type=Path, default=None,
                     help="visuo: the trained model (default out/visuo/model.pt, softloop train visuo)")
@@ -792,11 +849,13 @@ def build_parser() -> argparse.ArgumentParser:
     vx.add_argument("--horizon-s", type=float, default=3.0, help="visuo: control horizon after the 100 settle steps (default 3 s)")
     vx.add_argument("--maxiter", type=int, default=20, help="visuo: dual annealing iterations (default 20)")
     vx.add_argument("--maxfun", type=int, default=600, help="visuo: model evaluations per target at most (default 600)")
-    vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed")
-    vx.add_argument("--link", default="serial-socket", help="visuo: emulator link for closing the loop (default serial-socket)")
+    vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed; node, hybrid, deepc-table: run seed")
+    vx.add_argument("--link", default="serial-socket",
+                    help="visuo, deepc-table: emulator link for closing the loop (default serial-socket)")
     vx.add_argument("--no-loop", action="store_true", help="visuo: only optimise on the model, do not run the simulator")
     x.add_argument("--quick", action="store_true",
-                   help="hybrid: the 10-degree path only, fewer points; node: few samples and tasks (seconds)")
+                   help="hybrid: the 10-degree path only, fewer points; node: few samples and tasks (seconds); "
+                        "deepc-table: T_ini 10, N 15, a 30 s period, one variant per family (minutes)")
     x.set_defaults(fn=cmd_experiment)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",

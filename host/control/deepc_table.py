@@ -1,0 +1,446 @@
+r"""``softloop experiment deepc-table``: the DeePC paper's comparison (seeds/004, Table I and
+Fig. 7) on the simulated planar arm and its sinusoid.
+
+Everything runs in lockstep against fw_emu over the same link, on the same reference
+(:class:`host.control.reference.SineReference` from the *whole* training set's Z-X coupling,
+as ``softloop run --controller deepc`` makes it, so every row tracks the same path), from the
+same time origin, scored the same way (true tip against y_ref every 10 ms over one period):
+
+1. **data**: babbling through the firmware at 8 Hz (the demo's: 5 trials x 60 s, the last for
+   validation; 4 x 406 = 1624 Hankel columns at T_ini 30 + N 45 = L 75, 225 rows as the
+   paper's), and a 100 Hz record for the model-based controller's identification;
+2. **embedded DeePC** -- each variant trained (``train_deepc``, the demo's weights), written as
+   a header, built into fw_emu (``flash --target emu``) and run with the firmware's own solver
+   (``run_tracking``):
+
+   - *full-size* Hankel matrices of several sizes c: all the data (1624 columns) and 800, 600,
+     400, 300 columns, each the mosaic Hankel matrix of every training trial cut to the same
+     shorter length (c / 4 windows each: the same babbling design, recorded for less time);
+   - *truncated*: the first tr = 400, 200 columns of the full matrix (the paper's
+     H_L[:, 1:tr]; with the mosaic these are the first trial's windows only);
+   - *SVD-reduced* (eq. 12): H_bar = W_1 Sigma_1 of the full matrix, r = 225, 200, 150. The
+     paper lists r = 400 too, but H_bar = W_1 Sigma_1 has at most as many columns as H has rows
+     ((m + p) L = 225): r = 400 is not possible, and r = 225 keeps every singular value (the
+     full matrix's range, the "r >= rank" case of the paper's remark);
+
+3. **KMPC** (EDMD + MPC, horizon 45) and the **PCC model-based controller with feedback
+   linearisation** (:mod:`host.control.planar_baselines`), on the host, pressure set-points to
+   the firmware.
+
+Compute time (the paper's Fig. 7): the paper solves eq. 9 / 13 online, so its time grows with
+the number of columns. This firmware solves the *condensed* problem (the columns are eliminated
+offline, ``host.learn.deepc``): its QP has N m = 45 variables for every c and r, so its time per
+step does not depend on r -- the table gives its ADMM iterations per step. For the paper's
+figure the host solves the uncondensed QP (g, u, y, sigma_y; OSQP) on 20 windows of the
+validation trial for each variant and reports the median wall time, beside the offline
+training time (Hankel matrix, SVD, condensation: ``train_s``). That problem is solved in the paper's units (psi, mm) with the paper's
+printed weights: the same minimiser as the firmware's (the difference of the first input is
+reported), and OSQP converges on it in ~100 iterations where the SI-scaled one does not.
+Wall times are this machine's, measured in this run (noisy; compare within one run).
+
+Goal (issue 7): full-size DeePC's mean Euclidean error at most 0.5 of the model-based
+controller's (the paper: 4.29 against 10.75 mm), reported as met or not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from host.errors import SoftLoopError
+from host.learn.errors import ModelError
+from host.fileio import atomic_write_text, save_figure
+
+__all__ = ["run_deepc_table", "FULL", "QUICK", "GOAL_RATIO"]
+
+GOAL_RATIO = 0.5
+#: the full run (the paper's sizes) and the quick one (tests: small matrices, a short period)
+FULL = dict(T_ini=30, N=45, period_s=100.0, trials=5, duration_s=60.0, sample_hz=8.0,
+            full_columns=(800, 600, 400, 300), truncate=(400, 200), svd=(225, 200, 150),
+            id_trials=3, id_duration_s=30.0, timing_windows=20)
+QUICK = dict(T_ini=10, N=15, period_s=30.0, trials=3, duration_s=30.0, sample_hz=8.0,
+             full_columns=(), truncate=(60,), svd=(60,), id_trials=3, id_duration_s=20.0, timing_windows=5)
+#: KMPC: EDMD observables and the input-rate weight (per Pa^2 per step), tuned on the simulator
+#: over one 100 s period: without it the lifted model's MPC oscillates (27 mm mean error over
+#: 40 s); at 1e-9 it goes unstable at the sinusoid's high-pressure end (7.7 mm mean, 69 mm
+#: peak); 3e-9 and 1e-8 track at 2.1 mm
+KMPC = dict(observables="poly", degree=2, n_delays=2, R_du=1e-8)
+#: model-based: PID gains on theta after feedback linearisation (1/s^2, 1/s, 1/s^3), tuned on
+#: the simulator (kp = w^2, kd = 2 zeta w with w ~ 5 rad/s)
+PCC_GAINS = dict(kp=25.0, kd=10.0, ki=5.0)
+
+
+def _weights():
+    from host.cli import DEMO_DEEPC
+
+    d = DEMO_DEEPC
+    return dict(lambda_y=float(d["lambda_y"]), lambda_g=float(d["lambda_g"]), Q=float(d["q"]),
+                R=float(d["r_weight"]), u_min=float(d["u_min"]), u_max=float(d["u_max"]))
+
+
+def _cut(ds, columns: int, L: int):
+    """The training trials cut to the same length so that their mosaic Hankel matrix has
+    ``columns`` columns (the first trials one window longer where it does not divide)."""
+    tr = ds.train
+    k = len(tr)
+    base, extra = divmod(int(columns), k)
+    out = []
+    for i, t in enumerate(tr):
+        w = base + (1 if i < extra else 0)
+        n = w + L - 1
+        if n > len(t.u):
+            raise SoftLoopError(f"trial {t.name} has {len(t.u)} samples: too short for {w} windows of {L}")
+        out.append(dataclasses.replace(t, t=t.t[:n], u=t.u[:n], y=t.y[:n], x=None if t.x is None else t.x[:n],
+                                       images=None))
+    return ds.subset(out + ds.val)
+
+
+PSI_PA = 6894.757  # Pa per psi
+
+
+def paper_units(ds):
+    """The dataset in the paper's units (u in psi, y in mm): the same DeePC problem with its
+    weights as printed (Q 0.1, R 1e-5, lambda_y 1000, lambda_g 300), far better conditioned for
+    OSQP than metres and pascals with the weights scaled to match."""
+    return ds.subset([dataclasses.replace(t, u=t.u / PSI_PA, y=t.y * 1e3, x=None, images=None) for t in ds.trials])
+
+
+def _timing(d, ds, p: dict, n_windows: int, kw: dict, ctl_si) -> dict:
+    """The paper's online problem (eq. 9 / 13, uncondensed, OSQP) for this variant's data in
+    the paper's units: median wall time over validation windows, and the largest difference of
+    its first input from the condensed solution the firmware's header was made from (psi)."""
+    from host.codegen.deepc_artifact import train_deepc
+
+    _, ctl = train_deepc(paper_units(d), T_ini=p["T_ini"], N=p["N"], lambda_y=1000.0, lambda_g=300.0, Q=0.1,
+                         R=1e-5, u_min=0.0, u_max=90.0, **kw)
+    val = ds.val[0]
+    Ti, N = p["T_ini"], p["N"]
+    starts = np.linspace(0, len(val.u) - Ti - N - 1, n_windows).astype(int)
+    times, iters, diff, failed = [], [], 0.0, 0
+    for s in starts:
+        ui, yi, yr = val.u[s:s + Ti], val.y[s:s + Ti], val.y[s + Ti:s + Ti + N]
+        t0 = time.perf_counter()
+        try:
+            u, info = ctl.solve_uncondensed(ui / PSI_PA, yi * 1e3, yr * 1e3)
+        except ModelError:  # OSQP did not converge in its iterations: counted, not timed
+            failed += 1
+            continue
+        times.append(time.perf_counter() - t0)
+        iters.append(info.get("iter", 0))
+        u_si, _ = ctl_si.solve_condensed(ui, yi, yr)
+        diff = max(diff, abs(float(u[0, 0]) - float(u_si[0, 0]) / PSI_PA))
+    return {"uncondensed_ms": 1e3 * statistics.median(times) if times else None,
+            "uncondensed_iters": statistics.median(iters) if iters else None,
+            "uncondensed_vs_condensed_psi": diff if times else None, "uncondensed_not_converged": failed,
+            "uncondensed_windows": len(starts)}
+
+
+def _deepc_variants(p: dict, full_cols: int) -> list[dict]:
+    v = [dict(label=f"full-size {full_cols}", family="full", columns=full_cols)]
+    v += [dict(label=f"full-size {c}", family="full", columns=c) for c in p["full_columns"] if c < full_cols]
+    v += [dict(label=f"truncated {t}", family="truncated", columns=t, truncate=t) for t in p["truncate"]]
+    v += [dict(label=f"SVD r={r}", family="svd", columns=r, r=r) for r in p["svd"]]
+    return v
+
+
+def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "serial-socket",
+                    dataset=None, progress: bool = True) -> dict:
+    """Run the comparison; write ``deepc_table.md``, ``deepc_table.json``, ``compute_time.png``,
+    ``tracking.png`` into ``out_dir``; return {"rows", "goal", "paths", ...}."""
+    from host.codegen.deepc_artifact import train_deepc
+    from host.codegen.flash import flash
+    from host.codegen.header import write_header
+    from host.control.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
+                                               run_host_tracking)
+    from host.control.reference import SineReference
+    from host.hil_sim.predictive import T_SWITCH_S, run_tracking
+    from host.hil_sim.robot_config import load_robot
+    from host.learn.collect import collect
+    from host.learn.datasets import load_dataset, save_dataset
+    from host.learn.edmd import fit_edmd
+    from host.learn.model import save_artifact
+
+    p = QUICK if quick else FULL
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    w = _weights()
+    wall0 = time.perf_counter()
+
+    def say(msg):
+        if progress:
+            print(f"[deepc-table {time.perf_counter() - wall0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+
+    # ---------------------------------------------------------------- data
+    if dataset is not None:
+        ds = load_dataset(dataset)
+        if abs(ds.dt - 1.0 / p["sample_hz"]) > 1e-9 or ds.robot != "planar_arm":
+            raise SoftLoopError(f"{dataset}: deepc-table needs a planar_arm dataset at {p['sample_hz']:g} Hz "
+                                f"(got {ds.robot} at {1 / ds.dt:g} Hz)")
+        data_path = Path(dataset)
+    else:
+        say(f"collecting {p['trials']} x {p['duration_s']:.0f} s of babbling at {p['sample_hz']:g} Hz")
+        ds = collect(robot="planar_arm", duration_s=p["duration_s"], trials=p["trials"], val_trials=1,
+                     sample_hz=p["sample_hz"], link=link, seed=seed, progress=False, full_state=False)
+        data_path = out / "babble_8hz.npz"
+        save_dataset(ds, data_path)
+    say(f"collecting {p['id_trials']} x {p['id_duration_s']:.0f} s at 100 Hz for the PCC identification")
+    ds_id = collect(robot="planar_arm", duration_s=p["id_duration_s"], trials=p["id_trials"], val_trials=1,
+                    sample_hz=100.0, link=link, seed=seed + 7, progress=False, full_state=False)
+    save_dataset(ds_id, out / "pcc_identification_100hz.npz")
+    L = p["T_ini"] + p["N"]
+    full_cols = sum(max(len(t.u) - L + 1, 0) for t in ds.train)
+
+    def train(d, **kw):
+        return train_deepc(d, T_ini=p["T_ini"], N=p["N"], lambda_y=w["lambda_y"], lambda_g=w["lambda_g"],
+                           Q=w["Q"], R=w["R"], u_min=w["u_min"], u_max=w["u_max"], **kw)
+
+    ref_art, _ = train(ds, r=None)
+    ws = ref_art["meta"]["workspace"]  # the whole training set's Z-X coupling, as softloop run's
+    ref = SineReference(ws, period_s=p["period_s"])
+    rows = []
+
+    # ---------------------------------------------------------------- embedded DeePC
+    variants = _deepc_variants(p, full_cols)
+    first = True
+    for i, v in enumerate(variants):
+        say(f"DeePC {v['label']} ({i + 1}/{len(variants)}): train, codegen, flash, run")
+        d = ds if v["family"] != "full" or v["columns"] == full_cols else _cut(ds, v["columns"], L)
+        t0 = time.perf_counter()
+        art, ctl = train(d, r=v.get("r"), truncate=v.get("truncate"))
+        train_s = time.perf_counter() - t0
+        art["meta"]["workspace"] = ws  # the same reference for every row (not part of the hash)
+        tag = v["label"].replace(" ", "_").replace("=", "")
+        vdir = out / tag
+        model = save_artifact(art, vdir / "deepc.npz")
+        header = vdir / "deepc.h"
+        write_header(art, header, source=model.name, name="deepc")
+        t1 = time.perf_counter()
+        img = flash("emu", header)
+        t2 = time.perf_counter()
+        m = run_tracking("planar_arm", link, header, art["meta"], period_s=p["period_s"], seed=seed,
+                         baseline=first, progress=False, out=vdir, fw_binary=img["image"])
+        t3 = time.perf_counter()
+        tm = _timing(d, ds, p, p["timing_windows"], {"r": v.get("r"), "truncate": v.get("truncate")}, ctl)
+        say(f"  {v['label']}: trained {train_s:.1f} s, built {t2 - t1:.1f} s, ran {t3 - t2:.1f} s"
+            f"{' (with the open-loop baseline)' if first else ''}, timed {time.perf_counter() - t3:.1f} s: "
+            f"mean error {m['mean_tracking_error_mm']:.2f} mm")
+        row = {"controller": "DeePC (firmware)", "variant": v["label"], "family": v["family"],
+               "matrix": f"{art['meta']['hankel_rows']}x{ctl.c}", "g_dim": int(ctl.c),
+               "mean_error_mm": m["mean_tracking_error_mm"], "max_error_mm": m["max_tracking_error_mm"],
+               "rms_error_mm": m["rms_tracking_error_mm"], "solver_status": m["solver_status_counts"],
+               "fw_qp_variables": int(art["meta"]["qp_n"]), "fw_iterations_mean": m["solve_iterations_mean"],
+               "train_s": train_s, **tm, "final_state": m["final_state"], "faults": m["faults"],
+               "log": str(vdir / "log_predictive.csv"), "model_hash": m["model_hash"]}
+        rows.append(row)
+        if first and "baseline" in m:
+            b = m["baseline"]
+            rows.append({"controller": "open-loop feed-forward (pressure PID)", "variant": "u_ff = g(z_ref)",
+                         "family": "baseline", "matrix": None, "g_dim": None,
+                         "mean_error_mm": b["mean_tracking_error_mm"], "max_error_mm": b["max_tracking_error_mm"],
+                         "rms_error_mm": b["rms_tracking_error_mm"], "final_state": b["final_state"],
+                         "log": str(vdir / "log_baseline.csv")})
+        first = False
+    # the host controllers start tracking at the same instant as the firmware's DeePC
+    t_ref0 = T_SWITCH_S + p["T_ini"] / p["sample_hz"]
+    duration = t_ref0 + p["period_s"]
+
+    # ---------------------------------------------------------------- KMPC
+    say("KMPC: EDMD fit and the host MPC run")
+    t0 = time.perf_counter()
+    md = fit_edmd(ds, observables=KMPC["observables"], degree=KMPC["degree"], n_delays=KMPC["n_delays"],
+                  source="delay")
+    kmpc = KoopmanMPC(md, p["N"], Q=w["Q"] * 1e-6, R=w["R"] * 1e-6, u_min=w["u_min"], u_max=w["u_max"],
+                      R_du=KMPC["R_du"])
+    fit_s = time.perf_counter() - t0
+    r = run_host_tracking(kmpc, "kmpc", ref, t_ref0, duration, link=link, seed=seed)
+    rows.append({"controller": "KMPC (host)", "variant": f"EDMD poly deg {KMPC['degree']}, {KMPC['n_delays']} delays, "
+                 f"{md.lti.n} lifted states, N {p['N']}", "family": "kmpc", "matrix": None, "g_dim": None,
+                 "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
+                 "rms_error_mm": r["rms_tracking_error_mm"], "host_solve_ms": 1e3 * statistics.median(kmpc.solve_s),
+                 "not_solved": kmpc.not_solved, "saturated_steps": r["saturated_steps"], "train_s": fit_s,
+                 "final_state": r["final_state"]})
+    _write_log(r["log"], out / "kmpc" / "log.csv")
+
+    # ---------------------------------------------------------------- model-based
+    say("model-based: PCC identification and the feedback-linearising run")
+    cfg = load_robot("planar_arm")
+    pcc = PCCModel(cfg.arm.length_m, cfg.arm.mass_kg, cfg.arm.tip_mass_kg, g=cfg.sim.gravity_m_s2)
+    ident = identify_pcc(ds_id, pcc)
+    fl = PCCModelBased(pcc, 0.01, u_min=w["u_min"], u_max=w["u_max"], **PCC_GAINS)
+    r = run_host_tracking(fl, "pcc", ref, t_ref0, duration, link=link, seed=seed)
+    rows.append({"controller": "model-based (host)", "variant": "PCC + feedback linearisation, PID on theta",
+                 "family": "model", "matrix": None, "g_dim": None,
+                 "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
+                 "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
+                 "identification": {k: float(v) for k, v in ident.items()}, "final_state": r["final_state"]})
+    _write_log(r["log"], out / "model_based" / "log.csv")
+
+    goal = _goal(rows, full_cols)
+    res = {"rows": rows, "goal": goal, "quick": quick, "settings": {**p, **w, "kmpc": KMPC, "pcc_gains": PCC_GAINS},
+           "dataset": str(data_path), "reference": ref.describe(), "tracking_from_s": t_ref0,
+           "wall_s": time.perf_counter() - wall0}
+    paths = {"md": str(out / "deepc_table.md"), "json": str(out / "deepc_table.json"),
+             "compute_time": str(out / "compute_time.png"), "tracking": str(out / "tracking.png")}
+    res["paths"] = paths
+    _plot_time(rows, Path(paths["compute_time"]))
+    _plot_tracking(rows, out, ref, t_ref0, Path(paths["tracking"]))
+    atomic_write_text(paths["md"], markdown(res))
+    atomic_write_text(paths["json"], json.dumps(res, indent=1, default=_json_default))
+    say(f"done: {paths['md']}")
+    return res
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return None
+
+
+def _write_log(log: dict, path: Path) -> None:
+    lines = ["t_s,tip_x_m,tip_z_m,setpoint_pa"]
+    lines += [f"{t:.3f},{x:.6f},{z:.6f},{u:.1f}" for t, x, z, u in zip(log["t"], log["tip_x"], log["tip_z"], log["sp"])]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def _goal(rows: list[dict], full_cols: int) -> dict:
+    full = next((r for r in rows if r["family"] == "full" and r["g_dim"] == full_cols), None)
+    model = next((r for r in rows if r["family"] == "model"), None)
+    if not full or not model or not full["mean_error_mm"] or not model["mean_error_mm"]:
+        return {"met": False, "ratio": None, "text": "goal not measured: a row is missing"}
+    ratio = full["mean_error_mm"] / model["mean_error_mm"]
+    met = ratio <= GOAL_RATIO
+    text = (f"full-size DeePC {full['mean_error_mm']:.2f} mm against model-based {model['mean_error_mm']:.2f} mm: "
+            f"ratio {ratio:.2f}, goal <= {GOAL_RATIO} {'MET' if met else 'NOT MET'} (paper: 4.29 / 10.75 = 0.40)")
+    return {"met": met, "ratio": ratio, "text": text}
+
+
+def _f(v, nd=2):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def markdown(res: dict) -> str:
+    rows = res["rows"]
+    p = res["settings"]
+    out = ["# DeePC comparison (the DeePC paper's Table I and Fig. 7) on the simulated planar arm", "",
+           f"Reference: {res['reference']['paper']}; period {p['period_s']:g} s, tracked from "
+           f"t = {res['tracking_from_s']:.2f} s for one period; error = Euclidean distance of the true tip to "
+           "y_ref every 10 ms. DeePC in the firmware (condensed QP), KMPC and the model-based controller on the "
+           f"host (pressure set-points to the firmware). T_ini {p['T_ini']}, N {p['N']}, {p['sample_hz']:g} Hz.", "",
+           "| controller | variant | H_L / H_bar | mean error (mm) | max (mm) | RMS (mm) | fw QP vars | "
+           "fw QP iters/step | host uncondensed QP (ms) | notes |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        notes = []
+        if r.get("solver_status"):
+            notes.append(", ".join(f"{k} {v}" for k, v in sorted(r["solver_status"].items())))
+        if r.get("uncondensed_not_converged"):
+            notes.append(f"host OSQP did not converge on {r['uncondensed_not_converged']} of "
+                         f"{r['uncondensed_windows']} windows (not timed)")
+        if r.get("host_solve_ms") is not None:
+            notes.append(f"host MPC solve {r['host_solve_ms']:.2f} ms")
+        if r.get("saturated_steps"):
+            notes.append(f"{r['saturated_steps']} saturated steps")
+        if r.get("final_state") not in (None, "PRESSURE", "PREDICTIVE"):
+            notes.append(f"ended {r['final_state']}")
+        out.append(f"| {r['controller']} | {r['variant']} | {r.get('matrix') or '/'} | {_f(r['mean_error_mm'])} | "
+                   f"{_f(r['max_error_mm'])} | {_f(r['rms_error_mm'])} | {r.get('fw_qp_variables') or '-'} | "
+                   f"{_f(r.get('fw_iterations_mean'), 1)} | {_f(r.get('uncondensed_ms'), 1)} | {'; '.join(notes)} |")
+    out += ["", f"**Goal**: {res['goal']['text']}", "",
+            "fw QP iters/step: the firmware solver's ADMM iterations (0: its active-set step solved the "
+            "QP exactly).", "",
+            "Compute time: the firmware's QP has N m variables whatever the number of columns (they are "
+            "eliminated offline), so its cost per step does not grow with r; the host column is the paper's "
+            "online problem (eq. 9 / 13, OSQP, median over validation windows, this machine, this run).", ""]
+    mb = next((r for r in rows if r["family"] == "model"), None)
+    if mb and mb.get("identification"):
+        i = mb["identification"]
+        out.append(f"PCC identification (100 Hz babbling): A = {i['A_nm_per_pa']:.3g} N m/Pa, K = "
+                   f"{i['K_nm_per_rad']:.3g} N m/rad, D = {i['D_nms_per_rad']:.3g} N m s/rad, pressure lag "
+                   f"{i['pressure_lag_s']:.2f} s, residual {i['residual_rms_pa'] / 1e3:.1f} kPa RMS.")
+    out.append(f"\nWall time {res['wall_s']:.0f} s.")
+    return "\n".join(out) + "\n"
+
+
+def _plot_time(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for fam, mk in (("full", "o"), ("truncated", "s"), ("svd", "^")):
+        rs = sorted((r for r in rows if r["family"] == fam), key=lambda r: r["g_dim"])
+        if not rs:
+            continue
+        ax[0].plot([r["g_dim"] for r in rs], [r["uncondensed_ms"] if r["uncondensed_ms"] is not None else float("nan")
+                                              for r in rs], mk + "-", label=f"{fam}: host, eq. 9/13")
+        ax[1].plot([r["g_dim"] for r in rs], [r["mean_error_mm"] or float("nan") for r in rs], mk + "-", label=fam)
+    dee = [r for r in rows if r.get("fw_iterations_mean") is not None]
+    if dee:
+        ax0b = ax[0].twinx()
+        ax0b.plot([r["g_dim"] for r in dee], [r["fw_iterations_mean"] for r in dee], "k.", label="firmware ADMM iters")
+        ax0b.set_ylabel("firmware ADMM iterations / step (condensed, N m variables)")
+        ax0b.set_ylim(bottom=0)
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("columns of H (g dimension) / r")
+    ax[0].set_ylabel("host solve time per step (ms, log)")
+    ax[0].set_title("compute time vs r (paper Fig. 7)")
+    ax[0].legend(loc="upper left", fontsize=8)
+    for r in rows:
+        if r["family"] in ("kmpc", "model", "baseline") and r["mean_error_mm"]:
+            ax[1].axhline(r["mean_error_mm"], ls="--", lw=1, label=r["controller"], color={"kmpc": "C3", "model": "C4",
+                                                                                         "baseline": "C5"}[r["family"]])
+    ax[1].set_xlabel("columns of H (g dimension) / r")
+    ax[1].set_ylabel("mean Euclidean error (mm)")
+    ax[1].set_title("tracking error (paper Table I)")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def _read_csv(path, tcol, zcol):
+    import csv
+
+    t, z = [], []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            t.append(float(row[tcol]))
+            z.append(float(row[zcol]))
+    return np.array(t), np.array(z)
+
+
+def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 4))
+    dee = [r for r in rows if r["family"] in ("full", "truncated", "svd") and r.get("log")]
+    biggest = max((r["g_dim"] for r in dee if r["family"] == "full"), default=None)
+    for r in dee:  # the paper's Figs. 5-6: the full matrix, every truncation, every reduction
+        if r["family"] != "full" or r["g_dim"] == biggest:
+            t, z = _read_csv(r["log"], "t", "tip_z")
+            ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}")
+    for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based")):
+        f = out / sub / "log.csv"
+        if f.is_file():
+            t, z = _read_csv(f, "t_s", "tip_z_m")
+            ax.plot(t, -1e3 * z, lw=1, label=name)
+    tt = np.linspace(t0, t0 + ref.period_s, 400)
+    ax.plot(tt, [-1e3 * ref(t - t0)[ref.ws["z_index"]] for t in tt], "k--", lw=1.5, label="reference")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("p_z = -z (mm)")
+    ax.set_title("tip p_z against the sine reference (paper Figs. 5-6)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)

@@ -1,0 +1,353 @@
+r"""The DeePC paper's two benchmark controllers (seeds/004, section IV-B) on the planar arm, run
+on the host against fw_emu in lockstep (:class:`host.hil_sim.lockstep.LockstepSession`): the
+host reads the motion-capture tip, decides the chamber pressure and sends it as the firmware's
+pressure set-point, as the paper's host PC does over ROS.
+
+KMPC (:class:`KoopmanMPC`)
+--------------------------
+EDMD with inputs (:func:`host.learn.edmd.fit_edmd`, Korda & Mezic's algorithm, the paper's
+ref. [30]) on the babbling data: base state z = [y_k, y_{k-1}, ..., u_{k-1}, ...] (outputs and
+their delays: only the tip is measured), polynomial observables, x+ = A x + B (u - u_ref),
+y - y_ref = C x. MPC over the same horizon as DeePC (N = 45 at 8 Hz) with the same weights
+(Q on the tip error, R on the input), condensed (:class:`host.control.rom_mpc.ROMMPC`, OSQP),
+input bounds [0, 90 psi] as |u - u_ref| <= min(u_ref, u_max - u_ref) plus a clip.
+
+Model-based (:class:`PCCModelBased`)
+------------------------------------
+The arm as one piecewise-constant-curvature segment of length L hanging from the base (0, 0)
+along -z, bending angle theta (> 0 toward +x). A point at arc length s is
+r(s) = (L/theta) (1 - cos(theta s/L), -sin(theta s/L)), the tip r(L); the chord to the tip makes
+the angle theta/2 with the vertical, so theta = 2 atan2(x_tip, -z_tip) from the mocap tip.
+Euler-Lagrange for this one coordinate with the arm's mass spread along the arc and its tip
+mass (masses and L from the robot file, as one would weigh and measure them):
+
+    M(theta) theta'' + V(theta, theta') + D theta' + G(theta) + K theta = A p          (paper eq. 15)
+
+    M(theta) = m/L int_0^L |dr/dtheta|^2 ds + m_tip |dr(L)/dtheta|^2
+    V = 1/2 M'(theta) theta'^2,   G = g (m dz_com/dtheta + m_tip dz_tip/dtheta)
+
+(z_com = -(L/theta^2)(1 - cos theta), z_tip = -(L/theta) sin theta). The unknowns -- the
+pressure-to-torque gain A, damping D, stiffness K and an offset -- are identified from data by
+least squares on
+
+    p_f(k) = (1/A) [M theta'' + V + G] + (D/A) theta' + (K/A) theta + c
+
+(bounded: 1/A > 0, D/A >= 0, K/A >= 0) where theta', theta'' are central differences of theta (5-sample moving mean) from a 100 Hz
+babbling record and p_f is the pressure set-point (through the same moving mean) and a first-order lag (the firmware's pressure loop) whose time
+constant is picked from a grid by the smallest residual. The control law is the paper's
+eq. 16, feedback linearisation with a PID on theta:
+
+    tau = M(theta) (theta_d'' + k_d (theta_d' - theta') + k_p (theta_d - theta) + k_i int (theta_d - theta)) + h
+    h   = V + D theta' + G + K theta,     p = tau / A + c, clipped to [0, 90 psi]
+
+theta_d from the reference tip by the same chord relation, theta' from a filtered difference of
+the measured theta; it runs at the mocap rate (100 Hz).
+
+Both use :func:`run_host_tracking`: the same pre-roll as the firmware's DeePC runs (held at the
+reference's start for the DeePC run's pre-roll + T_ini steps), the same reference and the same
+score (true tip against y_ref every 10 ms), so their rows compare with DeePC's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from host.errors import SoftLoopError
+
+__all__ = ["KoopmanMPC", "PCCModel", "PCCModelBased", "identify_pcc", "run_host_tracking", "chord_theta"]
+
+
+# ============================================================================ KMPC
+
+class KoopmanMPC:
+    """EDMD lifted model + condensed MPC, one solve per model sample (``dt``)."""
+
+    def __init__(self, model, N: int, Q: float, R: float, u_min: float, u_max: float, R_du: float = 0.0):
+        from host.control.rom_mpc import ROMMPC
+        from host.codegen.rom_artifact import auto_cost_scale
+
+        self.model = model
+        self.N = int(N)
+        self.dt = float(model.lti.dt)
+        self.u_ref = np.asarray(model.u_ref, float)
+        self.y_ref = np.asarray(model.y_ref, float)
+        self.u_lo, self.u_hi = float(u_min), float(u_max)
+        dev = float(min(self.u_ref[0] - u_min, u_max - self.u_ref[0]))
+        if dev <= 0:
+            raise SoftLoopError(f"the EDMD model's input mean {self.u_ref[0]:g} is outside [{u_min:g}, {u_max:g}]")
+        self._u_dev = dev
+        probe = ROMMPC(model.lti, self.N, Wy=Q, Wu=R, Wdu=R_du, u_max=dev)
+        s = auto_cost_scale(probe.H)  # same minimiser, H of order 1 for OSQP
+        self.mpc = ROMMPC(model.lti, self.N, Wy=Q * s, Wu=R * s, Wdu=R_du * s, u_max=dev)
+        self.n_past = int(model.n_past)
+        self.solves = 0
+        self.solve_s: list[float] = []
+        self.not_solved = 0
+
+    def __call__(self, y_hist, u_past, y_ref_seq):
+        """u (m,) from the outputs y[k-n_past..k] (n_past+1 rows), the inputs applied before now
+        u[k-n_past..k-1] (n_past rows, at least one) and the next N references (N, p)."""
+        u_past = np.asarray(u_past, float).reshape(-1, len(self.u_ref))
+        # the model's history convention: a window ending at k whose last input row (u[k]) is unused
+        x0 = self.model.estimate_state(np.asarray(y_hist, float), np.vstack([u_past, u_past[-1:]]))
+        yr = np.asarray(y_ref_seq, float) - self.y_ref
+        u_prev = u_past[-1] - self.u_ref
+        t0 = time.perf_counter()
+        U, info = self.mpc.solve(x0, yr, u_prev, eps=1e-6)
+        self.solve_s.append(time.perf_counter() - t0)
+        self.solves += 1
+        if info["status"] not in ("solved", "solved inaccurate"):
+            self.not_solved += 1
+        u = U[0] + self.u_ref
+        return np.clip(u, self.u_lo, self.u_hi)
+
+
+# ============================================================================ PCC
+
+def chord_theta(x, z) -> float:
+    """Bending angle of a constant-curvature arm hanging along -z from its tip (x, z)."""
+    return 2.0 * math.atan2(x, -z)
+
+
+class PCCModel:
+    """One-segment PCC dynamics of a hanging arm (module docstring): M, V, G from geometry and
+    masses; A, D, K, c identified (:func:`identify_pcc`)."""
+
+    def __init__(self, length_m: float, mass_kg: float, tip_mass_kg: float, g: float = 9.81, n_s: int = 40):
+        self.L, self.m, self.mt, self.g = float(length_m), float(mass_kg), float(tip_mass_kg), float(g)
+        self.s = (np.arange(n_s) + 0.5) / n_s * self.L   # midpoint rule along the arc
+        self.A = self.D = self.K = None
+        self.c = 0.0
+        self.tau_s = 0.0
+
+    def _r(self, th, s):
+        th = th if abs(th) > 1e-6 else 1e-6
+        a = th * s / self.L
+        return (self.L / th) * (1.0 - np.cos(a)), -(self.L / th) * np.sin(a)
+
+    def _dr(self, th, s, h=1e-5):
+        xp, zp = self._r(th + h, s)
+        xm, zm = self._r(th - h, s)
+        return (xp - xm) / (2 * h), (zp - zm) / (2 * h)
+
+    def tip(self, th):
+        x, z = self._r(th, np.array([self.L]))
+        return float(x[0]), float(z[0])
+
+    def M(self, th) -> float:
+        dx, dz = self._dr(th, self.s)
+        tx, tz = self._dr(th, np.array([self.L]))
+        return float(self.m * np.mean(dx * dx + dz * dz) + self.mt * (tx[0] ** 2 + tz[0] ** 2))
+
+    def dM(self, th, h=1e-4) -> float:
+        return (self.M(th + h) - self.M(th - h)) / (2 * h)
+
+    def G(self, th, h=1e-5) -> float:
+        def U(t):
+            _, z = self._r(t, self.s)
+            _, zt = self._r(t, np.array([self.L]))
+            return self.g * (self.m * float(np.mean(z)) + self.mt * float(zt[0]))
+        return (U(th + h) - U(th - h)) / (2 * h)
+
+    def inertial(self, th, thd, thdd) -> float:
+        """M theta'' + V + G: the part of the torque the geometry gives."""
+        return self.M(th) * thdd + 0.5 * self.dM(th) * thd * thd + self.G(th)
+
+    def pressure(self, th, thd, tau_inertial: float) -> float:
+        """The pressure for an inertial torque tau_inertial = M v + V + G (the identified model:
+        A (p - c) = tau_inertial + D theta' + K theta)."""
+        return (tau_inertial + self.D * thd + self.K * th) / self.A + self.c
+
+    def describe(self) -> dict:
+        return {"length_m": self.L, "mass_kg": self.m, "tip_mass_kg": self.mt,
+                "A_nm_per_pa": self.A, "D_nms_per_rad": self.D, "K_nm_per_rad": self.K,
+                "offset_pa": self.c, "pressure_lag_s": self.tau_s}
+
+
+def _lag(u, dt, tau):
+    if tau <= 0:
+        return np.asarray(u, float).copy()
+    a = dt / (tau + dt)
+    out = np.empty(len(u))
+    acc = float(u[0])
+    for i, v in enumerate(u):
+        acc += a * (float(v) - acc)
+        out[i] = acc
+    return out
+
+
+def identify_pcc(ds, model: PCCModel, taus=(0.0, 0.02, 0.05, 0.08, 0.12, 0.18, 0.25, 0.35)) -> dict:
+    """Least squares for 1/A, D/A, K/A, c on the training trials of a 100 Hz dataset (module
+    docstring); the pressure lag from ``taus`` by the smallest residual. Sets them on ``model``."""
+    dt = float(ds.dt)
+    if dt > 0.02:
+        raise SoftLoopError(f"PCC identification needs theta'' by differences: sample at >= 50 Hz (got {1 / dt:g} Hz)")
+    if not {"tip_x", "tip_z"} <= set(ds.output_names):
+        raise SoftLoopError(f"PCC identification needs tip_x and tip_z outputs, the dataset has {ds.output_names}")
+    xi, zi = ds.output_names.index("tip_x"), ds.output_names.index("tip_z")
+    per_trial = []
+    for tr in ds.train:
+        th = np.array([chord_theta(x, z) for x, z in zip(tr.y[:, xi], tr.y[:, zi])])
+        # light smoothing before differencing (mocap noise), then central differences
+        k = np.ones(5) / 5
+        ths = np.convolve(th, k, mode="same")
+        thd = np.gradient(ths, dt)
+        thdd = np.gradient(thd, dt)
+        sl = slice(5, len(th) - 5)
+        per_trial.append((tr.u[:, 0], ths[sl], thd[sl], thdd[sl], sl, k))
+    if not per_trial:
+        raise SoftLoopError("the identification dataset has no training trials")
+    best = None
+    for tau in taus:
+        X, y = [], []
+        for u, th, thd, thdd, sl, k in per_trial:
+            # the pressure through the same smoothing as theta: both sides filtered alike
+            pf = np.convolve(_lag(u, dt, tau), k, mode="same")[sl]
+            inert = np.array([model.inertial(a, b, c) for a, b, c in zip(th, thd, thdd)])
+            X.append(np.column_stack([inert, thd, th, np.ones_like(th)]))
+            y.append(pf)
+        X, y = np.vstack(X), np.concatenate(y)
+        # bounded least squares: 1/A > 0 and the damping and stiffness physical (>= 0)
+        sol = lsq_linear(X, y, bounds=([1e-12, 0.0, 0.0, -np.inf], [np.inf, np.inf, np.inf, np.inf]))
+        coef = sol.x
+        res = float(np.sqrt(np.mean((X @ coef - y) ** 2)))
+        if best is None or res < best[0]:
+            best = (res, tau, coef)
+    res, tau, (inv_a, d_a, k_a, c) = best
+    if not inv_a > 0:
+        raise SoftLoopError(f"PCC identification gave a non-positive pressure-to-torque gain (1/A = {inv_a:g})")
+    model.A = 1.0 / inv_a
+    model.D = d_a * model.A
+    model.K = k_a * model.A
+    model.c = float(c)
+    model.tau_s = float(tau)
+    return {"residual_rms_pa": res, "samples": int(sum(len(t[1]) for t in per_trial)), **model.describe()}
+
+
+class PCCModelBased:
+    """Feedback linearisation + PID on theta (paper eq. 16), one step per call at ``dt``."""
+
+    def __init__(self, model: PCCModel, dt: float, kp: float, kd: float, ki: float, u_min: float, u_max: float,
+                 rate_tau_s: float = 0.03):
+        self.model, self.dt = model, float(dt)
+        self.kp, self.kd, self.ki = float(kp), float(kd), float(ki)
+        self.u_lo, self.u_hi = float(u_min), float(u_max)
+        self.rate_tau = float(rate_tau_s)
+        self.integral = 0.0
+        self.th_prev = None
+        self.thd = 0.0
+        self.saturated = 0
+        self.steps = 0
+
+    def __call__(self, tip_xz, th_d: float, thd_d: float, thdd_d: float) -> float:
+        th = chord_theta(*tip_xz)
+        if self.th_prev is not None:  # filtered difference
+            a = self.dt / (self.rate_tau + self.dt)
+            self.thd += a * ((th - self.th_prev) / self.dt - self.thd)
+        self.th_prev = th
+        e = th_d - th
+        v = thdd_d + self.kd * (thd_d - self.thd) + self.kp * e + self.ki * self.integral
+        md = self.model
+        tau = md.M(th) * v + 0.5 * md.dM(th) * self.thd ** 2 + md.G(th)
+        p = md.pressure(th, self.thd, tau)
+        self.steps += 1
+        if p < self.u_lo or p > self.u_hi:
+            self.saturated += 1
+        else:
+            self.integral += e * self.dt  # no wind-up while saturated
+        return float(min(max(p, self.u_lo), self.u_hi))
+
+
+# ============================================================================ the host loop
+
+def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, link: str = "serial-socket",
+                      seed: int = 0, progress: bool = False, robot: str = "planar_arm") -> dict:
+    """One lockstep run of a host controller on the planar arm; returns metrics and a log.
+
+    kind "kmpc": ``controller(y_hist, u_hist, y_ref_seq)`` at its model's dt; "pcc":
+    ``controller(tip, theta_d, theta_d', theta_d'')`` at 100 Hz. Before ``t0`` (the reference's
+    time origin, as in the firmware's DeePC runs) the arm is held at the feed-forward of the
+    reference's start.
+    """
+    from host.hil_sim.lockstep import LockstepSession
+
+    if kind not in ("kmpc", "pcc"):
+        raise SoftLoopError(f"unknown host controller kind {kind!r}")
+    u0 = list(ref.feedforward(0.0))
+    xi, zi = ref.ws["x_index"], ref.ws["z_index"]
+    log = {"t": [], "tip_x": [], "tip_z": [], "sp": []}
+    err = []
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(duration_s, 1), unit="sim s", file=sys.stderr, leave=False, desc=kind)
+    wall0 = time.perf_counter()
+    with LockstepSession(robot, link=link, seed=seed) as s:
+        chan = s.space.index[0]
+
+        def send(u):
+            sp = [0.0] * s.n
+            sp[chan] = float(u)
+            s.set_setpoints(sp)
+
+        send(u0[0])
+        if kind == "kmpc":
+            dt = controller.dt
+            hist_n = controller.n_past + 1
+        else:
+            dt = 0.01
+        step_ticks = int(round(dt / s.dt))
+        score_every = int(round(0.01 / s.dt))
+        y_hist, u_hist = [], []
+        u = u0[0]
+        n_ticks = int(round(duration_s / s.dt))
+        sat = 0
+        while s.k < n_ticks:
+            t = s.t
+            y = s.mocap()
+            if s.k % step_ticks == 0:
+                y_hist.append(list(y))
+                u_hist.append([u])
+                if t + 1e-9 >= t0:
+                    tau = t - t0
+                    if kind == "kmpc":
+                        seq = [ref(tau + (j + 1) * dt) for j in range(controller.N)]
+                        u = float(controller(np.array(y_hist[-hist_n:]), np.array(u_hist[-max(1, hist_n - 1):]),
+                                             seq)[0])
+                    else:
+                        h = 0.02
+                        th = [chord_theta(yr[xi], yr[zi]) for yr in (ref(tau - h), ref(tau), ref(tau + h))]
+                        th_d, thd_d, thdd_d = th[1], (th[2] - th[0]) / (2 * h), (th[2] - 2 * th[1] + th[0]) / h ** 2
+                        u = controller((y[xi], y[zi]), th_d, thd_d, thdd_d)
+                    if u <= controller.u_lo or u >= controller.u_hi:
+                        sat += 1
+                    send(u)
+            # to the next control step or score instant, whichever comes first
+            ticks = min(step_ticks - s.k % step_ticks, score_every - s.k % score_every, n_ticks - s.k)
+            s.advance(ticks * s.dt)
+            if s.k % score_every == 0 and s.t + 1e-9 >= t0:
+                tip = s.tip_position()
+                yr = ref(s.t - t0)
+                err.append(1e3 * math.hypot(tip[0] - yr[xi], tip[1] - yr[zi]))
+                log["t"].append(s.t)
+                log["tip_x"].append(tip[0])
+                log["tip_z"].append(tip[1])
+                log["sp"].append(u)
+            if bar is not None and s.k % 100 == 0:
+                bar.update(0.1)
+        state = s.state
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    n = len(err)
+    return {"mean_tracking_error_mm": sum(err) / n if n else None, "max_tracking_error_mm": max(err) if n else None,
+            "rms_tracking_error_mm": math.sqrt(sum(e * e for e in err) / n) if n else None,
+            "saturated_steps": sat, "final_state": state, "wall_s": wall,
+            "real_time_factor": duration_s / wall if wall > 0 else None, "log": log}
