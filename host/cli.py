@@ -182,14 +182,6 @@ def cmd_bench(args) -> int:
     return 0
 
 
-#: the demo's DeePC: the paper's sizes (T_ini 30, N 45, r 200, 8 Hz, u in [0, 90 psi]) and its
-#: weights in SI units (Q 0.1 per mm^2 = 1e5 per m^2, R 1e-5 per psi^2 = 2.1e-13 per Pa^2,
-#: lambda_y 1000 per mm^2), all times 1e6 so that H is O(1) for the firmware's float32 solver
-#: (the minimiser does not change); lambda_g tuned on the simulator (see README)
-DEMO_DEEPC = dict(sample_hz=8.0, trials=5, duration_s=60.0, t_ini=30, horizon=45, r=200, q="1e11",
-                  r_weight="2.1e-7", lambda_y=1e15, lambda_g=3e8, u_min="0", u_max="620528")
-
-
 def cmd_demo(args) -> int:
     out = args.out
     print(f"SoftLoop demo: planar arm, fw_emu in lockstep over {args.link}, {args.duration} simulated s", flush=True)
@@ -200,6 +192,8 @@ def cmd_demo(args) -> int:
     print(f"pressure run done: plot, log and metrics are in {out / 'pressure'}", flush=True)
     if args.no_deepc:
         return 0
+    from host.codegen.deepc_artifact import DEMO_DEEPC
+
     d = DEMO_DEEPC
     data, model, header = out / "deepc" / "babble_8hz.npz", out / "deepc" / "deepc.npz", out / "deepc" / "deepc.h"
     print(f"\nDeePC in the firmware: babbling data ({d['trials']} x {d['duration_s']:.0f} s at {d['sample_hz']:.0f} Hz), "

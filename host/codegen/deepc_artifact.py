@@ -28,10 +28,18 @@ from host.learn.deepc import DeePC, deepc_data, truncate_columns
 from host.learn.errors import DataError, ModelError
 from host.learn.model import ARTIFACT_VERSION
 
-__all__ = ["PAPER_DEFAULTS", "select_outputs", "train_deepc", "deepc_artifact"]
+__all__ = ["PAPER_DEFAULTS", "DEMO_DEEPC", "select_outputs", "train_deepc", "deepc_artifact"]
 
 #: DeePC paper, section IV-C (weights in the units of its data)
 PAPER_DEFAULTS = dict(T_ini=30, N=45, r=200, lambda_y=1000.0, lambda_g=300.0, Q=0.1, R=1e-5)
+
+#: the demo's DeePC: the paper's sizes (T_ini 30, N 45, r 200, 8 Hz, u in [0, 90 psi]) and its
+#: weights in SI units (Q 0.1 per mm^2 = 1e5 per m^2, R 1e-5 per psi^2 = 2.1e-13 per Pa^2,
+#: lambda_y 1000 per mm^2), all times 1e6 so that H is O(1) for the firmware's float32 solver
+#: (the minimiser does not change); lambda_g tuned on the simulator (see README); strings where
+#: they are passed on as command-line arguments (softloop demo)
+DEMO_DEEPC = dict(sample_hz=8.0, trials=5, duration_s=60.0, t_ini=30, horizon=45, r=200, q="1e11",
+                  r_weight="2.1e-7", lambda_y=1e15, lambda_g=3e8, u_min="0", u_max="620528")
 
 
 def select_outputs(ds: Dataset, outputs) -> list[int]:

@@ -78,7 +78,7 @@ PCC_GAINS = dict(kp=25.0, kd=10.0, ki=5.0)
 
 
 def _weights():
-    from host.cli import DEMO_DEEPC
+    from host.codegen.deepc_artifact import DEMO_DEEPC
 
     d = DEMO_DEEPC
     return dict(lambda_y=float(d["lambda_y"]), lambda_g=float(d["lambda_g"]), Q=float(d["q"]),
@@ -159,7 +159,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     from host.codegen.header import write_header
     from host.control.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
                                                run_host_tracking)
-    from host.control.reference import SineReference
+    from host.control.reference import SineReference, workspace_from_data
     from host.hil_sim.predictive import T_SWITCH_S, run_tracking
     from host.hil_sim.robot_config import load_robot
     from host.learn.collect import collect
@@ -201,8 +201,8 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
         return train_deepc(d, T_ini=p["T_ini"], N=p["N"], lambda_y=w["lambda_y"], lambda_g=w["lambda_g"],
                            Q=w["Q"], R=w["R"], u_min=w["u_min"], u_max=w["u_max"], **kw)
 
-    ref_art, _ = train(ds, r=None)
-    ws = ref_art["meta"]["workspace"]  # the whole training set's Z-X coupling, as softloop run's
+    # the whole training set's Z-X coupling, as softloop train deepc stores it for softloop run
+    ws = workspace_from_data([t.u for t in ds.train], [t.y for t in ds.train], ds.output_names)
     ref = SineReference(ws, period_s=p["period_s"])
     rows = []
 

@@ -198,16 +198,17 @@ def identify_pcc(ds, model: PCCModel, taus=(0.0, 0.02, 0.05, 0.08, 0.12, 0.18, 0
         thd = np.gradient(ths, dt)
         thdd = np.gradient(thd, dt)
         sl = slice(5, len(th) - 5)
-        per_trial.append((tr.u[:, 0], ths[sl], thd[sl], thdd[sl], sl, k))
+        th_s, thd_s = ths[sl], thd[sl]
+        inert = np.array([model.inertial(a, b, c) for a, b, c in zip(th_s, thd_s, thdd[sl])])
+        per_trial.append((tr.u[:, 0], th_s, thd_s, inert, sl, k))
     if not per_trial:
         raise SoftLoopError("the identification dataset has no training trials")
     best = None
     for tau in taus:
         X, y = [], []
-        for u, th, thd, thdd, sl, k in per_trial:
+        for u, th, thd, inert, sl, k in per_trial:
             # the pressure through the same smoothing as theta: both sides filtered alike
             pf = np.convolve(_lag(u, dt, tau), k, mode="same")[sl]
-            inert = np.array([model.inertial(a, b, c) for a, b, c in zip(th, thd, thdd)])
             X.append(np.column_stack([inert, thd, th, np.ones_like(th)]))
             y.append(pf)
         X, y = np.vstack(X), np.concatenate(y)

@@ -31,6 +31,8 @@ from host.link.codec import Codec
 from host.link.emulator import Emulator
 from host.link.firmware import FirmwareLink
 
+from host.hil_sim.runner import HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS
+
 __all__ = ["LockstepSession"]
 
 
@@ -107,8 +109,6 @@ class LockstepSession:
 
     def advance(self, seconds: float) -> None:
         """Run the lockstep clock ``seconds`` (a whole number of ticks, at least one)."""
-        from host.hil_sim.runner import HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS
-
         fw, sim = self.fw, self.sim
         ticks = max(1, int(round(seconds / self.dt)))
         inv_us = 1e-6
