@@ -811,7 +811,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "run takes ~35-40 min. deepc-table: the DeePC paper's Table I and Fig. 7 on the planar "
                                    "arm's sinusoid: the firmware's DeePC with full-size Hankel matrices of several "
                                    "sizes, truncated ones and SVD-reduced ones (r = 225, 200, 150), KMPC (EDMD + MPC) "
-                                   "and a PCC model-based controller with feedback linearisation on the host; mean "
+                                   "and a PCC model-based controller with feedback linearisation on the host (eq. 16 as "
+                                   "printed, and with a bumpless start); mean "
                                    "Euclidean error of each, compute time against r, the goal ratio (DeePC / "
                                    "model-based <= 0.5); --dataset reuses an 8 Hz planar_arm babbling set.")
     x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",

@@ -113,6 +113,30 @@ def test_pcc_identification_recovers_the_parameters_of_its_own_model():
     assert th == pytest.approx(target, abs=5e-3)
 
 
+def test_pcc_bumpless_start_commands_the_held_pressure_first_then_reaches_the_target():
+    m = PCCModel(0.37, 0.15, 0.015)
+    A, D, K, c = 7e-7, 0.02, 0.2, 3000.0
+    m.A, m.D, m.K, m.c = A, D, K, c
+    th0 = 0.3
+    held = (K * th0 + m.G(th0)) / A + c  # the pressure that holds th0 at rest
+    plain = PCCModelBased(m, 0.01, kp=25.0, kd=10.0, ki=5.0, u_min=0.0, u_max=6.2e5)
+    bumpless = PCCModelBased(m, 0.01, kp=25.0, kd=10.0, ki=5.0, u_min=0.0, u_max=6.2e5, start_pa=held)
+    # target 0.5 rad away from where the arm is held: eq. 16 jumps, the bumpless start does not
+    assert plain(m.tip(th0), 0.5, 0.0, 0.0) > held + 1e4
+    th, thd = th0, 0.0
+    p = bumpless(m.tip(th), 0.5, 0.0, 0.0)
+    assert p == pytest.approx(held, rel=1e-9)
+    for _ in range(2000):  # 20 s, the same law from then on
+        for _ in range(10):
+            thdd = (A * (p - c) - D * thd - K * th - 0.5 * m.dM(th) * thd ** 2 - m.G(th)) / m.M(th)
+            thd += 1e-3 * thdd
+            th += 1e-3 * thd
+        p = bumpless(m.tip(th), 0.5, 0.0, 0.0)
+    assert th == pytest.approx(0.5, abs=5e-3)
+    with pytest.raises(Exception, match="bumpless"):
+        PCCModelBased(m, 0.01, kp=25.0, kd=10.0, ki=0.0, u_min=0.0, u_max=6.2e5, start_pa=held)
+
+
 def test_pcc_identification_refuses_slow_data():
     ds, _ = _lti_dataset()
     with pytest.raises(Exception, match="50 Hz"):
@@ -158,7 +182,7 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     rows = res["rows"]
     fams = {r["family"] for r in rows}
-    assert {"full", "truncated", "svd", "kmpc", "model", "baseline"} <= fams
+    assert {"full", "truncated", "svd", "kmpc", "model", "model_bumpless", "baseline"} <= fams
     for r in rows:
         assert r["mean_error_mm"] is not None and math.isfinite(r["mean_error_mm"]), r
         assert r["max_error_mm"] >= r["mean_error_mm"] > 0
@@ -177,7 +201,10 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
     model = next(r for r in rows if r["family"] == "model")
     assert res["goal"]["ratio"] == pytest.approx(full["mean_error_mm"] / model["mean_error_mm"])
     assert res["goal"]["met"] == (res["goal"]["ratio"] <= 0.5)
-    for f in ("deepc_table.md", "deepc_table.json", "compute_time.png", "tracking.png", "kmpc/log.csv"):
+    bumpless = next(r for r in rows if r["family"] == "model_bumpless")
+    assert res["goal"]["ratio_bumpless"] == pytest.approx(full["mean_error_mm"] / bumpless["mean_error_mm"])
+    for f in ("deepc_table.md", "deepc_table.json", "compute_time.png", "tracking.png", "kmpc/log.csv",
+              "model_based/log.csv", "model_based_bumpless/log.csv"):
         assert (tmp_path / f).stat().st_size > 0
     md = (tmp_path / "deepc_table.md").read_text()
     assert "| DeePC (firmware) | SVD r=60 |" in md and "Goal" in md

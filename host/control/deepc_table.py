@@ -25,7 +25,10 @@ same time origin, scored the same way (true tip against y_ref every 10 ms over o
 
 3. **KMPC** (EDMD + MPC, horizon 45) and the **PCC model-based controller with feedback
    linearisation** (:mod:`host.control.planar_baselines`), on the host, pressure set-points to
-   the firmware.
+   the firmware. The model-based controller runs twice: eq. 16 as printed (its integral from 0,
+   the goal's denominator) and with a bumpless start (the integral preset so that its first
+   command is the pressure the arm is held at), which shows how much of its error is the first
+   seconds, while the integral works off the PCC model's static error.
 
 Compute time (the paper's Fig. 7): the paper solves eq. 9 / 13 online, so its time grows with
 the number of columns. This firmware solves the *condensed* problem (the columns are eliminated
@@ -281,6 +284,16 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
                  "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
                  "identification": {k: float(v) for k, v in ident.items()}, "final_state": r["final_state"]})
     _write_log(r["log"], out / "model_based" / "log.csv")
+    # the same law with a bumpless start: how much of its error is the first seconds
+    fl = PCCModelBased(pcc, 0.01, u_min=w["u_min"], u_max=w["u_max"], start_pa=float(ref.feedforward(0.0)[0]),
+                       **PCC_GAINS)
+    r = run_host_tracking(fl, "pcc", ref, t_ref0, duration, link=link, seed=seed)
+    rows.append({"controller": "model-based (host)", "variant": "the same, bumpless start (integral preset)",
+                 "family": "model_bumpless", "matrix": None, "g_dim": None,
+                 "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
+                 "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
+                 "final_state": r["final_state"]})
+    _write_log(r["log"], out / "model_based_bumpless" / "log.csv")
 
     goal = _goal(rows, full_cols)
     res = {"rows": rows, "goal": goal, "quick": quick, "settings": {**p, **w, "kmpc": KMPC, "pcc_gains": PCC_GAINS},
@@ -316,9 +329,16 @@ def _goal(rows: list[dict], full_cols: int) -> dict:
         return {"met": False, "ratio": None, "text": "goal not measured: a row is missing"}
     ratio = full["mean_error_mm"] / model["mean_error_mm"]
     met = ratio <= GOAL_RATIO
-    text = (f"full-size DeePC {full['mean_error_mm']:.2f} mm against model-based {model['mean_error_mm']:.2f} mm: "
-            f"ratio {ratio:.2f}, goal <= {GOAL_RATIO} {'MET' if met else 'NOT MET'} (paper: 4.29 / 10.75 = 0.40)")
-    return {"met": met, "ratio": ratio, "text": text}
+    text = (f"full-size DeePC {full['mean_error_mm']:.2f} mm against model-based {model['mean_error_mm']:.2f} mm "
+            f"(eq. 16 as printed): ratio {ratio:.2f}, goal <= {GOAL_RATIO} {'MET' if met else 'NOT MET'} "
+            f"(paper: 4.29 / 10.75 = 0.40)")
+    out = {"met": met, "ratio": ratio, "text": text}
+    bl = next((r for r in rows if r["family"] == "model_bumpless"), None)
+    if bl and bl["mean_error_mm"]:
+        out["ratio_bumpless"] = full["mean_error_mm"] / bl["mean_error_mm"]
+        out["text"] += (f"; against its bumpless start ({bl['mean_error_mm']:.2f} mm) the ratio is "
+                        f"{out['ratio_bumpless']:.2f}")
+    return out
 
 
 def _f(v, nd=2):
@@ -386,7 +406,7 @@ def _plot_time(rows: list[dict], path: Path) -> None:
     if dee:
         ax0b = ax[0].twinx()
         ax0b.plot([r["g_dim"] for r in dee], [r["fw_iterations_mean"] for r in dee], "k.", label="firmware ADMM iters")
-        ax0b.set_ylabel("firmware ADMM iterations / step (condensed, N m variables)")
+        ax0b.set_ylabel("firmware ADMM iters / step (condensed)")
         ax0b.set_ylim(bottom=0)
     ax[0].set_yscale("log")
     ax[0].set_xlabel("columns of H (g dimension) / r")
@@ -394,9 +414,10 @@ def _plot_time(rows: list[dict], path: Path) -> None:
     ax[0].set_title("compute time vs r (paper Fig. 7)")
     ax[0].legend(loc="upper left", fontsize=8)
     for r in rows:
-        if r["family"] in ("kmpc", "model", "baseline") and r["mean_error_mm"]:
-            ax[1].axhline(r["mean_error_mm"], ls="--", lw=1, label=r["controller"], color={"kmpc": "C3", "model": "C4",
-                                                                                         "baseline": "C5"}[r["family"]])
+        colour = {"kmpc": "C3", "model": "C4", "model_bumpless": "C6", "baseline": "C5"}.get(r["family"])
+        if colour and r["mean_error_mm"]:
+            label = r["controller"] + (", bumpless" if r["family"] == "model_bumpless" else "")
+            ax[1].axhline(r["mean_error_mm"], ls="--", lw=1, label=label, color=colour)
     ax[1].set_xlabel("columns of H (g dimension) / r")
     ax[1].set_ylabel("mean Euclidean error (mm)")
     ax[1].set_title("tracking error (paper Table I)")
@@ -430,7 +451,7 @@ def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> N
         if r["family"] != "full" or r["g_dim"] == biggest:
             t, z = _read_csv(r["log"], "t", "tip_z")
             ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}")
-    for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based")):
+    for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based"), ("model-based, bumpless", "model_based_bumpless")):
         f = out / sub / "log.csv"
         if f.is_file():
             t, z = _read_csv(f, "t_s", "tip_z_m")

@@ -230,10 +230,20 @@ def identify_pcc(ds, model: PCCModel, taus=(0.0, 0.02, 0.05, 0.08, 0.12, 0.18, 0
 
 
 class PCCModelBased:
-    """Feedback linearisation + PID on theta (paper eq. 16), one step per call at ``dt``."""
+    """Feedback linearisation + PID on theta (paper eq. 16), one step per call at ``dt``.
+
+    ``start_pa``: bumpless start. None (eq. 16 as printed): the integral starts at 0, so the
+    first command is the model's own pressure for the reference, and the model's static error
+    is worked off by the integral. A pressure: the integral is preset on the first call so that
+    the first command equals it (the pressure the arm is held at when the controller takes
+    over); from then on the same law.
+    """
 
     def __init__(self, model: PCCModel, dt: float, kp: float, kd: float, ki: float, u_min: float, u_max: float,
-                 rate_tau_s: float = 0.03):
+                 rate_tau_s: float = 0.03, start_pa: float | None = None):
+        if start_pa is not None and (not math.isfinite(start_pa) or ki <= 0):
+            raise SoftLoopError("a bumpless start needs a finite start pressure and ki > 0")
+        self.start_pa = None if start_pa is None else float(start_pa)
         self.model, self.dt = model, float(dt)
         self.kp, self.kd, self.ki = float(kp), float(kd), float(ki)
         self.u_lo, self.u_hi = float(u_min), float(u_max)
@@ -251,8 +261,13 @@ class PCCModelBased:
             self.thd += a * ((th - self.th_prev) / self.dt - self.thd)
         self.th_prev = th
         e = th_d - th
-        v = thdd_d + self.kd * (thd_d - self.thd) + self.kp * e + self.ki * self.integral
         md = self.model
+        if self.steps == 0 and self.start_pa is not None:
+            # the v for which the law's pressure is start_pa, and the integral that gives it
+            tau = md.A * (self.start_pa - md.c) - md.D * self.thd - md.K * th
+            v0 = (tau - 0.5 * md.dM(th) * self.thd ** 2 - md.G(th)) / md.M(th)
+            self.integral = (v0 - thdd_d - self.kd * (thd_d - self.thd) - self.kp * e) / self.ki
+        v = thdd_d + self.kd * (thd_d - self.thd) + self.kp * e + self.ki * self.integral
         tau = md.M(th) * v + 0.5 * md.dM(th) * self.thd ** 2 + md.G(th)
         p = md.pressure(th, self.thd, tau)
         self.steps += 1
@@ -270,7 +285,7 @@ def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, 
     """One lockstep run of a host controller on the planar arm; returns metrics and a log.
 
     kind "kmpc": ``controller(y_hist, u_hist, y_ref_seq)`` at its model's dt; "pcc":
-    ``controller(tip, theta_d, theta_d', theta_d'')`` at 100 Hz. Before ``t0`` (the reference's
+    ``controller(tip, theta_d, theta_d', theta_d'')`` at its ``dt``. Before ``t0`` (the reference's
     time origin, as in the firmware's DeePC runs) the arm is held at the feed-forward of the
     reference's start.
     """
@@ -299,11 +314,9 @@ def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, 
             s.set_setpoints(sp)
 
         send(u0[0])
+        dt = controller.dt
         if kind == "kmpc":
-            dt = controller.dt
             hist_n = controller.n_past + 1
-        else:
-            dt = 0.01
         step_ticks = int(round(dt / s.dt))
         score_every = int(round(0.01 / s.dt))
         y_hist, u_hist = [], []
