@@ -276,24 +276,22 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     cfg = load_robot("planar_arm")
     pcc = PCCModel(cfg.arm.length_m, cfg.arm.mass_kg, cfg.arm.tip_mass_kg, g=cfg.sim.gravity_m_s2)
     ident = identify_pcc(ds_id, pcc)
-    fl = PCCModelBased(pcc, 0.01, u_min=w["u_min"], u_max=w["u_max"], **PCC_GAINS)
-    r = run_host_tracking(fl, "pcc", ref, t_ref0, duration, link=link, seed=seed)
-    rows.append({"controller": "model-based (host)", "variant": "PCC + feedback linearisation, PID on theta",
-                 "family": "model", "matrix": None, "g_dim": None,
-                 "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
-                 "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
-                 "identification": {k: float(v) for k, v in ident.items()}, "final_state": r["final_state"]})
-    _write_log(r["log"], out / "model_based" / "log.csv")
-    # the same law with a bumpless start: how much of its error is the first seconds
-    fl = PCCModelBased(pcc, 0.01, u_min=w["u_min"], u_max=w["u_max"], start_pa=float(ref.feedforward(0.0)[0]),
-                       **PCC_GAINS)
-    r = run_host_tracking(fl, "pcc", ref, t_ref0, duration, link=link, seed=seed)
-    rows.append({"controller": "model-based (host)", "variant": "the same, bumpless start (integral preset)",
-                 "family": "model_bumpless", "matrix": None, "g_dim": None,
-                 "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
-                 "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
-                 "final_state": r["final_state"]})
-    _write_log(r["log"], out / "model_based_bumpless" / "log.csv")
+    # eq. 16 as printed (the goal's denominator), then the same law with a bumpless start: how
+    # much of its error is the first seconds
+    for family, variant, start_pa, sub in (
+            ("model", "PCC + feedback linearisation, PID on theta", None, "model_based"),
+            ("model_bumpless", "the same, bumpless start (integral preset)", float(ref.feedforward(0.0)[0]),
+             "model_based_bumpless")):
+        fl = PCCModelBased(pcc, 0.01, u_min=w["u_min"], u_max=w["u_max"], start_pa=start_pa, **PCC_GAINS)
+        r = run_host_tracking(fl, "pcc", ref, t_ref0, duration, link=link, seed=seed)
+        row = {"controller": "model-based (host)", "variant": variant, "family": family, "matrix": None,
+               "g_dim": None, "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
+               "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
+               "final_state": r["final_state"]}
+        if start_pa is None:
+            row["identification"] = {k: float(v) for k, v in ident.items()}
+        rows.append(row)
+        _write_log(r["log"], out / sub / "log.csv")
 
     goal = _goal(rows, full_cols)
     res = {"rows": rows, "goal": goal, "quick": quick, "settings": {**p, **w, "kmpc": KMPC, "pcc_gains": PCC_GAINS},

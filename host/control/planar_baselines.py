@@ -162,6 +162,10 @@ class PCCModel:
         A (p - c) = tau_inertial + D theta' + K theta)."""
         return (tau_inertial + self.D * thd + self.K * th) / self.A + self.c
 
+    def torque(self, th, thd, p: float) -> float:
+        """The inertial torque M v + V + G a pressure gives (the inverse of :meth:`pressure`)."""
+        return self.A * (p - self.c) - self.D * thd - self.K * th
+
     def describe(self) -> dict:
         return {"length_m": self.L, "mass_kg": self.m, "tip_mass_kg": self.mt,
                 "A_nm_per_pa": self.A, "D_nms_per_rad": self.D, "K_nm_per_rad": self.K,
@@ -262,14 +266,14 @@ class PCCModelBased:
         self.th_prev = th
         e = th_d - th
         md = self.model
+        v_pd = thdd_d + self.kd * (thd_d - self.thd) + self.kp * e
+        h = 0.5 * md.dM(th) * self.thd ** 2 + md.G(th)
         if self.steps == 0 and self.start_pa is not None:
-            # the v for which the law's pressure is start_pa, and the integral that gives it
-            tau = md.A * (self.start_pa - md.c) - md.D * self.thd - md.K * th
-            v0 = (tau - 0.5 * md.dM(th) * self.thd ** 2 - md.G(th)) / md.M(th)
-            self.integral = (v0 - thdd_d - self.kd * (thd_d - self.thd) - self.kp * e) / self.ki
-        v = thdd_d + self.kd * (thd_d - self.thd) + self.kp * e + self.ki * self.integral
-        tau = md.M(th) * v + 0.5 * md.dM(th) * self.thd ** 2 + md.G(th)
-        p = md.pressure(th, self.thd, tau)
+            # the integral for which the law's first pressure is start_pa
+            v0 = (md.torque(th, self.thd, self.start_pa) - h) / md.M(th)
+            self.integral = (v0 - v_pd) / self.ki
+        v = v_pd + self.ki * self.integral
+        p = md.pressure(th, self.thd, md.M(th) * v + h)
         self.steps += 1
         if p < self.u_lo or p > self.u_hi:
             self.saturated += 1
