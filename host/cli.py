@@ -413,11 +413,32 @@ def cmd_experiment(args) -> int:
         _import_pybullet_quietly()
         from host.control.deepc_table import run_deepc_table
 
+        out = args.out or DEFAULT_OUT / "deepc-table"
+        if args.seeds:
+            from host.control.deepc_table import run_deepc_table_seeds
+
+            if args.dataset is not None:
+                raise SoftLoopError("--seeds collects new babbling data for every seed: drop --dataset")
+            try:
+                seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
+            except ValueError:
+                raise SoftLoopError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
+            with _stdout_to_stderr():
+                summ = run_deepc_table_seeds(out, seeds, quick=args.quick, link=args.link,
+                                             progress=not args.no_progress)
+            if args.json:
+                print(json.dumps({k: v for k, v in summ.items() if k != "markdown"}, default=lambda o: None))
+            else:
+                print(summ["markdown"])
+                for k, v in summ["paths"].items():
+                    print(f"{k}: {v}")
+            return 0
         with _stdout_to_stderr():
-            res = run_deepc_table(args.out or DEFAULT_OUT / "deepc-table", quick=args.quick, seed=args.seed,
+            res = run_deepc_table(out, quick=args.quick, seed=args.seed,
                                   link=args.link, dataset=args.dataset, progress=not args.no_progress)
         if args.json:
-            print(json.dumps({"rows": res["rows"], "goal": res["goal"]}, default=lambda o: None))
+            print(json.dumps({k: res.get(k) for k in ("rows", "goal", "reference", "static_curve")},
+                             default=lambda o: None))
         else:
             print(Path(res["paths"]["md"]).read_text())
             for k, v in res["paths"].items():
@@ -814,7 +835,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and a PCC model-based controller with feedback linearisation on the host (eq. 16 as "
                                    "printed, and with a bumpless start); mean "
                                    "Euclidean error of each, compute time against r, the goal ratio (DeePC / "
-                                   "model-based <= 0.5); --dataset reuses an 8 Hz planar_arm babbling set.")
+                                   "model-based <= 0.5); the reference's X = f(Z) and feed-forward through a static "
+                                   "sweep's settled points (a path the arm can hold); --dataset reuses an 8 Hz "
+                                   "planar_arm babbling set; --seeds 0,1,2 reruns it per seed and says how often the "
+                                   "goal holds (a full run is ~5 min per seed).")
     x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",
                                     "hybrid", "node", "deepc-table"],
                    help="the experiment")
@@ -845,6 +869,9 @@ def build_parser() -> argparse.ArgumentParser:
     vx.add_argument("--maxiter", type=int, default=20, help="visuo: dual annealing iterations (default 20)")
     vx.add_argument("--maxfun", type=int, default=600, help="visuo: model evaluations per target at most (default 600)")
     vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed; node, hybrid, deepc-table: run seed")
+    vx.add_argument("--seeds", default=None, metavar="S1,S2,...",
+                    help="deepc-table: run the whole comparison once per seed (out/deepc-table/seed_N) and "
+                         "summarise the main rows and the goal over them (deepc_table_seeds.md / .json)")
     vx.add_argument("--link", default="serial-socket",
                     help="visuo, deepc-table: emulator link for closing the loop (default serial-socket)")
     vx.add_argument("--no-loop", action="store_true", help="visuo: only optimise on the model, do not run the simulator")

@@ -203,8 +203,88 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
     assert res["goal"]["met"] == (res["goal"]["ratio"] <= 0.5)
     bumpless = next(r for r in rows if r["family"] == "model_bumpless")
     assert res["goal"]["ratio_bumpless"] == pytest.approx(full["mean_error_mm"] / bumpless["mean_error_mm"])
-    for f in ("deepc_table.md", "deepc_table.json", "compute_time.png", "tracking.png", "kmpc/log.csv",
+    assert res["goal"]["ratio_after_start"] == pytest.approx(full["mean_error_after_start_mm"]
+                                                             / model["mean_error_after_start_mm"])
+    # the after-start column: from the run's own log, the same scoring as the whole-run mean
+    # (eq. 16's start is the worst part of its run: removing it lowers its mean)
+    for r in rows:
+        assert r["mean_error_after_start_mm"] is not None and r["mean_error_after_start_mm"] > 0, r
+    assert model["mean_error_after_start_mm"] < model["mean_error_mm"]
+    # the reference is on the arm's settled curve: the open-loop feed-forward through the static
+    # sweep's input map holds the slow sinusoid to within a millimetre (the cubic through the
+    # babbling lies millimetres beside that curve)
+    sc = res["static_curve"]
+    assert sc["levels"] == 12 and sc["hysteresis_max_m"] < 1e-3 and sc["cubic_offset_mean_m"] > 1e-3
+    base = next(r for r in rows if r["family"] == "baseline")
+    assert base["mean_error_mm"] < 1.0
+    assert res["reference"]["curve"].startswith("static sweep")
+    sweep = json.loads((tmp_path / "static_sweep.json").read_text())
+    assert len(sweep["u"]) == 23 and sweep["output_names"] == ["tip_x", "tip_z"]
+    for f in ("deepc_table.md", "deepc_table.json", "compute_time.png", "tracking.png", "kmpc/log.csv", "static_sweep.json",
               "model_based/log.csv", "model_based_bumpless/log.csv"):
         assert (tmp_path / f).stat().st_size > 0
     md = (tmp_path / "deepc_table.md").read_text()
     assert "| DeePC (firmware) | SVD r=60 |" in md and "Goal" in md
+
+
+def _fake_result(seed, deepc, model, bumpless):
+    rows = [{"family": "full", "g_dim": 1624, "variant": "full-size 1624", "mean_error_mm": deepc,
+             "mean_error_after_start_mm": deepc},
+            {"family": "full", "g_dim": 800, "variant": "full-size 800", "mean_error_mm": 9.0,
+             "mean_error_after_start_mm": 9.0},
+            {"family": "svd", "g_dim": 225, "variant": "SVD r=225", "mean_error_mm": deepc,
+             "mean_error_after_start_mm": deepc},
+            {"family": "svd", "g_dim": 200, "variant": "SVD r=200", "mean_error_mm": 1.4 * deepc,
+             "mean_error_after_start_mm": deepc},
+            {"family": "svd", "g_dim": 150, "variant": "SVD r=150", "mean_error_mm": 40.0,
+             "mean_error_after_start_mm": 40.0},
+            {"family": "model", "g_dim": None, "variant": "eq. 16", "mean_error_mm": model,
+             "mean_error_after_start_mm": 0.8 * model},
+            {"family": "model_bumpless", "g_dim": None, "variant": "bumpless", "mean_error_mm": bumpless,
+             "mean_error_after_start_mm": bumpless}]
+    from host.control.deepc_table import _goal
+
+    return {"rows": rows, "goal": _goal(rows, 1624)}
+
+
+def test_deepc_table_seeds_runs_every_seed_and_counts_the_goal(tmp_path, monkeypatch):
+    import host.control.deepc_table as dt
+    from host.errors import SoftLoopError
+
+    fake = {0: (1.3, 3.0, 1.7), 1: (0.15, 1.5, 1.0), 2: (1.2, 1.5, 1.2)}
+    calls = []
+
+    def run(out_dir, quick, seed, link, progress):
+        calls.append((str(out_dir), seed, quick))
+        return _fake_result(seed, *fake[seed])
+
+    monkeypatch.setattr(dt, "run_deepc_table", run)
+    summ = dt.run_deepc_table_seeds(tmp_path, [0, 1, 2], quick=True, progress=False)
+    assert calls == [(str(tmp_path / f"seed_{s}"), s, True) for s in (0, 1, 2)]
+    assert (summ["met"], summ["of"], summ["all_met"]) == (2, 3, False)  # 0.43, 0.10 met; 0.80 not
+    per = {e["seed"]: e for e in summ["seeds"]}
+    assert per[2]["ratio"] == pytest.approx(1.2 / 1.5) and not per[2]["goal_met"]
+    assert per[0]["ratio_after_start"] == pytest.approx(1.3 / 2.4)
+    assert per[1]["ratio_bumpless"] == pytest.approx(0.15 / 1.0)
+    assert summ["ratio_median"] == pytest.approx(1.3 / 3.0)
+    # the smallest r within 1.5 x the full matrix's error (r = 150 lost the path)
+    assert per[0]["rows"]["svd"]["variant"] == "SVD r=200" and per[0]["rows"]["full"]["mean_error_mm"] == 1.3
+    assert "kmpc" not in per[0]["rows"]  # a row a run does not have is left out, not invented
+    md = (tmp_path / "deepc_table_seeds.md").read_text()
+    assert "met at 2 of 3 seeds" in md and "| 2 | 1.20 |" in md and "NOT met" in md
+    assert json.loads((tmp_path / "deepc_table_seeds.json").read_text())["met"] == 2
+    with pytest.raises(SoftLoopError, match="at least two different seeds"):
+        dt.run_deepc_table_seeds(tmp_path, [3, 3], progress=False)
+
+
+def test_experiment_deepc_table_seeds_refuses_bad_arguments(tmp_path, capsys):
+    from host.cli import main
+
+    assert main(["experiment", "deepc-table", "--seeds", "0,x", "--out", str(tmp_path)]) != 0
+    assert "comma-separated integers" in capsys.readouterr().err
+    assert main(["experiment", "deepc-table", "--seeds", "0,1", "--dataset", str(tmp_path / "d.npz"),
+                 "--out", str(tmp_path)]) != 0
+    assert "drop --dataset" in capsys.readouterr().err
+    assert main(["experiment", "deepc-table", "--seeds", "4", "--out", str(tmp_path)]) != 0
+    assert "at least two different seeds" in capsys.readouterr().err
+    assert not (tmp_path / "deepc_table_seeds.md").exists()

@@ -1,14 +1,19 @@
 r"""``softloop experiment deepc-table``: the DeePC paper's comparison (seeds/004, Table I and
 Fig. 7) on the simulated planar arm and its sinusoid.
 
-Everything runs in lockstep against fw_emu over the same link, on the same reference
-(:class:`host.control.reference.SineReference` from the *whole* training set's Z-X coupling,
-as ``softloop run --controller deepc`` makes it, so every row tracks the same path), from the
+Everything runs in lockstep against fw_emu over the same link, on the same reference, from the
 same time origin, scored the same way (true tip against y_ref every 10 ms over one period):
 
 1. **data**: babbling through the firmware at 8 Hz (the demo's: 5 trials x 60 s, the last for
    validation; 4 x 406 = 1624 Hankel columns at T_ini 30 + N 45 = L 75, 225 rows as the
-   paper's), and a 100 Hz record for the model-based controller's identification;
+   paper's), a 100 Hz record for the model-based controller's identification, and a static
+   sweep for the reference (:func:`host.control.reference.static_sweep`: the input stepped
+   over the babbling's range, 24 levels up and back down, each held 4 s and its mocap averaged
+   over 1 s). The reference (:class:`host.control.reference.SineReference`) is the paper's
+   sinusoid in the training data's z range with X = f(Z) through the sweep's settled points
+   (pchip, the paper's interp1): a path the arm can hold. The cubic through the babbling that
+   ``softloop run`` uses lies ~2.7 mm (mean, up to 4.2) beside it -- an error no controller can
+   remove, in every row alike;
 2. **embedded DeePC** -- each variant trained (``train_deepc``, the demo's weights), written as
    a header, built into fw_emu (``flash --target emu``) and run with the firmware's own solver
    (``run_tracking``):
@@ -61,15 +66,19 @@ from host.errors import SoftLoopError
 from host.learn.errors import ModelError
 from host.fileio import atomic_write_text, save_figure
 
-__all__ = ["run_deepc_table", "FULL", "QUICK", "GOAL_RATIO"]
+__all__ = ["run_deepc_table", "run_deepc_table_seeds", "seeds_summary", "FULL", "QUICK", "GOAL_RATIO"]
 
 GOAL_RATIO = 0.5
+#: the "after the start" column: mean error from this many seconds into the reference
+SETTLED_FROM_S = 5.0
 #: the full run (the paper's sizes) and the quick one (tests: small matrices, a short period)
 FULL = dict(T_ini=30, N=45, period_s=100.0, trials=5, duration_s=60.0, sample_hz=8.0,
             full_columns=(800, 600, 400, 300), truncate=(400, 200), svd=(225, 200, 150),
-            id_trials=3, id_duration_s=30.0, timing_windows=20)
+            id_trials=3, id_duration_s=30.0, timing_windows=20, sweep_levels=24, sweep_settle_s=4.0,
+            sweep_average_s=1.0)
 QUICK = dict(T_ini=10, N=15, period_s=30.0, trials=3, duration_s=30.0, sample_hz=8.0,
-             full_columns=(), truncate=(60,), svd=(60,), id_trials=3, id_duration_s=20.0, timing_windows=5)
+             full_columns=(), truncate=(60,), svd=(60,), id_trials=3, id_duration_s=30.0, timing_windows=5,
+             sweep_levels=12, sweep_settle_s=3.0, sweep_average_s=0.5)
 #: KMPC: EDMD observables and the input-rate weight (per Pa^2 per step), tuned on the simulator
 #: over one 100 s period: without it the lifted model's MPC oscillates (27 mm mean error over
 #: 40 s); at 1e-9 it goes unstable at the sinusoid's high-pressure end (7.7 mm mean, 69 mm
@@ -162,7 +171,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     from host.codegen.header import write_header
     from host.control.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
                                                run_host_tracking)
-    from host.control.reference import SineReference, workspace_from_data
+    from host.control.reference import SineReference, static_sweep, with_static_curve, workspace_from_data
     from host.hil_sim.predictive import T_SWITCH_S, run_tracking
     from host.hil_sim.robot_config import load_robot
     from host.learn.collect import collect
@@ -204,8 +213,13 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
         return train_deepc(d, T_ini=p["T_ini"], N=p["N"], lambda_y=w["lambda_y"], lambda_g=w["lambda_g"],
                            Q=w["Q"], R=w["R"], u_min=w["u_min"], u_max=w["u_max"], **kw)
 
-    # the whole training set's Z-X coupling, as softloop train deepc stores it for softloop run
+    # the sinusoid in the training data's z range, on the arm's settled curve
     ws = workspace_from_data([t.u for t in ds.train], [t.y for t in ds.train], ds.output_names)
+    say(f"static sweep for the reference: {p['sweep_levels']} levels up and down, {p['sweep_settle_s']:g} s each")
+    sweep = static_sweep("planar_arm", u_range=(ws["u_min"][0], ws["u_max"][0]), levels=p["sweep_levels"],
+                         settle_s=p["sweep_settle_s"], average_s=p["sweep_average_s"], link=link, seed=seed + 11)
+    atomic_write_text(out / "static_sweep.json", json.dumps(sweep, indent=1))
+    ws = with_static_curve(ws, sweep)
     ref = SineReference(ws, period_s=p["period_s"])
     rows = []
 
@@ -268,7 +282,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
                  "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
                  "rms_error_mm": r["rms_tracking_error_mm"], "host_solve_ms": 1e3 * statistics.median(kmpc.solve_s),
                  "not_solved": kmpc.not_solved, "saturated_steps": r["saturated_steps"], "train_s": fit_s,
-                 "final_state": r["final_state"]})
+                 "final_state": r["final_state"], "log": str(out / "kmpc" / "log.csv")})
     _write_log(r["log"], out / "kmpc" / "log.csv")
 
     # ---------------------------------------------------------------- model-based
@@ -287,15 +301,19 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
         row = {"controller": "model-based (host)", "variant": variant, "family": family, "matrix": None,
                "g_dim": None, "mean_error_mm": r["mean_tracking_error_mm"], "max_error_mm": r["max_tracking_error_mm"],
                "rms_error_mm": r["rms_tracking_error_mm"], "saturated_steps": r["saturated_steps"],
-               "final_state": r["final_state"]}
+               "final_state": r["final_state"], "log": str(out / sub / "log.csv")}
         if start_pa is None:
             row["identification"] = {k: float(v) for k, v in ident.items()}
         rows.append(row)
         _write_log(r["log"], out / sub / "log.csv")
 
+    for row in rows:
+        row["mean_error_after_start_mm"] = _mean_error_after(row["log"], ref, t_ref0, SETTLED_FROM_S)
     goal = _goal(rows, full_cols)
     res = {"rows": rows, "goal": goal, "quick": quick, "settings": {**p, **w, "kmpc": KMPC, "pcc_gains": PCC_GAINS},
-           "dataset": str(data_path), "reference": ref.describe(), "tracking_from_s": t_ref0,
+           "dataset": str(data_path), "reference": ref.describe(),
+           "static_curve": {k: v for k, v in ws["curve"].items() if k not in ("z", "x", "u")},
+           "tracking_from_s": t_ref0,
            "wall_s": time.perf_counter() - wall0}
     paths = {"md": str(out / "deepc_table.md"), "json": str(out / "deepc_table.json"),
              "compute_time": str(out / "compute_time.png"), "tracking": str(out / "tracking.png")}
@@ -306,6 +324,80 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     atomic_write_text(paths["json"], json.dumps(res, indent=1, default=_json_default))
     say(f"done: {paths['md']}")
     return res
+
+
+#: the rows the seed summary compares (family, label)
+_SEED_ROWS = (("full", "DeePC full-size (all columns)"), ("svd", "DeePC SVD-reduced, smallest r that tracks"),
+              ("kmpc", "KMPC"), ("model", "model-based, eq. 16 as printed"),
+              ("model_bumpless", "model-based, bumpless start"), ("baseline", "open-loop feed-forward"))
+
+
+def run_deepc_table_seeds(out_dir, seeds, quick: bool = False, link: str = "serial-socket",
+                          progress: bool = True) -> dict:
+    """The comparison once per seed (``out_dir/seed_N``: new babbling, identification record,
+    sweep and run noise each time), then ``deepc_table_seeds.md`` / ``.json``: each seed's main
+    rows and goal, and how often the goal is met."""
+    seeds = [int(v) for v in seeds]
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+        raise SoftLoopError(f"--seeds needs at least two different seeds, got {seeds}")
+    out = Path(out_dir)
+    runs = []
+    for i, sd in enumerate(seeds):
+        if progress:
+            print(f"[deepc-table] seed {sd} ({i + 1}/{len(seeds)})", file=sys.stderr, flush=True)
+        res = run_deepc_table(out / f"seed_{sd}", quick=quick, seed=sd, link=link, progress=progress)
+        runs.append((sd, res))
+    summ = seeds_summary(runs)
+    summ["paths"] = {"md": str(out / "deepc_table_seeds.md"), "json": str(out / "deepc_table_seeds.json")}
+    atomic_write_text(summ["paths"]["md"], summ["markdown"])
+    atomic_write_text(summ["paths"]["json"], json.dumps(summ, indent=1, default=_json_default))
+    return summ
+
+
+def seeds_summary(runs) -> dict:
+    """Per-seed main rows and goal of several comparison runs ([(seed, result), ...])."""
+    per = []
+    for sd, res in runs:
+        rows = res["rows"]
+        ent = {"seed": sd, "goal_met": bool(res["goal"]["met"]), "ratio": res["goal"]["ratio"],
+               "ratio_after_start": res["goal"].get("ratio_after_start"),
+               "ratio_bumpless": res["goal"].get("ratio_bumpless"), "rows": {}}
+        full_cols = max((r["g_dim"] for r in rows if r["family"] == "full"), default=None)
+        for fam, _ in _SEED_ROWS:
+            cand = [r for r in rows if r["family"] == fam]
+            if fam == "full":
+                cand = [r for r in cand if r["g_dim"] == full_cols]
+            elif fam == "svd":
+                # the smallest r whose error stays within 1.5 x the full matrix's (the paper's
+                # "minimum dimension" read off its Fig. 6)
+                ref_e = next((r["mean_error_mm"] for r in rows if r["family"] == "full" and r["g_dim"] == full_cols), None)
+                cand = sorted((r for r in cand if ref_e and r["mean_error_mm"] <= 1.5 * ref_e), key=lambda r: r["g_dim"])
+            if cand:
+                r = cand[0]
+                ent["rows"][fam] = {"variant": r["variant"], "mean_error_mm": r["mean_error_mm"],
+                                    "mean_error_after_start_mm": r.get("mean_error_after_start_mm")}
+        per.append(ent)
+    ratios = [e["ratio"] for e in per if e["ratio"] is not None]
+    met = sum(e["goal_met"] for e in per)
+    lines = ["# DeePC comparison over seeds", "",
+             "Each seed: new babbling data, identification record, static sweep and run noise "
+             "(`softloop experiment deepc-table --seed N`, folder seed_N). Mean Euclidean error (mm).", "",
+             "| seed | " + " | ".join(lbl for _, lbl in _SEED_ROWS) + " | ratio (goal <= 0.5) | ratio from 5 s | "
+             "ratio vs bumpless |", "|---" * (len(_SEED_ROWS) + 4) + "|"]
+    for e in per:
+        cells = []
+        for fam, _ in _SEED_ROWS:
+            r = e["rows"].get(fam)
+            cells.append("-" if r is None else (_f(r["mean_error_mm"]) + (f" ({r['variant']})" if fam == "svd" else "")))
+        lines.append(f"| {e['seed']} | " + " | ".join(cells) + f" | {_f(e['ratio'])} {'met' if e['goal_met'] else 'NOT met'} | "
+                     f"{_f(e['ratio_after_start'])} | {_f(e['ratio_bumpless'])} |")
+    text = (f"goal (full-size DeePC <= {GOAL_RATIO} x model-based, eq. 16 as printed) met at {met} of {len(per)} "
+            f"seeds; ratio {min(ratios):.2f} to {max(ratios):.2f}, median {statistics.median(ratios):.2f}"
+            if ratios else "goal not measured")
+    lines += ["", f"**Goal over seeds**: {text}", ""]
+    return {"seeds": per, "met": met, "of": len(per), "all_met": bool(per) and met == len(per),
+            "ratio_median": statistics.median(ratios) if ratios else None, "text": text,
+            "markdown": "\n".join(lines) + "\n"}
 
 
 def _json_default(o):
@@ -336,7 +428,21 @@ def _goal(rows: list[dict], full_cols: int) -> dict:
         out["ratio_bumpless"] = full["mean_error_mm"] / bl["mean_error_mm"]
         out["text"] += (f"; against its bumpless start ({bl['mean_error_mm']:.2f} mm) the ratio is "
                         f"{out['ratio_bumpless']:.2f}")
+    if full.get("mean_error_after_start_mm") and model.get("mean_error_after_start_mm"):
+        out["ratio_after_start"] = full["mean_error_after_start_mm"] / model["mean_error_after_start_mm"]
+        out["text"] += (f"; from {SETTLED_FROM_S:g} s on (after eq. 16's start) "
+                        f"{full['mean_error_after_start_mm']:.2f} against {model['mean_error_after_start_mm']:.2f} mm, "
+                        f"{out['ratio_after_start']:.2f}")
     return out
+
+
+def _curve_text(c) -> str:
+    if not c:
+        return ""
+    return (f"X = f(Z) and the feed-forward through the settled points of a static sweep ({c['levels']} levels "
+            f"up and down, up/down difference <= {1e3 * c['hysteresis_max_m']:.2f} mm): a path the arm can hold "
+            f"(the cubic through the babbling lies {1e3 * c['cubic_offset_mean_m']:.1f} mm, up to "
+            f"{1e3 * c['cubic_offset_max_m']:.1f} mm, beside it).")
 
 
 def _f(v, nd=2):
@@ -349,11 +455,11 @@ def markdown(res: dict) -> str:
     out = ["# DeePC comparison (the DeePC paper's Table I and Fig. 7) on the simulated planar arm", "",
            f"Reference: {res['reference']['paper']}; period {p['period_s']:g} s, tracked from "
            f"t = {res['tracking_from_s']:.2f} s for one period; error = Euclidean distance of the true tip to "
-           "y_ref every 10 ms. DeePC in the firmware (condensed QP), KMPC and the model-based controller on the "
+           f"y_ref every 10 ms. {_curve_text(res.get('static_curve'))} DeePC in the firmware (condensed QP), KMPC and the model-based controller on the "
            f"host (pressure set-points to the firmware). T_ini {p['T_ini']}, N {p['N']}, {p['sample_hz']:g} Hz.", "",
-           "| controller | variant | H_L / H_bar | mean error (mm) | max (mm) | RMS (mm) | fw QP vars | "
-           "fw QP iters/step | host uncondensed QP (ms) | notes |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "| controller | variant | H_L / H_bar | mean error (mm) | max (mm) | RMS (mm) | "
+           f"mean from {SETTLED_FROM_S:g} s (mm) | fw QP vars | fw QP iters/step | host uncondensed QP (ms) | notes |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         notes = []
         if r.get("solver_status"):
@@ -368,7 +474,8 @@ def markdown(res: dict) -> str:
         if r.get("final_state") not in (None, "PRESSURE", "PREDICTIVE"):
             notes.append(f"ended {r['final_state']}")
         out.append(f"| {r['controller']} | {r['variant']} | {r.get('matrix') or '/'} | {_f(r['mean_error_mm'])} | "
-                   f"{_f(r['max_error_mm'])} | {_f(r['rms_error_mm'])} | {r.get('fw_qp_variables') or '-'} | "
+                   f"{_f(r['max_error_mm'])} | {_f(r['rms_error_mm'])} | {_f(r.get('mean_error_after_start_mm'))} | "
+                   f"{r.get('fw_qp_variables') or '-'} | "
                    f"{_f(r.get('fw_iterations_mean'), 1)} | {_f(r.get('uncondensed_ms'), 1)} | {'; '.join(notes)} |")
     out += ["", f"**Goal**: {res['goal']['text']}", "",
             "fw QP iters/step: the firmware solver's ADMM iterations (0: its active-set step solved the "
@@ -425,15 +532,35 @@ def _plot_time(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _read_csv(path, tcol, zcol):
+def _read_log(path):
+    """(t, tip_x, tip_z) of a run's log: the firmware runs' (t, tip_x, tip_z, every tick) or the
+    host runs' (t_s, tip_x_m, tip_z_m, every 10 ms)."""
     import csv
 
-    t, z = [], []
+    t, x, z = [], [], []
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            t.append(float(row[tcol]))
-            z.append(float(row[zcol]))
-    return np.array(t), np.array(z)
+            t.append(float(row.get("t", row.get("t_s"))))
+            x.append(float(row.get("tip_x", row.get("tip_x_m"))))
+            z.append(float(row.get("tip_z", row.get("tip_z_m"))))
+    return np.array(t), np.array(x), np.array(z)
+
+
+def _mean_error_after(log_path, ref, t0: float, skip_s: float):
+    """Mean Euclidean error (mm) of a run's true tip against y_ref at the score instants (every
+    10 ms) from ``skip_s`` into the reference; None without a log."""
+    if not log_path or not Path(log_path).is_file():
+        return None
+    t, x, z = _read_log(log_path)
+    tau = t - t0
+    k = np.round(tau * 100.0)
+    keep = (tau >= skip_s - 1e-9) & (np.abs(tau * 100.0 - k) < 1e-6)
+    if not keep.any():
+        return None
+    xi, zi = ref.ws["x_index"], ref.ws["z_index"]
+    e = [math.hypot(a - yr[xi], b - yr[zi]) for a, b, yr in
+         ((a, b, ref(c)) for a, b, c in zip(x[keep], z[keep], k[keep] / 100.0))]
+    return 1e3 * float(np.mean(e))
 
 
 def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> None:
@@ -447,12 +574,12 @@ def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> N
     biggest = max((r["g_dim"] for r in dee if r["family"] == "full"), default=None)
     for r in dee:  # the paper's Figs. 5-6: the full matrix, every truncation, every reduction
         if r["family"] != "full" or r["g_dim"] == biggest:
-            t, z = _read_csv(r["log"], "t", "tip_z")
+            t, _, z = _read_log(r["log"])
             ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}")
     for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based"), ("model-based, bumpless", "model_based_bumpless")):
         f = out / sub / "log.csv"
         if f.is_file():
-            t, z = _read_csv(f, "t_s", "tip_z_m")
+            t, _, z = _read_log(f)
             ax.plot(t, -1e3 * z, lw=1, label=name)
     tt = np.linspace(t0, t0 + ref.period_s, 400)
     ax.plot(tt, [-1e3 * ref(t - t0)[ref.ws["z_index"]] for t in tt], "k--", lw=1.5, label="reference")

@@ -10,6 +10,15 @@ percentile): centre at (280 - 240) / 90 of the range, amplitude 25 / 90 of it, p
 :func:`workspace_from_data` makes the description (stored in a model artifact's meta by
 ``softloop train``); :class:`SineReference` evaluates y_ref(t) and the open-loop feed-forward
 u_ff(t) = g(z_ref(t)) the pressure-only baseline runs on.
+
+Fitted to babbling, f and g are the curve of a moving arm: on the planar arm the cubic through
+its ramps lies up to 3.6 mm (mean 2.0 mm over the sinusoid) beside the tip positions the arm
+can hold, so part of every controller's error is the reference's, not the controller's. The
+paper's f is meant to make the reference feasible; :func:`static_sweep` measures the arm's
+quasi-static curve through the firmware (the one input stepped up and back down, each level held
+until the arm settles, the mocap averaged) and :func:`with_static_curve` puts it in a workspace:
+f and g then interpolate the settled points (monotone piecewise cubic, MATLAB's
+``interp1(..., 'pchip')``), the sinusoid keeps the data's z range.
 """
 
 from __future__ import annotations
@@ -59,6 +68,108 @@ def workspace_from_data(us, ys, output_names=None) -> dict:
             "note": "x = f(z) and u = g(z), cubic least squares in s = (z - z_lo) / (z_hi - z_lo)"}
 
 
+def static_sweep(robot: str = "planar_arm", u_range=None, levels: int = 24, settle_s: float = 4.0,
+                 average_s: float = 1.0, link: str = "serial-socket", seed: int = 0, progress: bool = False) -> dict:
+    """The quasi-static curve of a one-input arm, measured through the firmware (lockstep).
+
+    The input is stepped up through ``levels`` evenly spaced set-points over ``u_range``
+    (default: the input's whole range) and back down; each level is held ``settle_s`` and the
+    mocap then averaged over ``average_s``. Returns {"u": (n, 1), "y": (n, p), "direction",
+    "output_names", ...} as lists (JSON-able), one row per visited level.
+    """
+    from host.errors import SoftLoopError
+    from host.hil_sim.lockstep import LockstepSession
+
+    if int(levels) < 4:
+        raise DataError(f"a static sweep needs at least 4 levels, got {levels}")
+    if not (settle_s > 0 and average_s > 0 and math.isfinite(settle_s) and math.isfinite(average_s)):
+        raise DataError(f"settle and averaging times must be finite and > 0 (got {settle_s}, {average_s})")
+    with LockstepSession(robot, link=link, seed=seed) as s:
+        if len(s.space.names) != 1:
+            raise SoftLoopError(f"a static sweep for the sine reference needs a one-input robot, {robot} has "
+                                f"{len(s.space.names)} inputs")
+        lo, hi = (s.space.lo[0], s.space.hi[0]) if u_range is None else (float(u_range[0]), float(u_range[1]))
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+            raise DataError(f"the sweep's input range must be finite and increasing, got [{lo}, {hi}]")
+        grid = np.linspace(lo, hi, int(levels))
+        plan = [(float(u), "up") for u in grid] + [(float(u), "down") for u in grid[-2::-1]]
+        rate = float(s.cfg.mocap.rate_hz)
+        n_avg = max(1, int(round(average_s * rate)))
+        bar = None
+        if progress:
+            import sys
+
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(plan), unit="level", file=sys.stderr, leave=False, desc="static sweep")
+        us, ys, dirs = [], [], []
+        for u, d in plan:
+            s.set_inputs([u])
+            s.advance(settle_s)
+            acc = np.zeros(len(s.mocap()))
+            for _ in range(n_avg):
+                s.advance(1.0 / rate)
+                acc += np.asarray(s.mocap(), dtype=float)
+            us.append([u])
+            ys.append((acc / n_avg).tolist())
+            dirs.append(d)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        names = list(s.cfg.robot.outputs)
+    return {"robot": robot, "u": us, "y": ys, "direction": dirs, "output_names": names, "settle_s": float(settle_s),
+            "average_s": float(average_s), "levels": int(levels)}
+
+
+def with_static_curve(ws: dict, sweep: dict) -> dict:
+    """``ws`` with f and g from a static sweep (:func:`static_sweep`): the levels' settled tip
+    positions, the up and down visits of a level averaged, interpolated in z (pchip) by
+    :class:`SineReference`. The sinusoid's z range stays the workspace's. Refuses a sweep that is
+    not finite, whose z is not monotone in the input (no single-valued x = f(z)) or that does not
+    reach the sinusoid's z range."""
+    try:
+        u = np.asarray(sweep["u"], dtype=float)
+        y = np.asarray(sweep["y"], dtype=float)
+    except (KeyError, TypeError, ValueError) as e:
+        raise DataError(f"not a static sweep ({e})") from None
+    if u.ndim == 1:
+        u = u[:, None]
+    if u.ndim != 2 or y.ndim != 2 or len(u) != len(y) or y.shape[1] != ws["p"] or u.shape[1] != ws["m"]:
+        raise DataError(f"the static sweep's shapes u {u.shape}, y {y.shape} do not fit a workspace of "
+                        f"{ws['m']} input(s) and {ws['p']} outputs")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise DataError("the static sweep has non-finite values")
+    xi, zi = ws["x_index"], ws["z_index"]
+    levels, inv = np.unique(u, axis=0, return_inverse=True)
+    inv = np.asarray(inv).reshape(-1)
+    if len(levels) < 4:
+        raise DataError(f"the static sweep has {len(levels)} distinct levels, at least 4 are needed")
+    pts = np.array([y[inv == i][:, [xi, zi]].mean(axis=0) for i in range(len(levels))])
+    hyst = max((float(np.ptp(y[inv == i][:, [xi, zi]], axis=0).max()) for i in range(len(levels))), default=0.0)
+    order = np.argsort(pts[:, 1])
+    x, z, uu = pts[order, 0], pts[order, 1], levels[order]
+    if not (np.all(np.diff(z) > 0) and (np.all(np.diff(uu[:, 0]) > 0) or np.all(np.diff(uu[:, 0]) < 0))):
+        raise DataError("the static sweep's tip z is not monotone in the input: no single-valued x = f(z) "
+                        "for the sine reference")
+    lo, hi = SineReference(ws).z_span()
+    if z[0] > lo or z[-1] < hi:
+        raise DataError(f"the static sweep reaches z in [{1e3 * z[0]:.1f}, {1e3 * z[-1]:.1f}] mm, the sinusoid "
+                        f"needs [{1e3 * lo:.1f}, {1e3 * hi:.1f}] mm: widen the sweep's input range")
+    out = dict(ws)
+    out["curve"] = {"z": z.tolist(), "x": x.tolist(), "u": uu.T.tolist(), "source": "static sweep",
+                    "levels": int(len(levels)), "hysteresis_max_m": hyst,
+                    "settle_s": sweep.get("settle_s"), "average_s": sweep.get("average_s")}
+    # how far the data's cubic is from the settled curve over the sinusoid's span
+    zz = np.linspace(lo, hi, 201)
+    cubic = np.polyval(np.asarray(ws["poly_x_of_z"], dtype=float), (zz - ws["z_lo"]) / (ws["z_hi"] - ws["z_lo"]))
+    off = np.abs(cubic - SineReference(out).x_of_z(zz))
+    out["curve"]["cubic_offset_mean_m"] = float(off.mean())
+    out["curve"]["cubic_offset_max_m"] = float(off.max())
+    out["note"] = "x = f(z) and u = g(z): pchip through a static sweep's settled points; z range from the data"
+    return out
+
+
 class SineReference:
     """y_ref(t) on the arm's measured Z-X curve, the paper's sinusoid in proportion.
 
@@ -87,10 +198,29 @@ class SineReference:
         self._cu = [np.asarray(c, dtype=float) for c in ws["poly_u_of_z"]]
         self._u_lo = np.asarray(ws["u_min"], dtype=float)
         self._u_hi = np.asarray(ws["u_max"], dtype=float)
+        self._fx = self._fu = None
+        curve = ws.get("curve")
+        if curve:  # the settled points of a static sweep (with_static_curve)
+            from scipy.interpolate import PchipInterpolator
+
+            z = np.asarray(curve["z"], dtype=float)
+            self._fx = PchipInterpolator(z, np.asarray(curve["x"], dtype=float), extrapolate=True)
+            self._fu = [PchipInterpolator(z, np.asarray(c, dtype=float), extrapolate=True) for c in curve["u"]]
 
     def z(self, t: float) -> float:
         pz = self.pz_center + self.pz_amp * math.sin(2.0 * math.pi * t / self.period_s)
         return -pz if self.down else pz
+
+    def z_span(self) -> tuple[float, float]:
+        """The lowest and highest z the sinusoid visits (m)."""
+        a, b = self.pz_center - self.pz_amp, self.pz_center + self.pz_amp
+        return (-b, -a) if self.down else (a, b)
+
+    def x_of_z(self, z):
+        """f(z): the reference's x for z (arrays too)."""
+        if self._fx is not None:
+            return self._fx(z)
+        return np.polyval(self._cx, self._s(z))
 
     def _s(self, z: float) -> float:
         return (z - self.ws["z_lo"]) / (self.ws["z_hi"] - self.ws["z_lo"])
@@ -100,16 +230,21 @@ class SineReference:
         z = self.z(t)
         y = [0.0] * self.ws["p"]
         y[self.ws["z_index"]] = z
-        y[self.ws["x_index"]] = float(np.polyval(self._cx, self._s(z)))
+        y[self.ws["x_index"]] = float(self.x_of_z(z))
         return y
 
     def feedforward(self, t: float) -> list:
         """u_ff(t) = g(z_ref(t)): the static map's input for the reference (the open-loop baseline)."""
-        s = self._s(self.z(t))
-        u = [float(np.polyval(c, s)) for c in self._cu]
+        z = self.z(t)
+        if self._fu is not None:
+            u = [float(f(z)) for f in self._fu]
+        else:
+            u = [float(np.polyval(c, self._s(z))) for c in self._cu]
         return [float(min(max(v, lo), hi)) for v, lo, hi in zip(u, self._u_lo, self._u_hi)]
 
     def describe(self) -> dict:
         return {"kind": "sine", "period_s": self.period_s, "pz_center_m": self.pz_center, "pz_amplitude_m": self.pz_amp,
                 "paper": "Z = 25 sin(0.02 pi t) + 280 mm in p_z [240, 330] mm, scaled to the data's z range",
-                "z_range_m": [self.ws["z_lo"], self.ws["z_hi"]]}
+                "z_range_m": [self.ws["z_lo"], self.ws["z_hi"]],
+                "curve": ("static sweep: pchip through the settled points" if self._fx is not None
+                          else "cubic least squares on the training data")}
