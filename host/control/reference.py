@@ -12,8 +12,8 @@ percentile): centre at (280 - 240) / 90 of the range, amplitude 25 / 90 of it, p
 u_ff(t) = g(z_ref(t)) the pressure-only baseline runs on.
 
 Fitted to babbling, f and g are the curve of a moving arm: on the planar arm the cubic through
-its ramps lies up to 3.6 mm (mean 2.0 mm over the sinusoid) beside the tip positions the arm
-can hold, so part of every controller's error is the reference's, not the controller's. The
+its ramps lies 2.7 mm in x (mean over the sinusoid, up to 4.2 mm) beside the tip positions the
+arm can hold, so part of every controller's error is the reference's, not the controller's. The
 paper's f is meant to make the reference feasible; :func:`static_sweep` measures the arm's
 quasi-static curve through the firmware (the one input stepped up and back down, each level held
 until the arm settles, the mocap averaged) and :func:`with_static_curve` puts it in a workspace:
