@@ -216,6 +216,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     # the sinusoid in the training data's z range, on the arm's settled curve
     ws = workspace_from_data([t.u for t in ds.train], [t.y for t in ds.train], ds.output_names)
     say(f"static sweep for the reference: {p['sweep_levels']} levels up and down, {p['sweep_settle_s']:g} s each")
+    # its own noise stream (seed + 11), apart from the babbling's (seed) and the identification's (seed + 7)
     sweep = static_sweep("planar_arm", u_range=(ws["u_min"][0], ws["u_max"][0]), levels=p["sweep_levels"],
                          settle_s=p["sweep_settle_s"], average_s=p["sweep_average_s"], link=link, seed=seed + 11)
     atomic_write_text(out / "static_sweep.json", json.dumps(sweep, indent=1))
@@ -381,7 +382,9 @@ def seeds_summary(runs) -> dict:
     met = sum(e["goal_met"] for e in per)
     lines = ["# DeePC comparison over seeds", "",
              "Each seed: new babbling data, identification record, static sweep and run noise "
-             "(`softloop experiment deepc-table --seed N`, folder seed_N). Mean Euclidean error (mm).", "",
+             "(`softloop experiment deepc-table --seed N`, folder seed_N). Mean Euclidean error (mm); the SVD "
+             "column is the smallest r whose error is within 1.5 x the full matrix's; the ratios are full-size "
+             "DeePC over model-based (eq. 16 as printed), the same for the means from 5 s on, and DeePC over the bumpless start.", "",
              "| seed | " + " | ".join(lbl for _, lbl in _SEED_ROWS) + " | ratio (goal <= 0.5) | ratio from 5 s | "
              "ratio vs bumpless |", "|---" * (len(_SEED_ROWS) + 4) + "|"]
     for e in per:
