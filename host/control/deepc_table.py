@@ -363,15 +363,15 @@ def seeds_summary(runs) -> dict:
         ent = {"seed": sd, "goal_met": bool(res["goal"]["met"]), "ratio": res["goal"]["ratio"],
                "ratio_after_start": res["goal"].get("ratio_after_start"),
                "ratio_bumpless": res["goal"].get("ratio_bumpless"), "rows": {}}
-        full_cols = max((r["g_dim"] for r in rows if r["family"] == "full"), default=None)
+        full = max((r for r in rows if r["family"] == "full"), key=lambda r: r["g_dim"], default=None)
         for fam, _ in _SEED_ROWS:
             cand = [r for r in rows if r["family"] == fam]
             if fam == "full":
-                cand = [r for r in cand if r["g_dim"] == full_cols]
+                cand = [full] if full else []
             elif fam == "svd":
                 # the smallest r whose error stays within 1.5 x the full matrix's (the paper's
                 # "minimum dimension" read off its Fig. 6)
-                ref_e = next((r["mean_error_mm"] for r in rows if r["family"] == "full" and r["g_dim"] == full_cols), None)
+                ref_e = full["mean_error_mm"] if full else None
                 cand = sorted((r for r in cand if ref_e and r["mean_error_mm"] <= 1.5 * ref_e), key=lambda r: r["g_dim"])
             if cand:
                 r = cand[0]
@@ -561,8 +561,10 @@ def _mean_error_after(log_path, ref, t0: float, skip_s: float):
     if not keep.any():
         return None
     xi, zi = ref.ws["x_index"], ref.ws["z_index"]
-    e = [math.hypot(a - yr[xi], b - yr[zi]) for a, b, yr in
-         ((a, b, ref(c)) for a, b, c in zip(x[keep], z[keep], k[keep] / 100.0))]
+    e = []
+    for a, b, tt in zip(x[keep], z[keep], k[keep] / 100.0):
+        yr = ref(tt)
+        e.append(math.hypot(a - yr[xi], b - yr[zi]))
     return 1e3 * float(np.mean(e))
 
 

@@ -198,7 +198,6 @@ class SineReference:
         self._cu = [np.asarray(c, dtype=float) for c in ws["poly_u_of_z"]]
         self._u_lo = np.asarray(ws["u_min"], dtype=float)
         self._u_hi = np.asarray(ws["u_max"], dtype=float)
-        self._fx = self._fu = None
         curve = ws.get("curve")
         if curve:  # the settled points of a static sweep (with_static_curve)
             from scipy.interpolate import PchipInterpolator
@@ -206,6 +205,11 @@ class SineReference:
             z = np.asarray(curve["z"], dtype=float)
             self._fx = PchipInterpolator(z, np.asarray(curve["x"], dtype=float), extrapolate=True)
             self._fu = [PchipInterpolator(z, np.asarray(c, dtype=float), extrapolate=True) for c in curve["u"]]
+            self._curve = "static sweep: pchip through the settled points"
+        else:  # the cubics of workspace_from_data
+            self._fx = lambda z: np.polyval(self._cx, self._s(z))
+            self._fu = [lambda z, c=c: np.polyval(c, self._s(z)) for c in self._cu]
+            self._curve = "cubic least squares on the training data"
 
     def z(self, t: float) -> float:
         pz = self.pz_center + self.pz_amp * math.sin(2.0 * math.pi * t / self.period_s)
@@ -218,9 +222,7 @@ class SineReference:
 
     def x_of_z(self, z):
         """f(z): the reference's x for z (arrays too)."""
-        if self._fx is not None:
-            return self._fx(z)
-        return np.polyval(self._cx, self._s(z))
+        return self._fx(z)
 
     def _s(self, z: float) -> float:
         return (z - self.ws["z_lo"]) / (self.ws["z_hi"] - self.ws["z_lo"])
@@ -236,15 +238,11 @@ class SineReference:
     def feedforward(self, t: float) -> list:
         """u_ff(t) = g(z_ref(t)): the static map's input for the reference (the open-loop baseline)."""
         z = self.z(t)
-        if self._fu is not None:
-            u = [float(f(z)) for f in self._fu]
-        else:
-            u = [float(np.polyval(c, self._s(z))) for c in self._cu]
+        u = [float(f(z)) for f in self._fu]
         return [float(min(max(v, lo), hi)) for v, lo, hi in zip(u, self._u_lo, self._u_hi)]
 
     def describe(self) -> dict:
         return {"kind": "sine", "period_s": self.period_s, "pz_center_m": self.pz_center, "pz_amplitude_m": self.pz_amp,
                 "paper": "Z = 25 sin(0.02 pi t) + 280 mm in p_z [240, 330] mm, scaled to the data's z range",
                 "z_range_m": [self.ws["z_lo"], self.ws["z_hi"]],
-                "curve": ("static sweep: pchip through the settled points" if self._fx is not None
-                          else "cubic least squares on the training data")}
+                "curve": self._curve}
