@@ -24,7 +24,7 @@ import numpy as np
 
 from host.codegen.header import INFTY, model_hash
 from host.learn.datasets import Dataset
-from host.learn.deepc import DeePC, deepc_data, truncate_columns
+from host.learn.deepc import DeePC, IncrementalDeePC, deepc_data, incremental_data, truncate_columns
 from host.learn.errors import DataError, ModelError
 from host.learn.model import ARTIFACT_VERSION
 
@@ -74,7 +74,7 @@ def _per_channel(v, k: int, name: str) -> np.ndarray:
 
 def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: float = 1000.0,
                 lambda_g: float = 300.0, Q=0.1, R=1e-5, u_min=None, u_max=None, du_max=None, outputs=None,
-                n: int | None = None, truncate: int | None = None):
+                n: int | None = None, truncate: int | None = None, incremental: bool = False):
     """DeePC from the training trials of ``ds``; returns (artifact, controller).
 
     Parameters
@@ -91,6 +91,9 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     n : int or None         state dimension for the persistency check (order T_ini + N + n)
     truncate : int or None  keep only the first ``truncate`` Hankel columns (plain truncation, the
                             paper's comparison for the SVD reduction; not with r)
+    incremental : bool      the offset-free DeePC (host.learn.deepc.IncrementalDeePC): the same
+                            problem on the input and output increments; the header then has
+                            SL_MODEL_DEEPC_INCREMENTAL 1 and the array F_prev
 
     Raises NotPersistentlyExcitingError (too little / too poor data, with the ranks), ModelError.
     """
@@ -100,7 +103,7 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     oi = select_outputs(ds, outputs)
     trials = [(tr.u, tr.y[:, oi]) for tr in train]
     m, p = ds.m, len(oi)
-    data = deepc_data(trials, T_ini, N, n=n)
+    data = (incremental_data if incremental else deepc_data)(trials, T_ini, N, n=n)
     rows, cols = data.H.shape
     r_given = r
     if truncate is not None:
@@ -116,22 +119,27 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     lo = u_all.min(axis=0) if u_min is None else _per_channel(u_min, m, "u_min")
     hi = u_all.max(axis=0) if u_max is None else _per_channel(u_max, m, "u_max")
     dmax = None if du_max is None else _per_channel(du_max, m, "du_max")
-    ctl = DeePC(data, T_ini, N, Q=Q, R=R, lambda_y=lambda_y, lambda_g=lambda_g, u_min=lo, u_max=hi, du_max=dmax,
-                r=None if r is None else int(r))
+    ctl = (IncrementalDeePC if incremental else DeePC)(data, T_ini, N, Q=Q, R=R, lambda_y=lambda_y,
+                                                       lambda_g=lambda_g, u_min=lo, u_max=hi, du_max=dmax,
+                                                       r=None if r is None else int(r))
     settings = {"T_ini": int(T_ini), "N": int(N), "r": None if r is None else int(r),
                 "r_requested": r_given if r_given in (None, "auto") else int(r_given),
                 "lambda_y": float(lambda_y), "lambda_g": float(lambda_g),
                 "Q": np.asarray(Q, dtype=float).tolist(), "R": np.asarray(R, dtype=float).tolist(),
                 "u_min": lo.tolist(), "u_max": hi.tolist(), "du_max": None if dmax is None else dmax.tolist(),
                 "n_check": n, "truncate": None if truncate is None else int(truncate)}
+    if incremental:
+        settings["incremental"] = True
     extra = {"hankel_rows": int(rows), "hankel_columns": int(cols), "trial_columns": data.trial_columns,
              "train_trials": len(train), "output_index": oi,
              "pe_rank": None if data.pe is None else int(data.pe["rank"])}
     return deepc_artifact(ctl, ds, settings, oi, extra), ctl
 
 
-def deepc_artifact(ctl: DeePC, ds: Dataset, settings: dict, output_index=None, extra=None) -> dict:
-    """The artifact of a DeePC controller (arrays of the header contract + host extras, meta)."""
+def deepc_artifact(ctl, ds: Dataset, settings: dict, output_index=None, extra=None) -> dict:
+    """The artifact of a DeePC or offset-free DeePC controller (arrays of the header contract +
+    host extras, meta; ``incremental`` 1 in the meta and F_prev, M_prev in the arrays for the
+    offset-free one)."""
     C = ctl.condense()
     m, p, Ti, Nh = ctl.m, ctl.p, ctl.T_ini, ctl.N
     Nm = Nh * m
@@ -151,19 +159,25 @@ def deepc_artifact(ctl: DeePC, ds: Dataset, settings: dict, output_index=None, e
               "u_min": per_input(C["u_min"], "u_min"), "u_max": per_input(C["u_max"], "u_max"),
               "du_max": per_input(C["du_max"], "du_max") if rate else np.full(m, INFTY),
               "F_uref": C["F_uref"], "M": C["M"], "M_ini": C["M_ini"], "M_ref": C["M_ref"]}
+    inc = isinstance(ctl, IncrementalDeePC)
+    if inc:
+        arrays["F_prev"], arrays["M_prev"] = C["F_prev"], C["M_prev"]
     if ctl.data.singular_values is not None:
         arrays["singular_values"] = ctl.data.singular_values
     dims = {"nu": m, "ny": p, "nx": 0, "t_ini": Ti, "horizon": Nh, "qp_n": Nm, "qp_m": Nm if rate else 0}
+    if inc:
+        dims["incremental"] = 1
     oi = list(range(p)) if output_index is None else list(output_index)
     names = ds.output_names
-    meta = {"format": "softloop-model", "version": ARTIFACT_VERSION, "kind": "deepc", "method": "deepc",
+    meta = {"format": "softloop-model", "version": ARTIFACT_VERSION, "kind": "deepc",
+            "method": "deepc offset-free (increments)" if inc else "deepc",
             **dims, "m": m, "p": p, "dt": float(ds.dt),
             "units": {"u": ds.units.get("u", ""), "y": ds.units.get("y", ""), "t": ds.units.get("t", "s")},
             "input_names": list(ds.input_names),
             "output_names": [names[i] for i in oi] if len(names) == ds.p else [str(i) for i in oi],
             "robot": ds.robot, "dataset": ds.source, "settings": settings, "columns": int(ctl.c),
             "eig_H": list(C["eig_H"]), "cond_H": C["cond_H"], **(extra or {}),
-            "hash": f"0x{model_hash(dims, arrays):08X}"}
+            "hash": f"0x{model_hash(dims, arrays, 'deepc_inc' if inc else 'deepc'):08X}"}
     ws = _workspace(ds, oi, meta["output_names"])
     if ws is not None:
         meta["workspace"] = ws

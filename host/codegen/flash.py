@@ -38,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from host.codegen.header import CONTRACT_ARRAYS, DIM_KEYS, KIND_CODES, ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, model_hash
+from host.codegen.header import (KIND_CODES, ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, contract_arrays, dim_keys,
+                                 model_hash)
 from host.errors import SoftLoopError
 
 __all__ = ["TARGETS", "AVR_DEEPC_MSG", "FlashError", "ModelHeader", "read_header", "default_build_dir",
@@ -178,6 +179,8 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
     dims["nz_ini"] = _int_value(macros, "SL_MODEL_NZ_INI")
     if "SL_MODEL_NU_PHYS" in need:
         dims["nu_phys"] = _int_value(macros, "SL_MODEL_NU_PHYS")
+    if "SL_MODEL_DEEPC_INCREMENTAL" in macros:  # offset-free DeePC: T_ini + 1 past samples
+        dims["incremental"] = _int_value(macros, "SL_MODEL_DEEPC_INCREMENTAL")
     kind = _int_value(macros, "SL_MODEL_KIND")
     h = _int_value(macros, "SL_MODEL_HASH")
     hdr = ModelHeader(path=path, kind=kind, hash=h, dims=dims, dt_s=_float_value(macros, "SL_MODEL_DT_S"))
@@ -209,13 +212,20 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
         want = {"H": (d["qp_n"] * d["qp_n"], "SL_QP_N * SL_QP_N"),
                 "F_ini": (d["qp_n"] * d["nz_ini"], "SL_QP_N * SL_MODEL_NZ_INI"),
                 "F_ref": (d["qp_n"] * d["horizon"] * d["ny"], "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY"),
+                "F_prev": (d["qp_n"] * d["nu"], "SL_QP_N * SL_MODEL_NU"),
                 "A_con": (d["qp_m"] * d["qp_n"], "SL_QP_M * SL_QP_N"),
                 "u_min": (d["nu"], "SL_MODEL_NU"), "u_max": (d["nu"], "SL_MODEL_NU"),
                 "du_max": (d["nu"], "SL_MODEL_NU")}
-        problems += _check_arrays(macros, arrays, CONTRACT_ARRAYS, want, d["qp_m"])
+        inc = "incremental" in d
+        if inc and d["incremental"] != 1:
+            problems.append(f"SL_MODEL_DEEPC_INCREMENTAL = {d['incremental']}: it is 1 when defined")
+        if not inc and "F_prev" in arrays:
+            problems.append("sl_model_F_prev is present but SL_MODEL_DEEPC_INCREMENTAL is not defined")
+        hk = "deepc_inc" if inc else "deepc"
+        problems += _check_arrays(macros, arrays, contract_arrays(hk), want, d["qp_m"])
         hdr.arrays = {k: v for k, (_, v) in arrays.items()}
         if not problems:
-            problems += _check_hash(h, model_hash({k: d[k] for k in DIM_KEYS}, hdr.arrays))
+            problems += _check_hash(h, model_hash({k: d[k] for k in dim_keys(hk)}, hdr.arrays, hk))
     if kind == KIND_CODES["rom_mpc"]:
         problems += _check_rom(text, macros, dims, arrays, h, hdr)
     if problems:

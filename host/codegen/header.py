@@ -20,6 +20,17 @@ Arrays, in header (and hash) order, with their shapes:
 ``SL_MODEL_HASH`` is FNV-1a 32-bit over the little-endian bytes of the dimensions NU, NY, NX,
 T_INI, HORIZON, QP_N, QP_M as uint32, then every array as float32 in the order above.
 
+Offset-free DeePC (``incremental`` 1 in the artifact's meta; host.learn.deepc.IncrementalDeePC)
+defines ``SL_MODEL_DEEPC_INCREMENTAL 1u`` and one more array, and its linear term is::
+
+    q = F_ini z_d + F_ref (y_ref - 1 (x) y(t-1)) + F_prev u_prev
+    z_d = [du_ini; dy_ini], du(k) = u(k) - u(k-1) for k = t-T_ini .. t-1 (T_ini + 1 past samples)
+    F_prev (QP_N, NU)             after F_ref in header and hash order
+
+Its hash covers the dimensions as above plus INCREMENTAL (1) as uint32 after QP_M, then the
+arrays H, F_ini, F_ref, F_prev, A_con, u_min, u_max, du_max. U, the box and the rate rows are
+the same as for the paper's DeePC.
+
 Floats are printed with 9 significant digits (``%.9g``), so float32 values round-trip exactly;
 a value that ``%.9g`` prints without a '.' or an exponent gets ``.0`` (``1`` -> ``1.0f``), since
 ``1f`` is not a C floating constant.
@@ -71,7 +82,8 @@ from host.learn.errors import ModelError
 
 __all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "ROM_CONTRACT_ARRAYS", "ROM_DIM_KEYS",
            "contract_arrays", "dim_keys", "check_input_map", "CodegenError", "fnv1a32", "model_hash",
-           "format_float", "check_observer", "validate_artifact", "render_header", "write_header",
+           "format_float", "check_observer", "validate_artifact", "render_header", "write_header", "hash_kind",
+           "INC_CONTRACT_ARRAYS", "INC_DIM_KEYS",
            "parse_header_arrays", "parse_header_macros"]
 
 #: SL_MODEL_GENERATOR_VERSION (the softloop version that writes the header)
@@ -84,6 +96,9 @@ DIM_KEYS = ("nu", "ny", "nx", "t_ini", "horizon", "qp_n", "qp_m")
 ROM_CONTRACT_ARRAYS = ("A", "B", "C", "D", "L", "T", "u_op", "y_op", "H", "F_x", "F_ref", "F_p", "A_con",
                        "v_min", "v_max", "dv_max")
 ROM_DIM_KEYS = DIM_KEYS + ("nu_phys",)
+#: offset-free DeePC (hash kind "deepc_inc"; meta kind "deepc" with incremental 1): its arrays and dimensions
+INC_CONTRACT_ARRAYS = ("H", "F_ini", "F_ref", "F_prev", "A_con", "u_min", "u_max", "du_max")
+INC_DIM_KEYS = DIM_KEYS + ("incremental",)
 #: the DBC's MODEL_INFO.KIND value table
 KIND_CODES = {"deepc": 1, "rom_mpc": 2}
 #: a bound at or beyond this magnitude is infinite for the firmware (SL_QP_INFTY)
@@ -107,13 +122,19 @@ def fnv1a32(data: bytes) -> int:
 
 
 def contract_arrays(kind: str = "deepc") -> tuple:
-    """The contract's arrays of a kind, in header and hash order."""
-    return ROM_CONTRACT_ARRAYS if kind == "rom_mpc" else CONTRACT_ARRAYS
+    """The contract's arrays of a kind ("deepc", "deepc_inc": offset-free, "rom_mpc"), in header
+    and hash order."""
+    return {"rom_mpc": ROM_CONTRACT_ARRAYS, "deepc_inc": INC_CONTRACT_ARRAYS}.get(kind, CONTRACT_ARRAYS)
 
 
 def dim_keys(kind: str = "deepc") -> tuple:
     """The hashed dimensions of a kind, in hash order (meta keys)."""
-    return ROM_DIM_KEYS if kind == "rom_mpc" else DIM_KEYS
+    return {"rom_mpc": ROM_DIM_KEYS, "deepc_inc": INC_DIM_KEYS}.get(kind, DIM_KEYS)
+
+
+def hash_kind(meta: dict) -> str:
+    """The hash kind of an artifact's meta: "deepc_inc" for an offset-free DeePC, else its kind."""
+    return "deepc_inc" if meta.get("kind") == "deepc" and meta.get("incremental") else str(meta.get("kind"))
 
 
 def _hash_bytes(dims: dict, arrays32: dict, kind: str = "deepc") -> bytes:
@@ -332,7 +353,10 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
             raise CodegenError("rom_mpc artifact has no condensed QP (arrays H, F_x, F_ref, F_p are missing): make "
                                "it with host.codegen.rom_artifact (softloop train rom-mpc)")
         return _validate_rom(meta, arrays)
-    dims = {k: _dim(meta, k) for k in DIM_KEYS}
+    hk = hash_kind(meta)
+    if meta.get("incremental") not in (None, 0, 1, False, True):
+        raise CodegenError(f"'incremental' in the artifact's meta must be 0 or 1, got {meta.get('incremental')!r}")
+    dims = {k: _dim(meta, k) for k in dim_keys(hk)}
     nu, ny, nx, ti, nh, qn, qm = (dims[k] for k in DIM_KEYS)
     for k in ("nu", "ny", "t_ini", "horizon", "qp_n"):
         if dims[k] < 1:
@@ -345,13 +369,15 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
         raise CodegenError(f"dimension 'qp_m' = {qm} must be 0 (no rate limit) or horizon * nu = {nh * nu} "
                            "(one rate row per input and step)")
     _check_dt(meta)
-    shapes = {"H": (qn, qn), "F_ini": (qn, ti * (nu + ny)), "F_ref": (qn, nh * ny), "A_con": (qm, qn),
-              "u_min": (nu,), "u_max": (nu,), "du_max": (nu,)}
-    out = _shaped(arrays, CONTRACT_ARRAYS, shapes, qm,
+    shapes = {"H": (qn, qn), "F_ini": (qn, ti * (nu + ny)), "F_ref": (qn, nh * ny), "F_prev": (qn, nu),
+              "A_con": (qm, qn), "u_min": (nu,), "u_max": (nu,), "du_max": (nu,)}
+    if hk != "deepc_inc" and "F_prev" in arrays:
+        raise CodegenError("array F_prev belongs to an offset-free DeePC, but the meta does not say 'incremental': 1")
+    out = _shaped(arrays, contract_arrays(hk), shapes, qm,
                   f"nu={nu}, ny={ny}, t_ini={ti}, horizon={nh}, qp_n={qn}, qp_m={qm}")
     _check_hessian(out["H"], "increase R or lambda_g")
     _check_bounds(out, "u", "input")
-    h = model_hash(dims, out)
+    h = model_hash(dims, out, hk)
     _check_meta_hash(meta, h)
     return dims, out
 
@@ -509,7 +535,9 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
     meta = artifact["meta"]
     if meta["kind"] == "rom_mpc":
         return _render_rom(dims, a, meta, source, name)
-    h = model_hash(dims, a)
+    hk = hash_kind(meta)
+    inc = hk == "deepc_inc"
+    h = model_hash(dims, a, hk)
     u_units, y_units, _ = _units(meta)
     L = _top_comment(meta, source, name)
     kind_macro = "SL_MODEL_KIND_DEEPC" if meta["kind"] == "deepc" else "SL_MODEL_KIND_ROM_MPC"
@@ -523,8 +551,8 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
         "#define SL_MODEL_KIND_ROM_MPC 2u",
         f"#define SL_MODEL_KIND {kind_macro}",
         f"#define SL_MODEL_HASH 0x{h:08X}u   /* FNV-1a 32-bit over the little-endian bytes of: the dimension "
-        "macros' values as uint32 in the order NU, NY, NX, T_INI, HORIZON, QP_N, QP_M, then every array below "
-        "as float32 in the order listed */",
+        "macros' values as uint32 in the order NU, NY, NX, T_INI, HORIZON, QP_N, QP_M, "
+        f"{'DEEPC_INCREMENTAL, ' if inc else ''}then every array below as float32 in the order listed */",
         f"#define SL_MODEL_NU {nu}u              /* inputs m */",
         f"#define SL_MODEL_NY {ny}u              /* outputs p */",
         f"#define SL_MODEL_NX {nx}u              /* model state (0 for DeePC) */",
@@ -536,25 +564,48 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
         f"#define SL_QP_M {qm}u                 /* rate-limit rows (0 when there is no rate limit) */",
         f"#define SL_MODEL_U_UNITS {_c_string(u_units)}",
         f"#define SL_MODEL_Y_UNITS {_c_string(y_units)}",
+    ]
+    if inc:
+        L.append("#define SL_MODEL_DEEPC_INCREMENTAL 1u /* offset-free DeePC: z_ini holds increments, q has "
+                 "F_prev u_prev (below) */")
+    L += [
         "#if defined(__AVR__)",
         "#include <avr/pgmspace.h>",
         "#define SL_MODEL_CONST const PROGMEM",
         "#else",
         "#define SL_MODEL_CONST const",
         "#endif",
-        "/* QP solved every predictive step (DeePC condensed; see host/learn/deepc.py):",
-        " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref",
-        " *   z_ini = [u_ini; y_ini]: u_ini = u(t-T_ini) .. u(t-1) stacked time-major (T_ini*NU), then",
-        " *           y_ini = y(t-T_ini) .. y(t-1) stacked time-major (T_ini*NY)",
-        " *   y_ref = y_ref(t) .. y_ref(t+N-1), time-major (N*NY)",
-        " *   U = u(t) .. u(t+N-1), time-major (N*NU); u(t) is applied",
-        " *   box:  u_min <= u(t+i) <= u_max for every i",
-        " *   rate: A_con U in [-du_max, du_max] per row, the first NU rows shifted by +u_prev",
-        " *         (A_con row i*NU+j is u_j(t+i) - u_j(t+i-1); u(t-1) = u_prev enters only through the shift) */",
     ]
+    if inc:
+        L += [
+            "/* QP solved every predictive step (offset-free DeePC condensed; see host/learn/deepc.py,",
+            " * IncrementalDeePC): the paper's DeePC on the increments du(k) = u(k) - u(k-1), dy(k) = y(k) - y(k-1),",
+            " * posed in the absolute inputs U:",
+            " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref (y_ref - y(t-1) tiled) + F_prev u_prev",
+            " *   z_ini = [du_ini; dy_ini]: du(t-T_ini) .. du(t-1) stacked time-major (T_ini*NU), then",
+            " *           dy(t-T_ini) .. dy(t-1) (T_ini*NY): T_ini + 1 past samples",
+            " *   y_ref = y_ref(t) .. y_ref(t+N-1), time-major (N*NY); u_prev = u(t-1)",
+            " *   U = u(t) .. u(t+N-1), time-major (N*NU); u(t) is applied",
+            " *   box:  u_min <= u(t+i) <= u_max for every i",
+            " *   rate: A_con U in [-du_max, du_max] per row, the first NU rows shifted by +u_prev */",
+        ]
+    else:
+        L += [
+            "/* QP solved every predictive step (DeePC condensed; see host/learn/deepc.py):",
+            " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref",
+            " *   z_ini = [u_ini; y_ini]: u_ini = u(t-T_ini) .. u(t-1) stacked time-major (T_ini*NU), then",
+            " *           y_ini = y(t-T_ini) .. y(t-1) stacked time-major (T_ini*NY)",
+            " *   y_ref = y_ref(t) .. y_ref(t+N-1), time-major (N*NY)",
+            " *   U = u(t) .. u(t+N-1), time-major (N*NU); u(t) is applied",
+            " *   box:  u_min <= u(t+i) <= u_max for every i",
+            " *   rate: A_con U in [-du_max, du_max] per row, the first NU rows shifted by +u_prev",
+            " *         (A_con row i*NU+j is u_j(t+i) - u_j(t+i-1); u(t-1) = u_prev enters only through the shift) */",
+        ]
     L += _array_lines("H", "SL_QP_N * SL_QP_N", a["H"], "row-major, symmetric positive definite")
     L += _array_lines("F_ini", "SL_QP_N * SL_MODEL_NZ_INI", a["F_ini"], "row-major")
     L += _array_lines("F_ref", "SL_QP_N * SL_MODEL_HORIZON * SL_MODEL_NY", a["F_ref"], "row-major")
+    if inc:
+        L += _array_lines("F_prev", "SL_QP_N * SL_MODEL_NU", a["F_prev"], "row-major")
     if qm > 0:
         L += _array_lines("A_con", "SL_QP_M * SL_QP_N", a["A_con"], "row-major")
     L += _array_lines("u_min", "SL_MODEL_NU", a["u_min"], "")

@@ -140,7 +140,9 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
     ref = SineReference(ws, period_s=period_s)
     dims = summ.get("dims", {})
     header = {"hash": summ["hash"], "dt_s": hdr.dt_s,
-              "horizon": dims.get("horizon"), "t_ini": dims.get("t_ini", 0),
+              "horizon": dims.get("horizon"),
+              # warm-up steps: the past window (T_ini samples; T_ini + 1 for the offset-free DeePC)
+              "t_ini": dims.get("t_ini", 0) + dims.get("incremental", 0),
               "nu": dims.get("nu"), "ny": dims.get("ny"), "nx": dims.get("nx")}
     if header["dt_s"] is None:
         header["dt_s"] = float(model_meta["dt"])

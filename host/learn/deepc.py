@@ -82,12 +82,31 @@ same optimal u. Output bounds are imposed on y = Y_f g*(u); the uncondensed prob
 any g with Y_f g in bounds. So with output bounds the condensed problem is a *restriction*
 (feasible for the uncondensed one, cost >= the uncondensed optimum), identical whenever no
 output bound is active at the uncondensed optimum.
+
+Offset-free (incremental) DeePC
+-------------------------------
+The paper's DeePC predicts with a linear map of the absolute signals. On a plant whose static
+map is curved (the arm's tip along its settled curve) that map predicts, at a true equilibrium
+off its own static line, a drift towards the line; with no integral action the closed loop
+keeps the corresponding offset. :func:`incremental_data` and :class:`IncrementalDeePC` apply
+the same problem (same weights, regularisers, SVD reduction) to the increments
+du(k) = u(k) - u(k-1), dy(k) = y(k) - y(k-1): a rest (du = dy = 0 over the past window) then
+predicts a rest at any operating point, so a constant reference is tracked without offset. The
+future output block is the running sum of the future increments, so the tracked quantity is
+y(t+i) - y(t-1) = Y_f^cum g against y_r(t+i) - y(t-1); the input cost R weighs du.
+
+The firmware keeps solving in the absolute inputs U (same box and rate rows): with du = D U - e
+u_prev (D the rate matrix, e = [I_m; 0]) the increment QP 1/2 du^T H_d du + q_d^T du becomes::
+
+    H = D^T H_d D,   q = F_ini z_d + F_ref (y_r - 1 (x) y(t-1)) + F_prev u_prev
+    F_ini = D^T F_ini,d,   F_ref = D^T F_ref,d,   F_prev = -D^T H_d e
+    z_d = [du(t-T_ini) .. du(t-1); dy(t-T_ini) .. dy(t-1)]   (from T_ini + 1 past samples)
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -97,7 +116,8 @@ from host.learn.datasets import Dataset, Trial
 from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
 
 __all__ = ["hankel", "mosaic_hankel", "check_persistency", "estimate_order", "deepc_data", "svd_reduce",
-           "DeePCData", "DeePC", "OSQP_SETTINGS", "OSQP_SETTINGS_UNCONDENSED"]
+           "DeePCData", "DeePC", "incremental_data", "IncrementalDeePC", "OSQP_SETTINGS",
+           "OSQP_SETTINGS_UNCONDENSED"]
 
 #: OSQP settings of the condensed solve: tight tolerances and polishing
 OSQP_SETTINGS = dict(eps_abs=1e-10, eps_rel=1e-10, polishing=True, polish_refine_iter=10, max_iter=200000,
@@ -318,6 +338,19 @@ def deepc_data(trials, T_ini: int, N: int, n: int | None = None, check: bool = T
     return DeePCData(Up=Hu[:m * T_ini], Uf=Hu[m * T_ini:], Yp=Hy[:p * T_ini], Yf=Hy[p * T_ini:],
                      T_ini=T_ini, N=N, m=m, p=p,
                      trial_columns=[max(len(u) - L + 1, 0) for u, _ in sig], pe=pe)
+
+
+def incremental_data(trials, T_ini: int, N: int, n: int | None = None, check: bool = True) -> DeePCData:
+    """The data matrices of the offset-free DeePC (:class:`IncrementalDeePC`): the mosaic Hankel
+    matrix of each trial's increments du(k) = u(k) - u(k-1), dy(k) = y(k) - y(k-1), with Y_f
+    replaced by its running sums over the horizon (block i of a column's future outputs holds
+    y(k+i) - y(k-1), not dy(k+i)). A trial of T samples gives T - 1 increments. Same arguments as
+    :func:`deepc_data` (the persistency check is on the input increments)."""
+    sig = _trial_signals(trials)
+    inc = [(np.diff(u, axis=0), np.diff(y, axis=0)) for u, y in sig]
+    d = deepc_data(inc, T_ini, N, n=n, check=check)
+    c = d.columns
+    return replace(d, Yf=np.cumsum(d.Yf.reshape(d.N, d.p, c), axis=0).reshape(d.N * d.p, c))
 
 
 def estimate_order(trials, L: int, rtol: float = 1e-8) -> int:
@@ -742,3 +775,158 @@ class DeePC:
         sizes["total_cost"] = sizes["H"] + sizes["F_ini"] + sizes["F_ref"]
         sizes["total_with_output_maps"] = sizes["total_cost"] + sizes["M"] + sizes["M_ini"] + sizes["M_ref"]
         return sizes
+
+
+class IncrementalDeePC:
+    """Offset-free DeePC: the DeePC problem (eq. 13, same weights and regularisers) on the input
+    and output increments (:func:`incremental_data`; derivation in the module docstring), solved
+    in the absolute inputs U with the same box and rate limits as :class:`DeePC`.
+
+    Parameters as :class:`DeePC`; ``data`` is a DeePCData from :func:`incremental_data` or trials
+    (absolute signals, differenced here). R weighs the input increments du. The past window is
+    T_ini + 1 samples (``window``): T_ini increments need one more sample.
+
+    Attributes: ``inner`` (the :class:`DeePC` on the increments, no bounds), ``data``, ``c``,
+    ``window``.
+    """
+
+    def __init__(self, data, T_ini: int, N: int, Q, R, lambda_y: float, lambda_g: float, u_min, u_max,
+                 du_max=None, r: int | None = None):
+        if not isinstance(data, DeePCData):
+            data = incremental_data(data, T_ini, N)
+        self.inner = DeePC(data, T_ini, N, Q, R, lambda_y, lambda_g, u_min=None, u_max=None, r=r)
+        self.data = self.inner.data
+        self.T_ini, self.N, self.m, self.p, self.c = self.inner.T_ini, self.inner.N, self.inner.m, self.inner.p, \
+            self.inner.c
+        self.window = self.T_ini + 1
+        self.lambda_y, self.lambda_g, self.Q, self.R = (self.inner.lambda_y, self.inner.lambda_g, self.inner.Q,
+                                                        self.inner.R)
+        m, Nh = self.m, self.N
+        self.u_min = _bound(u_min, m, Nh, "u_min", -np.inf)
+        self.u_max = _bound(u_max, m, Nh, "u_max", np.inf)
+        if np.any(self.u_min > self.u_max):
+            j = int(np.argmax(self.u_min > self.u_max))
+            raise ModelError(f"infeasible input bounds: u_min > u_max at entry {j} ({self.u_min[j]} > "
+                             f"{self.u_max[j]})")
+        self.du_max = None
+        if du_max is not None:
+            dm = np.asarray(du_max, dtype=float)
+            dm = np.full(m, float(dm)) if dm.ndim == 0 else dm
+            if dm.shape != (m,) or np.any(np.isnan(dm)) or np.any(dm < 0):
+                raise ModelError(f"du_max must be a non-negative scalar or ({m},); got {du_max!r}")
+            self.du_max = np.tile(dm, Nh)
+        self.has_y_bounds = False
+        self._cond = None
+        self._osqp = None
+
+    def condense(self) -> dict:
+        """The absolute-input QP the firmware solves (cached).
+
+        H (N m, N m), F_ini (N m, T_ini (m+p)), F_ref (N m, N p), F_prev (N m, m), F_uref
+        (N m, N m; a reference on du, unused by the firmware): q = F_ini z_d + F_ref (y_r - 1 (x)
+        y(t-1)) + F_prev u_prev; predicted y = 1 (x) y(t-1) + M U + M_prev u_prev + M_ini z_d +
+        M_ref (y_r - 1 (x) y(t-1)); D, A_con ([I; D if du_max]), u_min, u_max, du_max, eig_H,
+        cond_H; ``inner``: the increment form's condense().
+        """
+        if self._cond is not None:
+            return self._cond
+        Ci = self.inner.condense()
+        m, Nm = self.m, self.N * self.m
+        D = Ci["D"]
+        e = np.zeros((Nm, m))
+        e[:m] = np.eye(m)
+        H = D.T @ Ci["H"] @ D
+        H = 0.5 * (H + H.T)
+        ev = np.linalg.eigvalsh(H)
+        if not ev[0] > 0:
+            raise ModelError(f"condensed Hessian is not positive definite (smallest eigenvalue {ev[0]:.3e})")
+        blocks = [np.eye(Nm)] + ([D] if self.du_max is not None else [])
+        self._cond = {"H": H, "F_ini": D.T @ Ci["F_ini"], "F_ref": D.T @ Ci["F_ref"], "F_prev": -D.T @ Ci["H"] @ e,
+                      "F_uref": D.T @ Ci["F_uref"], "M": Ci["M"] @ D, "M_prev": -Ci["M"] @ e, "M_ini": Ci["M_ini"],
+                      "M_ref": Ci["M_ref"], "D": D, "u_min": self.u_min, "u_max": self.u_max,
+                      "du_max": self.du_max, "A_con": np.vstack(blocks), "eig_H": (float(ev[0]), float(ev[-1])),
+                      "cond_H": float(ev[-1] / ev[0]), "inner": Ci}
+        return self._cond
+
+    def _args(self, u_win, y_win, y_ref, u_prev):
+        m, p, W, Nh = self.m, self.p, self.window, self.N
+        uw = _vec(u_win, m, W, "u_win").reshape(W, m)
+        yw = _vec(y_win, p, W, "y_win").reshape(W, p)
+        yr = _vec(y_ref, p, Nh, "y_ref", allow_constant=True)
+        if u_prev is None:
+            up = uw[-1].copy()
+        else:
+            up = np.asarray(u_prev, dtype=float).reshape(-1)
+            if up.shape != (m,):
+                raise ModelError(f"u_prev must have shape ({m},); got {np.shape(u_prev)}")
+            if not np.all(np.isfinite(up)):
+                raise DataError("u_prev has non-finite entries")
+        z = np.concatenate([np.diff(uw, axis=0).reshape(-1), np.diff(yw, axis=0).reshape(-1)])
+        r_dev = yr - np.tile(yw[-1], Nh)
+        return z, r_dev, up, yw[-1]
+
+    def qp_vectors(self, u_win, y_win, y_ref, u_prev=None) -> dict:
+        """q (N m,), the bounds l, u of A_con's rows, z_d and the reference deviation for one step.
+        u_win (T_ini + 1, m), y_win (T_ini + 1, p): u(t-T_ini-1) .. u(t-1), y(t-T_ini-1) .. y(t-1);
+        u_prev: u(t-1) (default u_win[-1])."""
+        z, r_dev, up, y_last = self._args(u_win, y_win, y_ref, u_prev)
+        C = self.condense()
+        q = C["F_ini"] @ z + C["F_ref"] @ r_dev + C["F_prev"] @ up
+        lo, hi = [self.u_min], [self.u_max]
+        if self.du_max is not None:
+            a, b = -self.du_max.copy(), self.du_max.copy()
+            a[:self.m] += up
+            b[:self.m] += up
+            lo.append(a)
+            hi.append(b)
+        return {"q": q, "l": np.concatenate(lo), "u": np.concatenate(hi), "z_ini": z, "r_dev": r_dev,
+                "u_prev": up, "y_last": y_last}
+
+    def solve(self, u_win, y_win, y_ref, u_prev=None):
+        """The absolute-input QP (the firmware's) with OSQP: U (N, m) and info (y: the predicted
+        outputs (N, p), du (N, m), status, iter, solve_time)."""
+        import osqp
+
+        C = self.condense()
+        v = self.qp_vectors(u_win, y_win, y_ref, u_prev)
+        if self._osqp is None:
+            self._osqp = osqp.OSQP()
+            self._osqp.setup(P=sp.triu(sp.csc_matrix(C["H"]), format="csc"), q=v["q"], A=sp.csc_matrix(C["A_con"]),
+                             l=v["l"], u=v["u"], **OSQP_SETTINGS)
+        else:
+            self._osqp.update(q=v["q"], l=v["l"], u=v["u"])
+        t0 = time.perf_counter()
+        res = self._osqp.solve(raise_error=False)
+        dt = time.perf_counter() - t0
+        DeePC._status_check(res, "offset-free")
+        U = res.x.copy()
+        y = (np.tile(v["y_last"], self.N) + C["M"] @ U + C["M_prev"] @ v["u_prev"] + C["M_ini"] @ v["z_ini"]
+             + C["M_ref"] @ v["r_dev"])
+        du = C["D"] @ U
+        du[:self.m] -= v["u_prev"]
+        return U.reshape(self.N, self.m), {"y": y.reshape(self.N, self.p), "du": du.reshape(self.N, self.m),
+                                           "status": res.info.status, "iter": res.info.iter, "solve_time": dt}
+
+    def solve_increments(self, u_win, y_win, y_ref, u_prev=None):
+        """The same problem posed in the increments du (the increment form's condensed QP, the
+        box as running-sum rows, the rate limit as a box on du), with OSQP: U (N, m) = u_prev +
+        running sums of du. A cross-check of :meth:`solve` (tests), not used in a loop."""
+        import osqp
+
+        Ci = self.condense()["inner"]
+        m, Nm = self.m, self.N * self.m
+        z, r_dev, up, _ = self._args(u_win, y_win, y_ref, u_prev)
+        q = Ci["F_ini"] @ z + Ci["F_ref"] @ r_dev
+        S = np.kron(np.tril(np.ones((self.N, self.N))), np.eye(m))
+        up_t = np.tile(up, self.N)
+        rows, lo, hi = [S], [self.u_min - up_t], [self.u_max - up_t]
+        if self.du_max is not None:
+            rows.append(np.eye(Nm))
+            lo.append(-self.du_max)
+            hi.append(self.du_max)
+        solver = osqp.OSQP()
+        solver.setup(P=sp.triu(sp.csc_matrix(Ci["H"]), format="csc"), q=q, A=sp.csc_matrix(np.vstack(rows)),
+                     l=np.concatenate(lo), u=np.concatenate(hi), **OSQP_SETTINGS)
+        res = solver.solve(raise_error=False)
+        DeePC._status_check(res, "offset-free (increments)")
+        return (up_t + S @ res.x).reshape(self.N, m), {"du": res.x.reshape(self.N, m), "status": res.info.status}

@@ -7,6 +7,7 @@
  *   F_ini  (n x T_INI (NU+NY))  sl_model_F_ini
  *   F_ref  (n x N NY)           sl_model_F_ref
  *   A_con  (m x n)              sl_model_A_con (row i NU + j: u_j(t+i) - u_j(t+i-1))
+ *   F_prev (n x NU)             sl_model_F_prev (offset-free DeePC only)
  */
 #include "deepc.h"
 
@@ -35,6 +36,7 @@ bool sl_deepc_available(void) { return false; }
 #define DC_NREF ((size_t)(SL_MODEL_HORIZON * SL_MODEL_NY))
 #define DC_QN ((size_t)SL_QP_N)
 #define DC_QM ((size_t)SL_QP_M)
+#define DC_WIN ((size_t)SL_DEEPC_WINDOW)
 
 SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NY >= 1 && SL_MODEL_T_INI >= 1 &&
                      SL_MODEL_HORIZON >= 1,
@@ -92,9 +94,15 @@ uint32_t sl_deepc_model_hash(void)
     h = dc_fnv_u32(h, (uint32_t)SL_MODEL_HORIZON);
     h = dc_fnv_u32(h, (uint32_t)SL_QP_N);
     h = dc_fnv_u32(h, (uint32_t)SL_QP_M);
+#if SL_DEEPC_INCREMENTAL
+    h = dc_fnv_u32(h, 1u);
+#endif
     h = dc_fnv_floats(h, sl_model_H, DC_QN * DC_QN);
     h = dc_fnv_floats(h, sl_model_F_ini, DC_QN * DC_NZ);
     h = dc_fnv_floats(h, sl_model_F_ref, DC_QN * DC_NREF);
+#if SL_DEEPC_INCREMENTAL
+    h = dc_fnv_floats(h, sl_model_F_prev, DC_QN * DC_NU);
+#endif
 #if SL_QP_M > 0
     h = dc_fnv_floats(h, sl_model_A_con, DC_QM * DC_QN);
 #endif
@@ -135,6 +143,11 @@ static sl_err_t deepc_check_model(void)
         !dc_finite_all(sl_model_u_min, DC_NU) || !dc_finite_all(sl_model_u_max, DC_NU)) {
         return SL_ERR_NONFINITE;
     }
+#if SL_DEEPC_INCREMENTAL
+    if (!dc_finite_all(sl_model_F_prev, DC_QN * DC_NU)) {
+        return SL_ERR_NONFINITE;
+    }
+#endif
     for (j = 0; j < DC_NU; ++j) {
         if (isnan(sl_model_du_max[j])) {
             return SL_ERR_NONFINITE;
@@ -233,8 +246,8 @@ sl_err_t sl_deepc_push(sl_deepc_workspace_t *ws, const float *u_applied, const f
     for (j = 0; j < DC_NY; ++j) {
         ws->y_hist[slot * DC_NY + j] = y_measured[j];
     }
-    ws->head = (uint32_t)((slot + 1u) % DC_TINI);
-    if (ws->count < (uint32_t)SL_MODEL_T_INI) {
+    ws->head = (uint32_t)((slot + 1u) % DC_WIN);
+    if (ws->count < (uint32_t)SL_DEEPC_WINDOW) {
         ++ws->count;
     }
     return (dc_finite_all(u_applied, DC_NU) && dc_finite_all(y_measured, DC_NY)) ? SL_OK
@@ -243,29 +256,40 @@ sl_err_t sl_deepc_push(sl_deepc_workspace_t *ws, const float *u_applied, const f
 
 bool sl_deepc_ready(const sl_deepc_workspace_t *ws)
 {
-    return ws != NULL && ws->magic == DEEPC_MAGIC && ws->count >= (uint32_t)SL_MODEL_T_INI;
+    return ws != NULL && ws->magic == DEEPC_MAGIC && ws->count >= (uint32_t)SL_DEEPC_WINDOW;
 }
 
 /* z_ini (T_INI (NU + NY)) = [u_ini; y_ini] from the rings, oldest first (the ring is full, so
- * the oldest sample sits at head). */
+ * the oldest sample sits at head). Offset-free: the increments of consecutive samples. */
 static void deepc_gather_ini(sl_deepc_workspace_t *ws)
 {
     size_t k;
     size_t j;
     for (k = 0; k < DC_TINI; ++k) {
-        const size_t s = ((size_t)ws->head + k) % DC_TINI;
+        const size_t s = ((size_t)ws->head + k) % DC_WIN;
+#if SL_DEEPC_INCREMENTAL
+        const size_t s1 = (s + 1u) % DC_WIN;
+        for (j = 0; j < DC_NU; ++j) {
+            ws->z_ini[k * DC_NU + j] = ws->u_hist[s1 * DC_NU + j] - ws->u_hist[s * DC_NU + j];
+        }
+        for (j = 0; j < DC_NY; ++j) {
+            ws->z_ini[DC_TINI * DC_NU + k * DC_NY + j] = ws->y_hist[s1 * DC_NY + j] - ws->y_hist[s * DC_NY + j];
+        }
+#else
         for (j = 0; j < DC_NU; ++j) {
             ws->z_ini[k * DC_NU + j] = ws->u_hist[s * DC_NU + j];
         }
         for (j = 0; j < DC_NY; ++j) {
             ws->z_ini[DC_TINI * DC_NU + k * DC_NY + j] = ws->y_hist[s * DC_NY + j];
         }
+#endif
     }
 }
 
 /* ---------------------------------------------------------------------- QP vectors -- */
 
-/* Linear term: q (n) = F_ini z_ini (n x NZ, NZ) + F_ref y_ref (n x N NY, N NY). */
+/* Linear term: q (n) = F_ini z_ini (n x NZ, NZ) + F_ref y_ref (n x N NY, N NY) (offset-free:
+ * called with y_dev for y_ref, then deepc_prev_cost). */
 static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
 {
     size_t i;
@@ -274,6 +298,27 @@ static void deepc_linear_cost(const float *z_ini, const float *y_ref, float *q)
                sl_qp_dot(sl_model_F_ref + i * DC_NREF, y_ref, DC_NREF);
     }
 }
+
+#if SL_DEEPC_INCREMENTAL
+/* Offset-free: y_dev (N NY) = y_ref - y(t-1) tiled, y(t-1) the newest sample in the ring. */
+static void deepc_ref_dev(sl_deepc_workspace_t *ws, const float *y_ref)
+{
+    const size_t last = ((size_t)ws->head + DC_WIN - 1u) % DC_WIN;
+    size_t k;
+    for (k = 0; k < DC_NREF; ++k) {
+        ws->y_dev[k] = y_ref[k] - ws->y_hist[last * DC_NY + k % DC_NY];
+    }
+}
+
+/* Offset-free: q (n) += F_prev u_prev (n x NU, NU). */
+static void deepc_prev_cost(const float *u_prev, float *q)
+{
+    size_t i;
+    for (i = 0; i < DC_QN; ++i) {
+        q[i] += sl_qp_dot(sl_model_F_prev + i * DC_NU, u_prev, DC_NU);
+    }
+}
+#endif
 
 /* Rate rows' bounds: l, u (m) = -+du_max tiled, rows 0..NU-1 shifted by +u_prev (NU).
  * An unbounded rate (du_max >= SL_QP_INFTY) gives infinite bounds. */
@@ -326,20 +371,26 @@ sl_err_t sl_deepc_step(sl_deepc_workspace_t *ws, const float *y_ref, const float
     if (ws == NULL || y_ref == NULL || u_prev == NULL || u_out == NULL) {
         return SL_ERR_NULL;
     }
-    if (ws->magic != DEEPC_MAGIC || ws->count < (uint32_t)SL_MODEL_T_INI) {
+    if (ws->magic != DEEPC_MAGIC || ws->count < (uint32_t)SL_DEEPC_WINDOW) {
         if (ws->magic == DEEPC_MAGIC) {
             deepc_hold(ws, u_prev, u_out);
         }
         return SL_ERR_STATE;
     }
     if (!dc_finite_all(y_ref, DC_NREF) || !dc_finite_all(u_prev, DC_NU) ||
-        !dc_finite_all(ws->u_hist, DC_TINI * DC_NU) || !dc_finite_all(ws->y_hist, DC_TINI * DC_NY)) {
+        !dc_finite_all(ws->u_hist, DC_WIN * DC_NU) || !dc_finite_all(ws->y_hist, DC_WIN * DC_NY)) {
         deepc_hold(ws, u_prev, u_out);
         return SL_ERR_NONFINITE;
     }
 
     deepc_gather_ini(ws);
+#if SL_DEEPC_INCREMENTAL
+    deepc_ref_dev(ws, y_ref);
+    deepc_linear_cost(ws->z_ini, ws->y_dev, ws->q);
+    deepc_prev_cost(u_prev, ws->q);
+#else
     deepc_linear_cost(ws->z_ini, y_ref, ws->q);
+#endif
     deepc_rate_bounds(ws, u_prev);
     if (ws->settings.shift_warm_start && ws->settings.qp.warm_start && ws->have_shift) {
         /* the previous solution shifted one step (u(t+1..t+N-1), the last block repeated) */

@@ -14,6 +14,11 @@
  * The QP is warm-started from the previous solution shifted one step (u(t+1..t+N-1), the last
  * block repeated; the duals likewise).
  *
+ * Offset-free DeePC (a header with SL_MODEL_DEEPC_INCREMENTAL 1, host.learn.deepc.IncrementalDeePC):
+ * the windows hold T_INI + 1 samples (SL_DEEPC_WINDOW), z_ini = [du_ini; dy_ini] holds their
+ * increments (du(k) = u(k) - u(k-1), oldest first), and q = F_ini z_ini + F_ref (y_ref - y(t-1)
+ * tiled) + F_prev u_prev. U, the box, the rate rows, the warm start and the held input are as above.
+ *
  * Errors (sl_err_t, the call was refused) are apart from the solver status (info->qp.status,
  * what the QP achieved). Whenever a step cannot give a solved input (an error after the pointer
  * checks, or a status other than SL_QP_SOLVED: iteration cap, deadline, infeasible, diverged),
@@ -63,6 +68,13 @@ bool sl_deepc_available(void);
 #define SL_DEEPC_T_INI ((uint32_t)SL_MODEL_T_INI)
 #define SL_DEEPC_HORIZON ((uint32_t)SL_MODEL_HORIZON)
 #define SL_DEEPC_NYREF (SL_MODEL_HORIZON * SL_MODEL_NY) /* length of y_ref */
+#if defined(SL_MODEL_DEEPC_INCREMENTAL) && SL_MODEL_DEEPC_INCREMENTAL
+#define SL_DEEPC_INCREMENTAL 1
+#else
+#define SL_DEEPC_INCREMENTAL 0
+#endif
+/* samples in the past windows: T_INI, or T_INI + 1 for the offset-free DeePC (T_INI increments) */
+#define SL_DEEPC_WINDOW (SL_MODEL_T_INI + SL_DEEPC_INCREMENTAL)
 
 typedef struct {
     sl_qp_settings_t qp;   /* solver settings (tolerances, iteration cap, deadline: set
@@ -77,12 +89,16 @@ typedef struct {
     sl_deepc_settings_t settings;              /* validated copy */
     sl_qp_workspace_t qp;                      /* QP workspace: factor of the model's KKT matrix */
     sl_qp_solution_t sol;                      /* last solve's solution (N*NU inputs, duals) */
-    float u_hist[SL_MODEL_T_INI * SL_MODEL_NU]; /* (T_INI x NU) ring of past inputs */
-    float y_hist[SL_MODEL_T_INI * SL_MODEL_NY]; /* (T_INI x NY) ring of past outputs */
+    float u_hist[SL_DEEPC_WINDOW * SL_MODEL_NU]; /* (WINDOW x NU) ring of past inputs */
+    float y_hist[SL_DEEPC_WINDOW * SL_MODEL_NY]; /* (WINDOW x NY) ring of past outputs */
     uint32_t head;                             /* ring slot the next push writes (= the oldest
                                                   sample once the ring is full) */
-    uint32_t count;                            /* samples pushed, saturating at T_INI */
-    float z_ini[SL_MODEL_NZ_INI];              /* (T_INI (NU + NY)) [u_ini; y_ini], oldest first */
+    uint32_t count;                            /* samples pushed, saturating at WINDOW */
+    float z_ini[SL_MODEL_NZ_INI];              /* (T_INI (NU + NY)) [u_ini; y_ini] (offset-free:
+                                                  their increments), oldest first */
+#if SL_DEEPC_INCREMENTAL
+    float y_dev[SL_MODEL_HORIZON * SL_MODEL_NY]; /* (N NY) y_ref - y(t-1) tiled */
+#endif
     float q[SL_QP_N];                          /* (N NU) linear term of the last step */
     float l[SL_QP_M_ALLOC];                    /* (M) rate rows' lower bounds */
     float u[SL_QP_M_ALLOC];                    /* (M) rate rows' upper bounds */
@@ -120,19 +136,19 @@ sl_err_t sl_deepc_update_settings(sl_deepc_workspace_t *ws, const sl_deepc_setti
 void sl_deepc_reset(sl_deepc_workspace_t *ws);
 
 /* Appends u_applied (NU) and y_measured (NY), the pair of one past sample, to the windows
- * (the oldest drops out once T_INI are in). A non-finite sample is stored all the same (the
- * windows stay aligned in time) and SL_ERR_NONFINITE returned: steps are refused until it has
- * left the window, T_INI pushes later. Errors: SL_ERR_NULL, SL_ERR_STATE (not initialised),
+ * (the oldest drops out once SL_DEEPC_WINDOW are in). A non-finite sample is stored all the same
+ * (the windows stay aligned in time) and SL_ERR_NONFINITE returned: steps are refused until it
+ * has left the window, SL_DEEPC_WINDOW pushes later. Errors: SL_ERR_NULL, SL_ERR_STATE (not initialised),
  * SL_ERR_NONFINITE. */
 sl_err_t sl_deepc_push(sl_deepc_workspace_t *ws, const float *u_applied, const float *y_measured);
 
-/* true once T_INI samples are in (false for NULL or an uninitialised workspace). */
+/* true once SL_DEEPC_WINDOW samples are in (false for NULL or an uninitialised workspace). */
 bool sl_deepc_ready(const sl_deepc_workspace_t *ws);
 
 /* One predictive step. y_ref (HORIZON*NY): y_ref(t) .. y_ref(t+N-1), time-major; u_prev (NU):
  * the input applied now (u(t-1)), shifts the first rate rows; u_out (NU): u(t).
- * Errors: SL_ERR_NULL (nothing written); SL_ERR_STATE (not initialised, or fewer than T_INI
- * samples pushed); SL_ERR_NONFINITE (y_ref, u_prev, or a past sample in the windows);
+ * Errors: SL_ERR_NULL (nothing written); SL_ERR_STATE (not initialised, or fewer than
+ * SL_DEEPC_WINDOW samples pushed); SL_ERR_NONFINITE (y_ref, u_prev, or a past sample in the windows);
  * SL_ERR_RANGE (the solver refused the bounds). On those errors u_out = the last safe input.
  * SL_OK: info->qp.status says what the solver achieved; u_out = the solution's u(t) if
  * SOLVED, else the last safe input (info->held). info may be NULL. */
@@ -140,7 +156,8 @@ sl_err_t sl_deepc_step(sl_deepc_workspace_t *ws, const float *y_ref, const float
                        float *u_out, sl_deepc_info_t *info);
 
 /* FNV-1a 32-bit of the model as the header contract defines SL_MODEL_HASH (dimension macros
- * as uint32, then H, F_ini, F_ref, A_con, u_min, u_max, du_max as float32, little-endian). */
+ * as uint32, then H, F_ini, F_ref, A_con, u_min, u_max, du_max as float32, little-endian; the
+ * offset-free DeePC adds DEEPC_INCREMENTAL after QP_M and F_prev after F_ref). */
 uint32_t sl_deepc_model_hash(void);
 
 #endif /* SL_MODEL_HEADER and a DeePC model */

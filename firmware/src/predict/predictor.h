@@ -13,7 +13,8 @@
  *   3. the model's step gives u(k) (DeePC: from the past windows; ROM-MPC: from the observer's
  *      state), then the pair (u(k), y(k)) joins the DeePC windows / corrects the observer (a
  *      missing measurement is replaced by the last one received: zero-order hold);
- *   4. during the first T_INI steps of DeePC the windows fill (WARMUP): the input is held.
+ *   4. during the first T_INI steps of DeePC (T_INI + 1 for the offset-free DeePC:
+ *      SL_DEEPC_WINDOW) the windows fill (WARMUP): the input is held.
  * A step without a solved input (any status but SOLVED and WARMUP) holds the last safe input
  * (the previous step's u) and adds one to the failure streak; a solved step ends the streak.
  * The caller latches the SOLVER fault when the streak reaches SL_PREDICT_FAIL_LIMIT.
@@ -47,7 +48,7 @@ typedef enum {
     SL_PRED_DEADLINE_REACHED = 3,
     SL_PRED_PRIMAL_INFEASIBLE = 4,
     SL_PRED_DUAL_INFEASIBLE = 5,
-    SL_PRED_WARMUP = 6,         /* DeePC: fewer than T_INI past samples yet; input held */
+    SL_PRED_WARMUP = 6,         /* DeePC: fewer than SL_DEEPC_WINDOW past samples yet; held */
     SL_PRED_NO_MEASUREMENT = 7, /* the measurement vector was not complete and fresh */
     SL_PRED_NO_REFERENCE = 8,   /* no reference uploaded for this step */
     SL_PRED_REFUSED = 9,        /* the model's step refused the call (info.err says why) */
