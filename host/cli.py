@@ -566,6 +566,8 @@ def cmd_train(args) -> int:
     from host.learn.datasets import load_dataset
     from host.learn.model import save_artifact
 
+    if getattr(args, "offset_free", False) and args.method != "deepc":
+        raise SoftLoopError(f"--offset-free is an option of train deepc, not of train {args.method}")
     if args.method == "visuo":
         return cmd_train_visuo(args)
     if args.out is None:
@@ -583,7 +585,7 @@ def cmd_train(args) -> int:
                            lambda_g=args.lambda_g, Q=_floats(args.q, "q"), R=_floats(args.r_weight, "r-weight"),
                            u_min=_floats(args.u_min, "u-min"), u_max=_floats(args.u_max, "u-max"),
                            du_max=_floats(args.du_max, "du-max"), outputs=outputs, n=args.n,
-                           truncate=args.truncate)
+                           truncate=args.truncate, incremental=args.offset_free)
     path = save_artifact(art, args.out)
     meta = art["meta"]
     info = {"model": str(path), "kind": "deepc", "dataset": str(args.dataset), "hash": meta["hash"],
@@ -598,7 +600,7 @@ def cmd_train(args) -> int:
         st = meta["settings"]
         red = f"r {st['r']}" if st["r"] else (f"truncated to {st['truncate']}" if st.get("truncate")
                                               else "no SVD reduction")
-        print(f"wrote {path}: DeePC from {meta['train_trials']} training trials ({meta['hankel_columns']} Hankel "
+        print(f"wrote {path}: {'offset-free ' if st.get('incremental') else ''}DeePC from {meta['train_trials']} training trials ({meta['hankel_columns']} Hankel "
               f"columns, {red}), T_ini {meta['t_ini']}, N {meta['horizon']}, outputs {meta['output_names']}; "
               f"QP {meta['qp_n']} variables, {meta['qp_m']} rate rows; H eigenvalues "
               f"{meta['eig_H'][0]:.3g} .. {meta['eig_H'][1]:.3g}; hash {meta['hash']}")
@@ -753,6 +755,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--truncate", type=int, default=None, metavar="TR",
                    help="keep only the first TR Hankel columns instead of an SVD reduction (the DeePC paper's "
                         "comparison; implies --r 0)")
+    t.add_argument("--offset-free", action="store_true",
+                   help="deepc: the offset-free DeePC, the same problem on the input and output increments (no "
+                        "steady offset where the plant's static map is curved; R then weighs the input steps); "
+                        "the firmware needs one more past sample (T_ini + 1)")
     t.add_argument("--lambda-y", type=float, default=1000.0, help="slack weight lambda_y (default 1000)")
     t.add_argument("--lambda-g", type=float, default=300.0, help="g regularisation lambda_g (default 300)")
     t.add_argument("--q", default="0.1", help="output weight Q: one value or one per output (default 0.1)")

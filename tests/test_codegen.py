@@ -429,3 +429,100 @@ def test_codegen_cli_refusal_is_a_message_not_a_traceback(artifact, tmp_path):
 def test_help(args):
     p = _cli(args + ["--help"])
     assert p.returncode == 0 and "usage: softloop" in p.stdout
+
+
+# ------------------------------------------------------------------------ offset-free DeePC
+
+@pytest.fixture(scope="module")
+def inc_artifact():
+    from host.codegen.deepc_artifact import train_deepc
+
+    art, _ = train_deepc(default_model.synthetic_dataset(), **default_model.SETTINGS, incremental=True)
+    return art
+
+
+def test_offset_free_header_has_its_flag_f_prev_and_its_own_hash(inc_artifact, artifact, tmp_path):
+    from host.codegen.flash import read_header
+    from host.codegen.header import INC_CONTRACT_ARRAYS
+
+    meta, a = inc_artifact["meta"], inc_artifact["arrays"]
+    assert meta["incremental"] == 1 and meta["settings"]["incremental"] is True
+    assert a["F_prev"].shape == (meta["qp_n"], meta["nu"])
+    h = tmp_path / "inc.h"
+    summary = write_header(inc_artifact, h, "inc.npz")
+    text = h.read_text()
+    mac = parse_header_macros(text)
+    assert mac["SL_MODEL_DEEPC_INCREMENTAL"] == "1u"
+    assert summary["hash"] == meta["hash"] != artifact["meta"]["hash"]
+    vals = parse_header_arrays(text)
+    for k in INC_CONTRACT_ARRAYS:
+        np.testing.assert_array_equal(vals[k], np.asarray(a[k], np.float32).ravel())
+    hdr = read_header(h)
+    assert hdr.dims["incremental"] == 1 and hdr.hash_hex == meta["hash"]
+    # the same arrays hashed as the paper's DeePC give another hash: the flag is in the hash
+    dims = {k: meta[k] for k in ("nu", "ny", "nx", "t_ini", "horizon", "qp_n", "qp_m")}
+    assert f"0x{model_hash(dims, a):08X}" != meta["hash"]
+    _compile(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only"], h, tmp_path)
+
+
+def test_offset_free_firmware_compiles_against_its_header(inc_artifact, tmp_path):
+    h = tmp_path / "inc.h"
+    write_header(inc_artifact, h, "inc.npz")
+    src = REPO_ROOT / "firmware" / "src"
+    flags = ["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wdouble-promotion", "-Wconversion",
+             "-Wno-sign-conversion", "-Werror", "-fsyntax-only", f"-I{src}", f'-DSL_MODEL_HEADER="{h}"']
+    for unit in ("predict/deepc.c", "predict/qp.c", "predict/predictor.c"):
+        p = subprocess.run(flags + [str(src / unit)], capture_output=True, text=True)
+        assert p.returncode == 0, (unit, p.stderr)
+
+
+def test_offset_free_refusals(inc_artifact, artifact, tmp_path):
+    from host.codegen.flash import FlashError, read_header
+
+    bad = copy.deepcopy(inc_artifact)
+    del bad["arrays"]["F_prev"]
+    with pytest.raises(CodegenError, match="F_prev is missing"):
+        render_header(bad, "m.npz")
+    bad = copy.deepcopy(inc_artifact)
+    bad["arrays"]["F_prev"] = bad["arrays"]["F_prev"][:, :0]
+    with pytest.raises(CodegenError, match="F_prev has shape"):
+        render_header(bad, "m.npz")
+    stray = copy.deepcopy(artifact)
+    stray["arrays"]["F_prev"] = inc_artifact["arrays"]["F_prev"]
+    with pytest.raises(CodegenError, match="does not say 'incremental'"):
+        render_header(stray, "m.npz")
+    bad = copy.deepcopy(inc_artifact)
+    bad["meta"]["incremental"] = 2
+    with pytest.raises(CodegenError, match="must be 0 or 1"):
+        render_header(bad, "m.npz")
+    # the header read back: the flag and F_prev belong together
+    h = tmp_path / "inc.h"
+    write_header(inc_artifact, h, "inc.npz")
+    text = h.read_text()
+    no_flag = tmp_path / "no_flag.h"
+    no_flag.write_text("\n".join(l for l in text.splitlines() if "SL_MODEL_DEEPC_INCREMENTAL" not in l) + "\n")
+    with pytest.raises(FlashError, match="F_prev is present but SL_MODEL_DEEPC_INCREMENTAL"):
+        read_header(no_flag)
+    import re
+
+    no_fprev = tmp_path / "no_fprev.h"
+    no_fprev.write_text(re.sub(r"static SL_MODEL_CONST float sl_model_F_prev\[.*?\};[^\n]*\n", "", text, flags=re.S))
+    with pytest.raises(FlashError, match="no array sl_model_F_prev"):
+        read_header(no_fprev)
+
+
+def test_train_offset_free_through_the_cli(tmp_path, inc_artifact):
+    ds_path = save_dataset(default_model.synthetic_dataset(), tmp_path / "ds.npz")
+    s = default_model.SETTINGS
+    args = ["train", "deepc", "--dataset", str(ds_path), "--t-ini", str(s["T_ini"]), "--horizon", str(s["N"]),
+            "--r", "0", "--lambda-y", repr(s["lambda_y"]), "--lambda-g", repr(s["lambda_g"]), "--q", repr(s["Q"]),
+            "--r-weight", repr(s["R"]), "--u-min", repr(s["u_min"]), "--u-max", repr(s["u_max"]),
+            "--du-max", repr(s["du_max"]), "--offset-free", "--out", str(tmp_path / "inc.npz")]
+    p = _cli(args + ["--json"])
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
+    assert info["hash"] == inc_artifact["meta"]["hash"] and info["settings"]["incremental"] is True
+    p = _cli(args)
+    assert p.returncode == 0 and "offset-free DeePC" in p.stdout
+    p = _cli(["train", "rom-mpc", "--dataset", str(ds_path), "--offset-free", "--out", str(tmp_path / "r.npz")])
+    assert p.returncode != 0 and "--offset-free is an option of train deepc" in p.stderr

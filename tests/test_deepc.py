@@ -1,5 +1,7 @@
 """DeePC: Hankel / mosaic data, the fundamental lemma, persistency check, SVD reduction, and the
-condensed QP against the paper's uncondensed one (OSQP both), tracking on a known LTI, bad input."""
+condensed QP against the paper's uncondensed one (OSQP both), tracking on a known LTI, bad input;
+the offset-free DeePC on increments (its data, its QP against the increment form, its prediction,
+no offset on a curved plant where the paper's DeePC keeps one)."""
 
 from __future__ import annotations
 
@@ -7,8 +9,8 @@ import numpy as np
 import pytest
 
 from host.learn.datasets import Dataset, Trial
-from host.learn.deepc import (DeePC, check_persistency, deepc_data, estimate_order, hankel,
-                              svd_reduce)
+from host.learn.deepc import (DeePC, IncrementalDeePC, check_persistency, deepc_data, estimate_order, hankel,
+                              incremental_data, svd_reduce)
 from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
 from host.learn.lti import DiscreteLTI
 
@@ -379,3 +381,130 @@ def test_paper_size_condensed_matrices(lti):
     nb = ctl.condensed_nbytes()
     assert nb["H"] == 45 * 45 * 4 == 8100
     assert nb["total_cost"] == (45 * 45 + 2 * 45 * 90) * 4 == 40500
+
+
+# ------------------------------------------------------------------ (g) offset-free (increments)
+
+def _wiener(lti, u, y0=(0.3, -0.2), curve=2.0):
+    """The LTI's outputs through a curved static map plus an offset: y = v + curve v^2 + y0."""
+    _, v = lti.simulate(np.zeros(lti.n), u)
+    return v + curve * v ** 2 + np.asarray(y0)
+
+
+def test_incremental_data_holds_the_increments_and_running_sums(lti):
+    u, y = record(lti, 120, 5)
+    d = incremental_data([(u, y)], T_INI, N_HOR)
+    du, dy = np.diff(u, axis=0), np.diff(y, axis=0)
+    assert d.columns == len(du) - L + 1
+    j = 17  # column j: increments du(j) .. du(j+L-1), i.e. of samples j+1 .. j+L
+    np.testing.assert_allclose(d.Up[:, j], du[j:j + T_INI].ravel())
+    np.testing.assert_allclose(d.Uf[:, j], du[j + T_INI:j + L].ravel())
+    np.testing.assert_allclose(d.Yp[:, j], dy[j:j + T_INI].ravel())
+    # future block i: y(k+i) - y(k-1) with k the first future sample (j + T_INI + 1)
+    k = j + T_INI + 1
+    want = (y[k:k + N_HOR] - y[k - 1]).ravel()
+    np.testing.assert_allclose(d.Yf[:, j], want, atol=1e-12)
+
+
+@pytest.mark.parametrize("r", [None, 30])
+def test_incremental_absolute_qp_equals_the_increment_form(lti, r):
+    """The firmware's absolute-input QP (H = D'H_d D, F_prev) and the increment QP with the box
+    as running-sum rows give the same inputs, with and without active box and rate limits."""
+    u, _ = record(lti, 300, 6)
+    u = 0.9 * np.tanh(u)  # inside the box, so that every window's u_prev is feasible
+    _, y = lti.simulate(np.zeros(lti.n), u)
+    y = y + 0.01 * np.random.default_rng(7).standard_normal(y.shape)
+    ctl = IncrementalDeePC([(u, y)], T_INI, N_HOR, Q=1.0, R=1e-3, lambda_y=1e3, lambda_g=1e-2, u_min=-1.0,
+                           u_max=1.0, du_max=0.25, r=r)
+    rng = np.random.default_rng(8)
+    n_active = 0
+    for trial in range(6):
+        k = int(rng.integers(T_INI + 1, 250))
+        uw, yw = u[k - T_INI - 1:k], y[k - T_INI - 1:k]
+        y_ref = yw[-1] + rng.normal(0, 1.0 + 2 * trial, size=(N_HOR, P_OUT))  # some out of reach
+        U1, info = ctl.solve(uw, yw, y_ref)
+        U2, _ = ctl.solve_increments(uw, yw, y_ref)
+        np.testing.assert_allclose(U1, U2, atol=1e-6)
+        assert np.all(U1 >= -1 - 1e-7) and np.all(U1 <= 1 + 1e-7)
+        steps = np.diff(np.vstack([uw[-1:], U1]), axis=0)
+        assert np.all(np.abs(steps) <= 0.25 + 1e-7)
+        n_active += bool(np.any(np.abs(np.abs(U1) - 1) < 1e-6) or np.any(np.abs(np.abs(steps) - 0.25) < 1e-6))
+        np.testing.assert_allclose(info["du"], steps, atol=1e-9)
+    assert n_active >= 2, "the draws must make box or rate limits active"
+
+
+def test_incremental_prediction_is_exact_on_noise_free_lti_data(lti):
+    """With noise-free LTI data and tiny regularisation the increment predictor is the system's
+    own (fundamental lemma on the increments), offsets in u and y notwithstanding."""
+    u, y = record(lti, 300, 9)
+    y = y + np.array([0.5, -1.5])  # a constant output offset: the increments do not see it
+    ctl = IncrementalDeePC([(u, y)], T_INI, N_HOR, Q=1e-6, R=1e-9, lambda_y=1e6, lambda_g=1e-6, u_min=None,
+                           u_max=None)
+    u2, y2 = record(lti, 80, 10)
+    y2 = y2 + np.array([0.5, -1.5])
+    k = 40
+    uw, yw = u2[k - T_INI - 1:k], y2[k - T_INI - 1:k]
+    C = ctl.condense()
+    U = u2[k:k + N_HOR].ravel()
+    z = np.concatenate([np.diff(uw, axis=0).ravel(), np.diff(yw, axis=0).ravel()])
+    r_dev = np.zeros(N_HOR * P_OUT)
+    # with Q tiny against lambda_y the reference does not move g; the prediction is the data's
+    y_pred = np.tile(yw[-1], N_HOR) + C["M"] @ U + C["M_prev"] @ uw[-1] + C["M_ini"] @ z + C["M_ref"] @ r_dev
+    np.testing.assert_allclose(y_pred, y2[k:k + N_HOR].ravel(), atol=1e-5)
+
+
+def test_incremental_deepc_tracks_a_curved_plant_without_offset(lti):
+    """On a plant with a curved static map (Wiener: LTI then y = v + 2 v^2 + y0) the paper's DeePC
+    keeps a steady offset at a constant reference (its linear predictor's static line is not the
+    curve); the offset-free DeePC from the same data and weights reaches it."""
+    rng = np.random.default_rng(11)
+    u = rng.uniform(-0.5, 0.5, (400, 1))
+    y = _wiener(lti, u)
+    kw = dict(Q=1.0, R=1e-4, lambda_y=1e4, lambda_g=1e-3, u_min=-2.0, u_max=2.0, du_max=0.3)
+    paper = DeePC(deepc_data([(u, y)], T_INI, N_HOR), T_INI, N_HOR, **kw)
+    offset_free = IncrementalDeePC([(u, y)], T_INI, N_HOR, **kw)
+    u_s = np.array([0.35])  # a reachable set point: the plant's steady output at u_s
+    G1 = lti.C @ np.linalg.solve(np.eye(lti.n) - lti.A, lti.B)
+    v_s = (G1 @ u_s).ravel()
+    y_s = v_s + 2.0 * v_s ** 2 + np.array([0.3, -0.2])
+    errs = {}
+    for name, ctl in (("paper", paper), ("offset-free", offset_free)):
+        x = np.zeros(lti.n)
+        us, ys = [], []
+        for _ in range(T_INI + 1):  # a short random start-up window
+            uk = rng.uniform(-0.1, 0.1, 1)
+            v = lti.C @ x
+            ys.append(v + 2.0 * v ** 2 + np.array([0.3, -0.2]))
+            us.append(uk)
+            x = lti.A @ x + lti.B @ uk
+        for _ in range(120):
+            if name == "paper":
+                U, _ = ctl.solve_condensed(np.array(us[-T_INI:]), np.array(ys[-T_INI:]), y_s, u_prev=us[-1])
+            else:
+                U, _ = ctl.solve(np.array(us[-T_INI - 1:]), np.array(ys[-T_INI - 1:]), y_s)
+            uk = U[0]
+            v = lti.C @ x
+            ys.append(v + 2.0 * v ** 2 + np.array([0.3, -0.2]))
+            us.append(uk)
+            x = lti.A @ x + lti.B @ uk
+        errs[name] = float(np.abs(np.array(ys[-10:]) - y_s).max())
+    print(errs)
+    assert errs["offset-free"] < 1e-4, errs
+    assert errs["paper"] > 20 * errs["offset-free"] and errs["paper"] > 1e-3, errs
+
+
+def test_incremental_refuses_bad_windows(lti):
+    u, y = record(lti, 200, 12)
+    ctl = IncrementalDeePC([(u, y)], T_INI, N_HOR, Q=1.0, R=1e-3, lambda_y=1e3, lambda_g=1e-2, u_min=-1,
+                           u_max=1)
+    assert ctl.window == T_INI + 1
+    with pytest.raises(ModelError, match="u_win"):
+        ctl.solve(u[:T_INI], y[:T_INI + 1], np.zeros(P_OUT))      # T_ini samples: one increment short
+    bad = y[:T_INI + 1].copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(DataError):
+        ctl.solve(u[:T_INI + 1], bad, np.zeros(P_OUT))
+    with pytest.raises(DataError):
+        ctl.solve(u[:T_INI + 1], y[:T_INI + 1], np.zeros(P_OUT), u_prev=[np.inf])
+    with pytest.raises(ModelError, match="u_min > u_max"):
+        IncrementalDeePC([(u, y)], T_INI, N_HOR, Q=1.0, R=1e-3, lambda_y=1e3, lambda_g=1e-2, u_min=1, u_max=-1)

@@ -8,6 +8,8 @@ from (host.codegen.default.plant), streams its outputs as MEASUREMENT and a refe
 REFERENCE, and receives each step's input (PREDICT_INPUT, float32 as computed). For every
 solved step the host solves the same condensed QP in double (OSQP, tight tolerances) from the
 same data: the firmware's input and the host's differ by less than 1e-3 of the input range.
+The same for the offset-free DeePC made from the default header's data and settings (its
+increments, reference less y(t-1) and F_prev u_prev computed on the host from the same pairs).
 """
 
 from __future__ import annotations
@@ -38,17 +40,34 @@ def emu_image():
     return flash_mod.flash("emu", HEADER)["image"]
 
 
+@pytest.fixture(scope="module")
+def inc_header(tmp_path_factory):
+    """The offset-free DeePC made from the default header's data and settings (header, image)."""
+    from host.codegen.default import SETTINGS, synthetic_dataset
+    from host.codegen.deepc_artifact import train_deepc
+    from host.codegen.header import write_header
+
+    art, _ = train_deepc(synthetic_dataset(), **SETTINGS, incremental=True)
+    path = tmp_path_factory.mktemp("inc") / "deepc_inc.h"
+    write_header(art, path, source="test_predictive", name="offset-free")
+    return path, flash_mod.flash("emu", path)["image"]
+
+
 def _wire(v: float) -> float:
     return round(float(v), 6)  # MEASUREMENT / REFERENCE carry 1e-6 m
 
 
 def _host_step(hdr, z_ini, y_ref, u_prev):
-    """The condensed DeePC QP in double: min 1/2 U'HU + q'U, box and rate rows (header contract)."""
+    """The condensed DeePC QP in double: min 1/2 U'HU + q'U, box and rate rows (header contract;
+    for an offset-free header z_ini holds the increments, y_ref is y_ref - y(t-1), and q has
+    F_prev u_prev)."""
     a = {k: np.asarray(v, dtype=float) for k, v in hdr.arrays.items()}
     d = hdr.dims
     n, m_rows, nu = d["qp_n"], d["qp_m"], d["nu"]
     H = a["H"].reshape(n, n)
     q = a["F_ini"].reshape(n, -1) @ z_ini + a["F_ref"].reshape(n, -1) @ y_ref
+    if d.get("incremental"):
+        q = q + a["F_prev"].reshape(n, nu) @ u_prev
     rows = [np.eye(n)]
     lo = [np.tile(a["u_min"], n // nu)]
     hi = [np.tile(a["u_max"], n // nu)]
@@ -73,10 +92,18 @@ def _host_step(hdr, z_ini, y_ref, u_prev):
     return U[:nu], active
 
 
-def test_firmware_deepc_matches_the_host_double_step_through_the_emulator(emu_image):
-    hdr = flash_mod.read_header(HEADER)
+@pytest.mark.parametrize("variant", ["paper", "offset-free"])
+def test_firmware_deepc_matches_the_host_double_step_through_the_emulator(emu_image, inc_header, variant):
+    if variant == "paper":
+        hdr = flash_mod.read_header(HEADER)
+    else:
+        hdr = flash_mod.read_header(inc_header[0])
+        emu_image = inc_header[1]
+        assert hdr.dims["incremental"] == 1
     d = hdr.dims
     nu, ny, t_ini, N = d["nu"], d["ny"], d["t_ini"], d["horizon"]
+    inc = d.get("incremental", 0)
+    window = t_ini + inc
     a = {k: np.asarray(v, dtype=float) for k, v in hdr.arrays.items()}
     u_lo, u_hi = float(a["u_min"][0]), float(a["u_max"][0])
     A, B, C = plant()
@@ -121,25 +148,31 @@ def test_firmware_deepc_matches_the_host_double_step_through_the_emulator(emu_im
                 assert len(st) == 1, f"step {j}: {st}"
                 u_fw = fw.tm.predict_u[j][0]
                 if st[0]["status"] == "SOLVED":
-                    past = hist[-t_ini:]
-                    z_ini = np.array([p[0] for p in past] + [v for p in past for v in p[1]])
+                    past = hist[-window:]
                     y_ref = np.array([v for k in range(j, j + N) for v in ref(k)])
+                    if inc:  # increments of the window, the reference less y(t-1)
+                        pu, py = np.array([p[0] for p in past]), np.array([p[1] for p in past])
+                        z_ini = np.concatenate([np.diff(pu), np.diff(py, axis=0).reshape(-1)])
+                        y_ref = y_ref - np.tile(py[-1], N)
+                    else:
+                        z_ini = np.array([p[0] for p in past] + [v for p in past for v in p[1]])
                     u_host, act = _host_step(hdr, z_ini, y_ref, np.array([u_applied]))
                     diffs.append(abs(u_fw - u_host[0]) / (u_hi - u_lo))
                     solved += 1
                     active += act
                 else:
-                    assert st[0]["status"] == "WARMUP" and j < t_ini, st
+                    assert st[0]["status"] == "WARMUP" and j < window, st
                     assert u_fw == pytest.approx(u_applied)
                 hist.append((u_fw, yw))
                 u_applied = u_fw
                 x = A @ x + B[:, 0] * u_fw  # the plant moves one model sample under the firmware's input
         finally:
             bus.shutdown()
-    assert solved >= n_steps - t_ini - 2
+    assert solved >= n_steps - window - 2
     assert active >= 5, "the draws must include active box or rate bounds"
     assert max(diffs) < 1e-3, f"largest input difference {max(diffs):.3g} of the input range"
-    print(json.dumps({"parity_steps": solved, "active_bound_steps": active, "max_input_diff_rel": max(diffs)}))
+    print(json.dumps({"variant": variant, "parity_steps": solved, "active_bound_steps": active,
+                      "max_input_diff_rel": max(diffs)}))
 
 
 def test_run_refuses_a_firmware_with_another_model(emu_image, tmp_path):
