@@ -182,14 +182,17 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     rows = res["rows"]
     fams = {r["family"] for r in rows}
-    assert {"full", "truncated", "svd", "kmpc", "model", "model_bumpless", "baseline"} <= fams
+    assert {"full", "truncated", "svd", "offset_free", "offset_free_svd", "kmpc", "model", "model_bumpless",
+            "baseline"} <= fams
     for r in rows:
         assert r["mean_error_mm"] is not None and math.isfinite(r["mean_error_mm"]), r
         assert r["max_error_mm"] >= r["mean_error_mm"] > 0
     dee = [r for r in rows if r["family"] in ("full", "truncated", "svd")]
-    for r in dee:  # the firmware solved every step it was asked to; its QP is N m whatever the columns
+    of = [r for r in rows if r["family"] in ("offset_free", "offset_free_svd")]
+    for r in dee + of:  # the firmware solved every step it was asked to; its QP is N m whatever the columns
         assert r["fw_qp_variables"] == 15
         assert r["solver_status"].get("SOLVED", 0) >= 200 and set(r["solver_status"]) <= {"SOLVED", "WARMUP"}
+    for r in dee:
         if r["uncondensed_not_converged"] < r["uncondensed_windows"]:
             assert r["uncondensed_ms"] > 0
             assert r["uncondensed_vs_condensed_psi"] < 0.5  # the same minimiser in psi as in Pa
@@ -197,10 +200,24 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
     full = next(r for r in dee if r["family"] == "full")
     svd = next(r for r in dee if r["family"] == "svd")
     assert svd["g_dim"] == 60 and full["g_dim"] > 400
+    # the offset-free rows: one increment fewer per training trial, one more warm-up step (its
+    # reference starts one model step later), the same QP; and no untimed row claims a time
+    from host.learn.datasets import load_dataset
+
+    n_train = len(load_dataset(tmp_path / "babble_8hz.npz").train)
+    of_full = next(r for r in of if r["family"] == "offset_free")
+    assert of_full["g_dim"] == full["g_dim"] - n_train and of_full["variant"] == f"offset-free full-size {of_full['g_dim']}"
+    assert next(r for r in of if r["family"] == "offset_free_svd")["g_dim"] == 60
+    for r in of:
+        assert r["solver_status"]["WARMUP"] == full["solver_status"]["WARMUP"] + 1
+        assert r["t_ref0"] == pytest.approx(full["t_ref0"] + 1 / 8)
+        assert r.get("uncondensed_ms") is None
     # the goal line is computed from the rows
     model = next(r for r in rows if r["family"] == "model")
     assert res["goal"]["ratio"] == pytest.approx(full["mean_error_mm"] / model["mean_error_mm"])
     assert res["goal"]["met"] == (res["goal"]["ratio"] <= 0.5)
+    assert res["goal"]["offset_free"]["ratio"] == pytest.approx(of_full["mean_error_mm"] / model["mean_error_mm"])
+    assert res["goal"]["offset_free"]["met"] == (res["goal"]["offset_free"]["ratio"] <= 0.5)
     bumpless = next(r for r in rows if r["family"] == "model_bumpless")
     assert res["goal"]["ratio_bumpless"] == pytest.approx(full["mean_error_mm"] / bumpless["mean_error_mm"])
     assert res["goal"]["ratio_after_start"] == pytest.approx(full["mean_error_after_start_mm"]
@@ -225,9 +242,10 @@ def test_experiment_deepc_table_quick(tmp_path, capsys):
         assert (tmp_path / f).stat().st_size > 0
     md = (tmp_path / "deepc_table.md").read_text()
     assert "| DeePC (firmware) | SVD r=60 |" in md and "Goal" in md
+    assert "| offset-free DeePC (firmware) | offset-free SVD r=60 |" in md and "Offset-free DeePC (full size" in md
 
 
-def _fake_result(seed, deepc, model, bumpless):
+def _fake_result(seed, deepc, model, bumpless, offset_free=None):
     rows = [{"family": "full", "g_dim": 1624, "variant": "full-size 1624", "mean_error_mm": deepc,
              "mean_error_after_start_mm": deepc},
             {"family": "full", "g_dim": 800, "variant": "full-size 800", "mean_error_mm": 9.0,
@@ -242,6 +260,9 @@ def _fake_result(seed, deepc, model, bumpless):
              "mean_error_after_start_mm": 0.8 * model},
             {"family": "model_bumpless", "g_dim": None, "variant": "bumpless", "mean_error_mm": bumpless,
              "mean_error_after_start_mm": bumpless}]
+    if offset_free is not None:
+        rows.append({"family": "offset_free", "g_dim": 1619, "variant": "offset-free full-size 1619",
+                     "mean_error_mm": offset_free, "mean_error_after_start_mm": offset_free})
     from host.control.deepc_table import _goal
 
     return {"rows": rows, "goal": _goal(rows, 1624)}
@@ -251,7 +272,7 @@ def test_deepc_table_seeds_runs_every_seed_and_counts_the_goal(tmp_path, monkeyp
     import host.control.deepc_table as dt
     from host.errors import SoftLoopError
 
-    fake = {0: (1.3, 3.0, 1.7), 1: (0.15, 1.5, 1.0), 2: (1.2, 1.5, 1.2)}
+    fake = {0: (1.3, 3.0, 1.7, 0.13), 1: (0.15, 1.5, 1.0, 0.9), 2: (1.2, 1.5, 1.2, 0.15)}
     calls = []
 
     def run(out_dir, quick, seed, link, progress):
@@ -270,8 +291,15 @@ def test_deepc_table_seeds_runs_every_seed_and_counts_the_goal(tmp_path, monkeyp
     # the smallest r within 1.5 x the full matrix's error (r = 150 lost the path)
     assert per[0]["rows"]["svd"]["variant"] == "SVD r=200" and per[0]["rows"]["full"]["mean_error_mm"] == 1.3
     assert "kmpc" not in per[0]["rows"]  # a row a run does not have is left out, not invented
+    # the offset-free row counted apart: 0.04 and 0.10 met, 0.60 not
+    assert per[0]["ratio_offset_free"] == pytest.approx(0.13 / 3.0) and per[0]["offset_free_met"]
+    assert not per[1]["offset_free_met"] and per[2]["offset_free_met"]
+    assert (summ["offset_free_met"], summ["offset_free_all_met"]) == (2, False)
+    assert summ["offset_free_ratio_median"] == pytest.approx(0.15 / 1.5)
+    assert per[0]["rows"]["offset_free"]["variant"] == "offset-free full-size 1619"
     md = (tmp_path / "deepc_table_seeds.md").read_text()
     assert "met at 2 of 3 seeds" in md and "| 2 | 1.20 |" in md and "NOT met" in md
+    assert "offset-free DeePC (full size) <= 0.5 x model-based met at 2 of 3 seeds" in md and "| 0.60 NOT met |" in md
     assert json.loads((tmp_path / "deepc_table_seeds.json").read_text())["met"] == 2
     with pytest.raises(SoftLoopError, match="at least two different seeds"):
         dt.run_deepc_table_seeds(tmp_path, [3, 3], progress=False)

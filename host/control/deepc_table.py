@@ -75,10 +75,10 @@ SETTLED_FROM_S = 5.0
 FULL = dict(T_ini=30, N=45, period_s=100.0, trials=5, duration_s=60.0, sample_hz=8.0,
             full_columns=(800, 600, 400, 300), truncate=(400, 200), svd=(225, 200, 150),
             id_trials=3, id_duration_s=30.0, timing_windows=20, sweep_levels=24, sweep_settle_s=4.0,
-            sweep_average_s=1.0)
+            sweep_average_s=1.0, offset_free_svd=200)
 QUICK = dict(T_ini=10, N=15, period_s=30.0, trials=3, duration_s=30.0, sample_hz=8.0,
              full_columns=(), truncate=(60,), svd=(60,), id_trials=3, id_duration_s=30.0, timing_windows=5,
-             sweep_levels=12, sweep_settle_s=3.0, sweep_average_s=0.5)
+             sweep_levels=12, sweep_settle_s=3.0, sweep_average_s=0.5, offset_free_svd=60)
 #: KMPC: EDMD observables and the input-rate weight (per Pa^2 per step), tuned on the simulator
 #: over one 100 s period: without it the lifted model's MPC oscillates (27 mm mean error over
 #: 40 s); at 1e-9 it goes unstable at the sinusoid's high-pressure end (7.7 mm mean, 69 mm
@@ -154,11 +154,16 @@ def _timing(d, ds, p: dict, n_windows: int, kw: dict, ctl_si) -> dict:
             "uncondensed_windows": len(starts)}
 
 
-def _deepc_variants(p: dict, full_cols: int) -> list[dict]:
+def _deepc_variants(p: dict, full_cols: int, full_cols_inc: int) -> list[dict]:
     v = [dict(label=f"full-size {full_cols}", family="full", columns=full_cols)]
     v += [dict(label=f"full-size {c}", family="full", columns=c) for c in p["full_columns"] if c < full_cols]
     v += [dict(label=f"truncated {t}", family="truncated", columns=t, truncate=t) for t in p["truncate"]]
     v += [dict(label=f"SVD r={r}", family="svd", columns=r, r=r) for r in p["svd"]]
+    # the offset-free DeePC (the same problem on increments; one column fewer per trial)
+    v += [dict(label=f"offset-free full-size {full_cols_inc}", family="offset_free", columns=full_cols_inc,
+               incremental=True),
+          dict(label=f"offset-free SVD r={p['offset_free_svd']}", family="offset_free_svd",
+               columns=p["offset_free_svd"], r=p["offset_free_svd"], incremental=True)]
     return v
 
 
@@ -225,13 +230,13 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     rows = []
 
     # ---------------------------------------------------------------- embedded DeePC
-    variants = _deepc_variants(p, full_cols)
+    variants = _deepc_variants(p, full_cols, sum(max(len(t.u) - L, 0) for t in ds.train))
     first = True
     for i, v in enumerate(variants):
         say(f"DeePC {v['label']} ({i + 1}/{len(variants)}): train, codegen, flash, run")
         d = ds if v["family"] != "full" or v["columns"] == full_cols else _cut(ds, v["columns"], L)
         t0 = time.perf_counter()
-        art, ctl = train(d, r=v.get("r"), truncate=v.get("truncate"))
+        art, ctl = train(d, r=v.get("r"), truncate=v.get("truncate"), incremental=v.get("incremental", False))
         train_s = time.perf_counter() - t0
         art["meta"]["workspace"] = ws  # the same reference for every row (not part of the hash)
         tag = v["label"].replace(" ", "_").replace("=", "")
@@ -245,7 +250,10 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
         m = run_tracking("planar_arm", link, header, art["meta"], period_s=p["period_s"], seed=seed,
                          baseline=first, progress=False, out=vdir, fw_binary=img["image"])
         t3 = time.perf_counter()
-        tm = _timing(d, ds, p, p["timing_windows"], {"r": v.get("r"), "truncate": v.get("truncate")}, ctl)
+        # the paper's online problem is timed for the paper's rows (an offset-free row has the same
+        # sizes, so the same cost)
+        tm = {} if v.get("incremental") else _timing(d, ds, p, p["timing_windows"],
+                                                     {"r": v.get("r"), "truncate": v.get("truncate")}, ctl)
         say(f"  {v['label']}: trained {train_s:.1f} s, built {t2 - t1:.1f} s, ran {t3 - t2:.1f} s"
             f"{' (with the open-loop baseline)' if first else ''}, timed {time.perf_counter() - t3:.1f} s: "
             f"mean error {m['mean_tracking_error_mm']:.2f} mm")
@@ -255,7 +263,10 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
                "rms_error_mm": m["rms_tracking_error_mm"], "solver_status": m["solver_status_counts"],
                "fw_qp_variables": int(art["meta"]["qp_n"]), "fw_iterations_mean": m["solve_iterations_mean"],
                "train_s": train_s, **tm, "final_state": m["final_state"], "faults": m["faults"],
-               "log": str(vdir / "log_predictive.csv"), "model_hash": m["model_hash"]}
+               "log": str(vdir / "log_predictive.csv"), "model_hash": m["model_hash"],
+               "t_ref0": m["tracking_from_s"]}
+        if v.get("incremental"):
+            row["controller"] = "offset-free DeePC (firmware)"
         rows.append(row)
         if first and "baseline" in m:
             b = m["baseline"]
@@ -308,8 +319,9 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
         rows.append(row)
         _write_log(r["log"], out / sub / "log.csv")
 
-    for row in rows:
-        row["mean_error_after_start_mm"] = _mean_error_after(row["log"], ref, t_ref0, SETTLED_FROM_S)
+    for row in rows:  # (the offset-free rows' reference starts one step later: one more past sample)
+        row["mean_error_after_start_mm"] = _mean_error_after(row["log"], ref, row.get("t_ref0", t_ref0),
+                                                             SETTLED_FROM_S)
     goal = _goal(rows, full_cols)
     res = {"rows": rows, "goal": goal, "quick": quick, "settings": {**p, **w, "kmpc": KMPC, "pcc_gains": PCC_GAINS},
            "dataset": str(data_path), "reference": ref.describe(),
@@ -329,6 +341,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
 
 #: the rows the seed summary compares (family, label)
 _SEED_ROWS = (("full", "DeePC full-size (all columns)"), ("svd", "DeePC SVD-reduced, smallest r that tracks"),
+              ("offset_free", "offset-free DeePC full-size"),
               ("kmpc", "KMPC"), ("model", "model-based, eq. 16 as printed"),
               ("model_bumpless", "model-based, bumpless start"), ("baseline", "open-loop feed-forward"))
 
@@ -360,9 +373,11 @@ def seeds_summary(runs) -> dict:
     per = []
     for sd, res in runs:
         rows = res["rows"]
+        of = res["goal"].get("offset_free") or {}
         ent = {"seed": sd, "goal_met": bool(res["goal"]["met"]), "ratio": res["goal"]["ratio"],
                "ratio_after_start": res["goal"].get("ratio_after_start"),
-               "ratio_bumpless": res["goal"].get("ratio_bumpless"), "rows": {}}
+               "ratio_bumpless": res["goal"].get("ratio_bumpless"), "ratio_offset_free": of.get("ratio"),
+               "offset_free_met": bool(of.get("met")), "rows": {}}
         full = max((r for r in rows if r["family"] == "full"), key=lambda r: r["g_dim"], default=None)
         for fam, _ in _SEED_ROWS:
             cand = [r for r in rows if r["family"] == fam]
@@ -380,26 +395,36 @@ def seeds_summary(runs) -> dict:
         per.append(ent)
     ratios = [e["ratio"] for e in per if e["ratio"] is not None]
     met = sum(e["goal_met"] for e in per)
+    of_ratios = [e["ratio_offset_free"] for e in per if e["ratio_offset_free"] is not None]
+    of_met = sum(e["offset_free_met"] for e in per)
     lines = ["# DeePC comparison over seeds", "",
              "Each seed: new babbling data, identification record, static sweep and run noise "
              "(`softloop experiment deepc-table --seed N`, folder seed_N). Mean Euclidean error (mm); the SVD "
              "column is the smallest r whose error is within 1.5 x the full matrix's; the ratios are full-size "
-             "DeePC over model-based (eq. 16 as printed), the same for the means from 5 s on, and DeePC over the bumpless start.", "",
+             "DeePC over model-based (eq. 16 as printed), the same for the means from 5 s on, DeePC over the bumpless "
+             "start, and the offset-free DeePC (full size) over model-based.", "",
              "| seed | " + " | ".join(lbl for _, lbl in _SEED_ROWS) + " | ratio (goal <= 0.5) | ratio from 5 s | "
-             "ratio vs bumpless |", "|---" * (len(_SEED_ROWS) + 4) + "|"]
+             "ratio vs bumpless | offset-free ratio |", "|---" * (len(_SEED_ROWS) + 5) + "|"]
     for e in per:
         cells = []
         for fam, _ in _SEED_ROWS:
             r = e["rows"].get(fam)
             cells.append("-" if r is None else (_f(r["mean_error_mm"]) + (f" ({r['variant']})" if fam == "svd" else "")))
+        of_cell = ("-" if e["ratio_offset_free"] is None else
+                   f"{_f(e['ratio_offset_free'])} {'met' if e['offset_free_met'] else 'NOT met'}")
         lines.append(f"| {e['seed']} | " + " | ".join(cells) + f" | {_f(e['ratio'])} {'met' if e['goal_met'] else 'NOT met'} | "
-                     f"{_f(e['ratio_after_start'])} | {_f(e['ratio_bumpless'])} |")
+                     f"{_f(e['ratio_after_start'])} | {_f(e['ratio_bumpless'])} | {of_cell} |")
     text = (f"goal (full-size DeePC <= {GOAL_RATIO} x model-based, eq. 16 as printed) met at {met} of {len(per)} "
             f"seeds; ratio {min(ratios):.2f} to {max(ratios):.2f}, median {statistics.median(ratios):.2f}"
             if ratios else "goal not measured")
-    lines += ["", f"**Goal over seeds**: {text}", ""]
+    of_text = (f"offset-free DeePC (full size) <= {GOAL_RATIO} x model-based met at {of_met} of {len(per)} seeds; "
+               f"ratio {min(of_ratios):.2f} to {max(of_ratios):.2f}, median {statistics.median(of_ratios):.2f}"
+               if of_ratios else "offset-free DeePC not measured")
+    lines += ["", f"**Goal over seeds**: {text}.", "", f"**Offset-free DeePC over seeds**: {of_text}.", ""]
     return {"seeds": per, "met": met, "of": len(per), "all_met": bool(per) and met == len(per),
             "ratio_median": statistics.median(ratios) if ratios else None, "text": text,
+            "offset_free_met": of_met, "offset_free_all_met": bool(of_ratios) and of_met == len(per),
+            "offset_free_ratio_median": statistics.median(of_ratios) if of_ratios else None, "offset_free_text": of_text,
             "markdown": "\n".join(lines) + "\n"}
 
 
@@ -416,10 +441,25 @@ def _write_log(log: dict, path: Path) -> None:
 
 
 def _goal(rows: list[dict], full_cols: int) -> dict:
+    """The goal: the full-size DeePC (the paper's, eq. 13) over the model-based controller (eq. 16
+    as printed), and the same ratio for the offset-free DeePC (``offset_free``)."""
     full = next((r for r in rows if r["family"] == "full" and r["g_dim"] == full_cols), None)
     model = next((r for r in rows if r["family"] == "model"), None)
     if not full or not model or not full["mean_error_mm"] or not model["mean_error_mm"]:
         return {"met": False, "ratio": None, "text": "goal not measured: a row is missing"}
+    out = _goal_paper(full, model, rows)
+    of = next((r for r in rows if r["family"] == "offset_free"), None)
+    if of and of["mean_error_mm"]:
+        ratio = of["mean_error_mm"] / model["mean_error_mm"]
+        out["offset_free"] = {"ratio": ratio, "met": ratio <= GOAL_RATIO, "mean_error_mm": of["mean_error_mm"]}
+        if of.get("mean_error_after_start_mm") and model.get("mean_error_after_start_mm"):
+            out["offset_free"]["ratio_after_start"] = of["mean_error_after_start_mm"] / model["mean_error_after_start_mm"]
+        out["text"] += (f". Offset-free DeePC (full size, increments) {of['mean_error_mm']:.2f} mm: ratio {ratio:.2f}, "
+                        f"goal {'MET' if ratio <= GOAL_RATIO else 'NOT MET'}")
+    return out
+
+
+def _goal_paper(full: dict, model: dict, rows: list[dict]) -> dict:
     ratio = full["mean_error_mm"] / model["mean_error_mm"]
     met = ratio <= GOAL_RATIO
     text = (f"full-size DeePC {full['mean_error_mm']:.2f} mm against model-based {model['mean_error_mm']:.2f} mm "
@@ -481,6 +521,10 @@ def markdown(res: dict) -> str:
                    f"{r.get('fw_qp_variables') or '-'} | "
                    f"{_f(r.get('fw_iterations_mean'), 1)} | {_f(r.get('uncondensed_ms'), 1)} | {'; '.join(notes)} |")
     out += ["", f"**Goal**: {res['goal']['text']}", "",
+            "Offset-free DeePC: the same problem (weights, regularisers, sizes) on the input and output "
+            "increments (host.learn.deepc.IncrementalDeePC, header flag SL_MODEL_DEEPC_INCREMENTAL). At rest it "
+            "predicts rest at any operating point, so the arm's curved static map leaves no steady offset, "
+            "which the paper's linear predictor of the absolute signals keeps where its static line is off the curve.", "",
             "fw QP iters/step: the firmware solver's ADMM iterations (0: its active-set step solved the "
             "QP exactly).", "",
             "Compute time: the firmware's QP has N m variables whatever the number of columns (they are "
@@ -510,6 +554,11 @@ def _plot_time(rows: list[dict], path: Path) -> None:
         ax[0].plot([r["g_dim"] for r in rs], [r["uncondensed_ms"] if r["uncondensed_ms"] is not None else float("nan")
                                               for r in rs], mk + "-", label=f"{fam}: host, eq. 9/13")
         ax[1].plot([r["g_dim"] for r in rs], [r["mean_error_mm"] or float("nan") for r in rs], mk + "-", label=fam)
+    for fam, mk in (("offset_free", "*"), ("offset_free_svd", "P")):
+        rs = [r for r in rows if r["family"] == fam and r["mean_error_mm"]]
+        if rs:
+            ax[1].plot([r["g_dim"] for r in rs], [r["mean_error_mm"] for r in rs], mk, ms=10,
+                       label=f"offset-free: {rs[0]['variant']}")
     dee = [r for r in rows if r.get("fw_iterations_mean") is not None]
     if dee:
         ax0b = ax[0].twinx()
@@ -526,8 +575,9 @@ def _plot_time(rows: list[dict], path: Path) -> None:
         if colour and r["mean_error_mm"]:
             label = r["controller"] + (", bumpless" if r["family"] == "model_bumpless" else "")
             ax[1].axhline(r["mean_error_mm"], ls="--", lw=1, label=label, color=colour)
+    ax[1].set_yscale("log")
     ax[1].set_xlabel("columns of H (g dimension) / r")
-    ax[1].set_ylabel("mean Euclidean error (mm)")
+    ax[1].set_ylabel("mean Euclidean error (mm, log)")
     ax[1].set_title("tracking error (paper Table I)")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
@@ -575,12 +625,12 @@ def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> N
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(10, 4))
-    dee = [r for r in rows if r["family"] in ("full", "truncated", "svd") and r.get("log")]
+    dee = [r for r in rows if r["family"] in ("full", "truncated", "svd", "offset_free") and r.get("log")]
     biggest = max((r["g_dim"] for r in dee if r["family"] == "full"), default=None)
     for r in dee:  # the paper's Figs. 5-6: the full matrix, every truncation, every reduction
         if r["family"] != "full" or r["g_dim"] == biggest:
             t, _, z = _read_log(r["log"])
-            ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}")
+            ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}".replace("DeePC offset-free", "offset-free DeePC"))
     for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based"), ("model-based, bumpless", "model_based_bumpless")):
         f = out / sub / "log.csv"
         if f.is_file():
