@@ -2,7 +2,9 @@
 // (tests/models/test_deepc_small.h: NU 1, NY 2, T_INI 3, HORIZON 4, made with host/learn/deepc.py
 // from an LTI given below), against double-precision Eigen references: the linear term, the QP's
 // solution (exact active-set enumeration), ring order, error paths, the held safe input, and a
-// closed loop on that LTI.
+// closed loop on that LTI. The model-independent double oracle (DoubleQp with its box and rate
+// rows, the exact enumeration, float-to-double helpers) is in deepc_test_oracle.h, shared with
+// test_deepc_inc_fw.cpp and test_rom_mpc_fw.cpp.
 //
 // How the model gets in. The normal build compiles deepc.c into sl_core without a model header
 // (it then provides only sl_deepc_available() == false), and qp.c with the default sizes. This
@@ -34,6 +36,8 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+
+#include "deepc_test_oracle.h"
 
 // --- the test's copies of qp.c and deepc.c, renamed (see the top comment) ---
 #define sl_qp_settings_default tdc_sl_qp_settings_default
@@ -71,8 +75,9 @@ extern "C" bool sl_deepc_available(void); // sl_core's copy, built without a mod
 
 namespace {
 
-using Eigen::MatrixXd;
-using Eigen::VectorXd;
+// the model-independent oracle (deepc_test_oracle.h): mat, vec, DoubleQp, box_rate_qp,
+// enumerate_qp, and Eigen's MatrixXd, VectorXd
+using namespace sl_oracle;
 
 const int kNu = static_cast<int>(SL_MODEL_NU);
 const int kNy = static_cast<int>(SL_MODEL_NY);
@@ -87,14 +92,6 @@ const float kNaNf = std::numeric_limits<float>::quiet_NaN();
 const double kA[2][2] = {{0.9, 0.2}, {-0.2, 0.8}};
 const double kB[2] = {0.0, 0.5};
 const double kC[2][2] = {{1.0, 0.0}, {0.5, 1.0}};
-
-MatrixXd mat(const float *a, int rows, int cols)
-{
-    MatrixXd M(rows, cols);
-    for (int i = 0; i < rows; ++i)
-        for (int j = 0; j < cols; ++j) M(i, j) = static_cast<double>(a[i * cols + j]);
-    return M;
-}
 
 struct Model {
     MatrixXd H = mat(sl_model_H, kQn, kQn);
@@ -122,102 +119,12 @@ VectorXd z_ini_of(const Draw &d)
     return z;
 }
 
-VectorXd vec(const std::vector<float> &v)
-{
-    VectorXd out(static_cast<int>(v.size()));
-    for (size_t i = 0; i < v.size(); ++i) out(static_cast<int>(i)) = static_cast<double>(v[i]);
-    return out;
-}
-
-// Double QP of one step: min 1/2 U'HU + q'U, G U <= h (box rows, then rate rows).
-struct DoubleQp {
-    MatrixXd H;
-    VectorXd q;
-    MatrixXd G;
-    VectorXd h;
-    int n_box = 0; // rows 0 .. n_box-1 are box rows
-};
-
+// Double QP of one step (deepc_test_oracle.h): q = F_ini z_ini + F_ref y_ref, the box [u_min,
+// u_max] and the rate rows |A_con U - (u_prev, 0, ...)| <= du_max.
 DoubleQp double_qp(const Model &md, const Draw &d)
 {
-    DoubleQp p;
-    p.H = md.H;
-    p.q = md.Fi * z_ini_of(d) + md.Fr * vec(d.y_ref);
-    const int r = 2 * kQn + 2 * kQm;
-    p.G = MatrixXd::Zero(r, kQn);
-    p.h = VectorXd::Zero(r);
-    int k = 0;
-    for (int j = 0; j < kQn; ++j) {
-        p.G(k, j) = 1.0;
-        p.h(k++) = md.umax;
-        p.G(k, j) = -1.0;
-        p.h(k++) = -md.umin;
-    }
-    p.n_box = k;
-    for (int i = 0; i < kQm; ++i) {
-        const double shift = (i < kNu) ? static_cast<double>(d.u_prev[i]) : 0.0;
-        p.G.row(k) = md.Ac.row(i);
-        p.h(k++) = md.du + shift;
-        p.G.row(k) = -md.Ac.row(i);
-        p.h(k++) = md.du - shift;
-    }
-    return p;
-}
-
-// Exact solution by active-set enumeration: for every set S of at most n rows, the minimiser
-// of the cost on {G_S U = h_S}; the feasible candidate of least cost is the optimum (the
-// optimum is such a candidate, on its active set with independent rows). H is positive
-// definite, so the optimum is unique. Returns false if no feasible candidate exists.
-bool enumerate_qp(const DoubleQp &p, VectorXd &best, int *active_box, int *active_rate)
-{
-    const int n = static_cast<int>(p.H.rows());
-    const int r = static_cast<int>(p.G.rows());
-    double best_cost = std::numeric_limits<double>::infinity();
-    std::vector<int> S;
-    std::vector<int> idx(static_cast<size_t>(n), 0);
-    // subsets of size 0..n, lexicographic
-    for (int size = 0; size <= n; ++size) {
-        std::vector<int> c(static_cast<size_t>(size));
-        for (int i = 0; i < size; ++i) c[static_cast<size_t>(i)] = i;
-        for (;;) {
-            MatrixXd K = MatrixXd::Zero(n + size, n + size);
-            VectorXd rhs(n + size);
-            K.topLeftCorner(n, n) = p.H;
-            rhs.head(n) = -p.q;
-            for (int i = 0; i < size; ++i) {
-                K.block(0, n + i, n, 1) = p.G.row(c[static_cast<size_t>(i)]).transpose();
-                K.block(n + i, 0, 1, n) = p.G.row(c[static_cast<size_t>(i)]);
-                rhs(n + i) = p.h(c[static_cast<size_t>(i)]);
-            }
-            Eigen::FullPivLU<MatrixXd> lu(K);
-            if (lu.isInvertible()) {
-                const VectorXd x = lu.solve(rhs).head(n);
-                if (((p.G * x - p.h).array() <= 1e-10).all()) {
-                    const double cost = 0.5 * x.dot(p.H * x) + p.q.dot(x);
-                    if (cost < best_cost) {
-                        best_cost = cost;
-                        best = x;
-                    }
-                }
-            }
-            // next combination
-            int i = size - 1;
-            while (i >= 0 && c[static_cast<size_t>(i)] == r - size + i) --i;
-            if (i < 0) break;
-            ++c[static_cast<size_t>(i)];
-            for (int j = i + 1; j < size; ++j) c[static_cast<size_t>(j)] = c[static_cast<size_t>(j - 1)] + 1;
-        }
-    }
-    if (!std::isfinite(best_cost)) return false;
-    const VectorXd slack = p.h - p.G * best;
-    int nb = 0;
-    int nr = 0;
-    for (int k = 0; k < r; ++k) {
-        if (slack(k) < 1e-9) (k < p.n_box ? nb : nr)++;
-    }
-    if (active_box) *active_box = nb;
-    if (active_rate) *active_rate = nr;
-    return true;
+    return box_rate_qp(md.H, md.Fi * z_ini_of(d) + md.Fr * vec(d.y_ref), md.Ac, VectorXd::Constant(kNu, md.umin),
+                       VectorXd::Constant(kNu, md.umax), VectorXd::Constant(kNu, md.du), vec(d.u_prev));
 }
 
 struct Fw {

@@ -17,7 +17,9 @@
 // duplicate C symbols, and no ODR clash of two different sl_deepc_workspace_t (this header's
 // windows are T_INI + 1 deep and the workspace has y_dev). deepc.c's static helpers
 // (deepc_gather_ini, deepc_ref_dev, deepc_linear_cost, deepc_prev_cost) are visible here because
-// the .c file is included.
+// the .c file is included. The model-independent double oracle (DoubleQp with its box and rate
+// rows, the exact active-set enumeration, float-to-double helpers) is shared with
+// test_deepc_fw.cpp in deepc_test_oracle.h.
 #include <gtest/gtest.h>
 
 #include <Eigen/Dense>
@@ -37,6 +39,8 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+
+#include "deepc_test_oracle.h"
 
 // --- the test's copies of qp.c and deepc.c, renamed (see the top comment) ---
 #define sl_qp_settings_default tdi_sl_qp_settings_default
@@ -78,8 +82,9 @@ extern "C" bool sl_deepc_available(void); // sl_core's copy, built without a mod
 
 namespace {
 
-using Eigen::MatrixXd;
-using Eigen::VectorXd;
+// the model-independent oracle (deepc_test_oracle.h): mat, vec, DoubleQp, box_rate_qp,
+// enumerate_qp, and Eigen's MatrixXd, VectorXd
+using namespace sl_oracle;
 
 const int kNu = static_cast<int>(SL_MODEL_NU);
 const int kNy = static_cast<int>(SL_MODEL_NY);
@@ -97,14 +102,6 @@ const double kA[2][2] = {{0.9, 0.2}, {-0.2, 0.8}};
 const double kB[2] = {0.0, 0.5};
 const double kC[2][2] = {{1.0, 0.0}, {0.5, 1.0}};
 const double kY0[2] = {0.3, -0.2};
-
-MatrixXd mat(const float *a, int rows, int cols)
-{
-    MatrixXd M(rows, cols);
-    for (int i = 0; i < rows; ++i)
-        for (int j = 0; j < cols; ++j) M(i, j) = static_cast<double>(a[i * cols + j]);
-    return M;
-}
 
 struct Model {
     MatrixXd H = mat(sl_model_H, kQn, kQn);
@@ -151,102 +148,17 @@ VectorXd dev_of(const Draw &d)
     return r;
 }
 
-VectorXd vec(const std::vector<float> &v)
-{
-    VectorXd out(static_cast<int>(v.size()));
-    for (size_t i = 0; i < v.size(); ++i) out(static_cast<int>(i)) = static_cast<double>(v[i]);
-    return out;
-}
-
 VectorXd q_of(const Model &md, const Draw &d)
 {
     return md.Fi * z_d_of(d) + md.Fr * dev_of(d) + md.Fp * vec(d.u_prev);
 }
 
-// Double QP of one step: min 1/2 U'HU + q'U, G U <= h (box rows, then rate rows).
-struct DoubleQp {
-    MatrixXd H;
-    VectorXd q;
-    MatrixXd G;
-    VectorXd h;
-    int n_box = 0; // rows 0 .. n_box-1 are box rows
-};
-
+// Double QP of one step (deepc_test_oracle.h): q = q_of(md, d), the box [u_min, u_max] and the
+// rate rows |A_con U - (u_prev, 0, ...)| <= du_max.
 DoubleQp double_qp(const Model &md, const Draw &d)
 {
-    DoubleQp p;
-    p.H = md.H;
-    p.q = q_of(md, d);
-    const int r = 2 * kQn + 2 * kQm;
-    p.G = MatrixXd::Zero(r, kQn);
-    p.h = VectorXd::Zero(r);
-    int k = 0;
-    for (int j = 0; j < kQn; ++j) {
-        p.G(k, j) = 1.0;
-        p.h(k++) = md.umax;
-        p.G(k, j) = -1.0;
-        p.h(k++) = -md.umin;
-    }
-    p.n_box = k;
-    for (int i = 0; i < kQm; ++i) {
-        const double shift = (i < kNu) ? static_cast<double>(d.u_prev[static_cast<size_t>(i)]) : 0.0;
-        p.G.row(k) = md.Ac.row(i);
-        p.h(k++) = md.du + shift;
-        p.G.row(k) = -md.Ac.row(i);
-        p.h(k++) = md.du - shift;
-    }
-    return p;
-}
-
-// Exact solution by active-set enumeration (as in test_deepc_fw.cpp): for every set S of at most
-// n rows, the minimiser of the cost on {G_S U = h_S}; the feasible candidate of least cost is the
-// optimum (H positive definite: unique). Returns false if no feasible candidate exists.
-bool enumerate_qp(const DoubleQp &p, VectorXd &best, int *active_box, int *active_rate)
-{
-    const int n = static_cast<int>(p.H.rows());
-    const int r = static_cast<int>(p.G.rows());
-    double best_cost = std::numeric_limits<double>::infinity();
-    for (int size = 0; size <= n; ++size) {
-        std::vector<int> c(static_cast<size_t>(size));
-        for (int i = 0; i < size; ++i) c[static_cast<size_t>(i)] = i;
-        for (;;) {
-            MatrixXd K = MatrixXd::Zero(n + size, n + size);
-            VectorXd rhs(n + size);
-            K.topLeftCorner(n, n) = p.H;
-            rhs.head(n) = -p.q;
-            for (int i = 0; i < size; ++i) {
-                K.block(0, n + i, n, 1) = p.G.row(c[static_cast<size_t>(i)]).transpose();
-                K.block(n + i, 0, 1, n) = p.G.row(c[static_cast<size_t>(i)]);
-                rhs(n + i) = p.h(c[static_cast<size_t>(i)]);
-            }
-            Eigen::FullPivLU<MatrixXd> lu(K);
-            if (lu.isInvertible()) {
-                const VectorXd x = lu.solve(rhs).head(n);
-                if (((p.G * x - p.h).array() <= 1e-10).all()) {
-                    const double cost = 0.5 * x.dot(p.H * x) + p.q.dot(x);
-                    if (cost < best_cost) {
-                        best_cost = cost;
-                        best = x;
-                    }
-                }
-            }
-            int i = size - 1;
-            while (i >= 0 && c[static_cast<size_t>(i)] == r - size + i) --i;
-            if (i < 0) break;
-            ++c[static_cast<size_t>(i)];
-            for (int j = i + 1; j < size; ++j) c[static_cast<size_t>(j)] = c[static_cast<size_t>(j - 1)] + 1;
-        }
-    }
-    if (!std::isfinite(best_cost)) return false;
-    const VectorXd slack = p.h - p.G * best;
-    int nb = 0;
-    int nr = 0;
-    for (int k = 0; k < r; ++k) {
-        if (slack(k) < 1e-9) (k < p.n_box ? nb : nr)++;
-    }
-    if (active_box) *active_box = nb;
-    if (active_rate) *active_rate = nr;
-    return true;
+    return box_rate_qp(md.H, q_of(md, d), md.Ac, VectorXd::Constant(kNu, md.umin), VectorXd::Constant(kNu, md.umax),
+                       VectorXd::Constant(kNu, md.du), vec(d.u_prev));
 }
 
 struct Fw {

@@ -10,6 +10,8 @@
 // this translation unit compiles its own copies of qp.c and rom_mpc.c with SL_MODEL_HEADER
 // naming the test header (SL_QP_N = SL_QP_M = 4), every external name renamed with a trm_
 // prefix (functions and struct types; see test_deepc_fw.cpp's comment for why the types too).
+// The model-independent double oracle (DoubleQp with its box and rate rows, the exact
+// active-set enumeration, float-to-double helpers) is the DeePC tests' deepc_test_oracle.h.
 #include <gtest/gtest.h>
 
 #include <Eigen/Dense>
@@ -29,6 +31,8 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+
+#include "deepc_test_oracle.h"
 
 // --- the test's copies of qp.c and rom_mpc.c, renamed (see the top comment) ---
 #define sl_qp_settings_default trm_sl_qp_settings_default
@@ -67,8 +71,9 @@ extern "C" bool sl_rom_mpc_available(void); // sl_core's copy, built without a m
 
 namespace {
 
-using Eigen::MatrixXd;
-using Eigen::VectorXd;
+// the model-independent oracle (deepc_test_oracle.h): mat, vec, DoubleQp, box_rate_qp,
+// enumerate_qp, and Eigen's MatrixXd, VectorXd
+using namespace sl_oracle;
 
 const int kNu = static_cast<int>(SL_MODEL_NU);
 const int kNup = static_cast<int>(SL_MODEL_NU_PHYS);
@@ -78,23 +83,6 @@ const int kN = static_cast<int>(SL_MODEL_HORIZON);
 const int kQn = static_cast<int>(SL_QP_N);
 const int kQm = static_cast<int>(SL_QP_M);
 const float kNaNf = std::numeric_limits<float>::quiet_NaN();
-
-MatrixXd mat(const float *a, int rows, int cols)
-{
-    MatrixXd M(rows, cols);
-    for (int i = 0; i < rows; ++i)
-        for (int j = 0; j < cols; ++j) M(i, j) = static_cast<double>(a[i * cols + j]);
-    return M;
-}
-
-VectorXd vec(const float *a, int n)
-{
-    VectorXd v(n);
-    for (int i = 0; i < n; ++i) v(i) = static_cast<double>(a[i]);
-    return v;
-}
-
-VectorXd vec(const std::vector<float> &v) { return vec(v.data(), static_cast<int>(v.size())); }
 
 // The model, in double, from the header's float32 arrays.
 struct Model {
@@ -129,15 +117,6 @@ struct Draw {
     std::vector<float> u_prev; // NU_PHYS
 };
 
-// Double QP of one step: min 1/2 V'HV + q'V, G V <= h (box rows, then rate rows).
-struct DoubleQp {
-    MatrixXd H;
-    VectorXd q;
-    MatrixXd G;
-    VectorXd h;
-    int n_box = 0;
-};
-
 VectorXd y_dev_of(const Model &md, const Draw &d)
 {
     VectorXd r = vec(d.y_ref);
@@ -145,81 +124,13 @@ VectorXd y_dev_of(const Model &md, const Draw &d)
     return r;
 }
 
+// Double QP of one step in V (deepc_test_oracle.h): the box [v_min, v_max] and the rate rows
+// |A_con V - (v_prev, 0, ...)| <= dv_max, v_prev = T^+ (u_prev - u_op).
 DoubleQp double_qp(const Model &md, const Draw &d)
 {
-    DoubleQp p;
-    p.H = md.H;
     const VectorXd vp = md.v_of_u(vec(d.u_prev));
-    p.q = md.Fx * vec(d.x0) + md.Fr * y_dev_of(md, d) + md.Fp * vp;
-    const int r = 2 * kQn + 2 * kQm;
-    p.G = MatrixXd::Zero(r, kQn);
-    p.h = VectorXd::Zero(r);
-    int k = 0;
-    for (int j = 0; j < kQn; ++j) {
-        p.G(k, j) = 1.0;
-        p.h(k++) = md.vmax(j % kNu);
-        p.G(k, j) = -1.0;
-        p.h(k++) = -md.vmin(j % kNu);
-    }
-    p.n_box = k;
-    for (int i = 0; i < kQm; ++i) {
-        const double shift = (i < kNu) ? vp(i) : 0.0;
-        p.G.row(k) = md.Ac.row(i);
-        p.h(k++) = md.dv(i % kNu) + shift;
-        p.G.row(k) = -md.Ac.row(i);
-        p.h(k++) = md.dv(i % kNu) - shift;
-    }
-    return p;
-}
-
-// Exact solution by active-set enumeration (as test_deepc_fw.cpp): the feasible KKT point of
-// least cost over every set of at most n rows. H is positive definite: the optimum is unique.
-bool enumerate_qp(const DoubleQp &p, VectorXd &best, int *active_box, int *active_rate)
-{
-    const int n = static_cast<int>(p.H.rows());
-    const int r = static_cast<int>(p.G.rows());
-    double best_cost = std::numeric_limits<double>::infinity();
-    for (int size = 0; size <= n; ++size) {
-        std::vector<int> c(static_cast<size_t>(size));
-        for (int i = 0; i < size; ++i) c[static_cast<size_t>(i)] = i;
-        for (;;) {
-            MatrixXd K = MatrixXd::Zero(n + size, n + size);
-            VectorXd rhs(n + size);
-            K.topLeftCorner(n, n) = p.H;
-            rhs.head(n) = -p.q;
-            for (int i = 0; i < size; ++i) {
-                K.block(0, n + i, n, 1) = p.G.row(c[static_cast<size_t>(i)]).transpose();
-                K.block(n + i, 0, 1, n) = p.G.row(c[static_cast<size_t>(i)]);
-                rhs(n + i) = p.h(c[static_cast<size_t>(i)]);
-            }
-            Eigen::FullPivLU<MatrixXd> lu(K);
-            if (lu.isInvertible()) {
-                const VectorXd x = lu.solve(rhs).head(n);
-                if (((p.G * x - p.h).array() <= 1e-10).all()) {
-                    const double cost = 0.5 * x.dot(p.H * x) + p.q.dot(x);
-                    if (cost < best_cost) {
-                        best_cost = cost;
-                        best = x;
-                    }
-                }
-            }
-            int i = size - 1;
-            while (i >= 0 && c[static_cast<size_t>(i)] == r - size + i) --i;
-            if (i < 0) break;
-            ++c[static_cast<size_t>(i)];
-            for (int j = i + 1; j < size; ++j) c[static_cast<size_t>(j)] = c[static_cast<size_t>(j - 1)] + 1;
-        }
-    }
-    if (!std::isfinite(best_cost)) return false;
-    const VectorXd slack = p.h - p.G * best;
-    int nb = 0;
-    int nr = 0;
-    for (int k = 0; k < r; ++k) {
-        if (slack(k) < 1e-9) (k < p.n_box ? nb : nr)++;
-    }
-    if (active_box) *active_box = nb;
-    if (active_rate) *active_rate = nr;
-    return true;
+    return box_rate_qp(md.H, md.Fx * vec(d.x0) + md.Fr * y_dev_of(md, d) + md.Fp * vp, md.Ac, md.vmin, md.vmax,
+                       md.dv, vp);
 }
 
 struct Fw {
