@@ -217,23 +217,30 @@ def test_avr_rom_mpc_bench_in_simavr():
     assert out["ws_bytes"] < 4096
 
 
-def test_paper_size_deepc_image_fits_the_stm32f405(tmp_path):
+@pytest.mark.parametrize("variant", ["paper", "offset-free"])
+def test_paper_size_deepc_image_fits_the_stm32f405(tmp_path, variant):
     """DeePC at the paper's size (T_ini 30, N 45, one input, two outputs, r 200) built into the
-    STM32F405 image: flash and RAM against the part's 1 MB / 192 KB (avr-size-style report)."""
+    STM32F405 image: flash and RAM against the part's 1 MB / 192 KB (avr-size-style report); the
+    same for the offset-free DeePC (one more past sample, F_prev)."""
     if shutil.which("arm-none-eabi-gcc") is None:
         pytest.skip("arm-none-eabi-gcc is not installed (Debian: gcc-arm-none-eabi)")
     from host.codegen import solver_bench
+    from host.codegen.deepc_artifact import train_deepc
     from host.codegen.flash import flash
     from host.codegen.header import write_header
 
-    art, _, _ = solver_bench.train(solver_bench.babbling_dataset())
+    ds = solver_bench.babbling_dataset()
+    art, _, scale = solver_bench.train(ds)
+    if variant == "offset-free":
+        art, _ = train_deepc(ds, **solver_bench._settings(scale), incremental=True)
+        assert art["meta"]["incremental"] == 1 and art["arrays"]["F_prev"].shape == (45, 1)
     m = art["meta"]
     assert (m["t_ini"], m["horizon"], m["nu"], m["ny"], m["settings"]["r"]) == (30, 45, 1, 2, 200)
     h = tmp_path / "paper_deepc.h"
     write_header(art, h, source="paper-size test", name="paper_deepc")
     s = flash("stm32f405", h, build_dir=tmp_path / "build")
     sizes = s["sizes"]
-    print(f"paper-size DeePC on the STM32F405: flash {sizes['flash']} B, RAM {sizes['ram']} B")
+    print(f"paper-size DeePC ({variant}) on the STM32F405: flash {sizes['flash']} B, RAM {sizes['ram']} B")
     assert 0 < sizes["flash"] < 1024 * 1024
     assert 0 < sizes["ram"] < 192 * 1024
     assert s["ran"] is False or s["board"] is not None

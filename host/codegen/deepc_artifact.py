@@ -12,6 +12,11 @@ M_ref (N p, N p) (y = M U + M_ini z_ini + M_ref y_ref), and the data matrix's si
 The meta has the dimensions under the header's names (nu, ny, nx, t_ini, horizon, qp_n, qp_m),
 dt, units, channel names, the DeePC settings and the contract's hash (over the float32 arrays).
 
+The offset-free DeePC (``incremental=True``, :class:`host.learn.deepc.IncrementalDeePC`) adds
+F_prev (N m, m) to the contract's arrays and M_prev (N p, m) to the host's (its q and prediction
+take u_prev; z_ini holds increments and y_ref enters less y(t-1)); its meta has ``incremental``
+1, which the header's hash covers.
+
 The condensed QP of :meth:`host.learn.deepc.DeePC.condense` is already in the contract's
 convention (1/2 U^T H U + q^T U; z_ini = [u_ini; y_ini], time-major; U and y_ref time-major);
 its ``A_con`` stacks [I (box); D (rate)], and the box rows are the contract's u_min / u_max

@@ -446,6 +446,27 @@ def _bound(b, k: int, horizon: int, name: str, default: float) -> np.ndarray:
     return b
 
 
+def _input_box(u_min, u_max, m: int, horizon: int):
+    """(u_min, u_max) tiled over the horizon (N m,); refuses u_min > u_max."""
+    lo = _bound(u_min, m, horizon, "u_min", -np.inf)
+    hi = _bound(u_max, m, horizon, "u_max", np.inf)
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise ModelError(f"infeasible input bounds: u_min > u_max at entry {j} ({lo[j]} > {hi[j]})")
+    return lo, hi
+
+
+def _rate_limit(du_max, m: int, horizon: int):
+    """du_max tiled over the horizon (N m,), or None; refuses a negative or NaN limit."""
+    if du_max is None:
+        return None
+    d = np.asarray(du_max, dtype=float)
+    d = np.full(m, float(d)) if d.ndim == 0 else d
+    if d.shape != (m,) or np.any(np.isnan(d)) or np.any(d < 0):
+        raise ModelError(f"du_max must be a non-negative scalar or ({m},); got {du_max!r}")
+    return np.tile(d, horizon)
+
+
 def _vec(v, k: int, horizon: int, name: str, allow_constant: bool = False) -> np.ndarray:
     """A trajectory (horizon, k) or flat (horizon k,) (or (k,) constant) as a flat vector."""
     v = np.asarray(v, dtype=float)
@@ -509,12 +530,7 @@ class DeePC:
         self.lambda_y, self.lambda_g = float(lambda_y), float(lambda_g)
         self.Q = _weight(Q, p, Nh, "Q")
         self.R = _weight(R, m, Nh, "R")
-        self.u_min = _bound(u_min, m, Nh, "u_min", -np.inf)
-        self.u_max = _bound(u_max, m, Nh, "u_max", np.inf)
-        if np.any(self.u_min > self.u_max):
-            j = int(np.argmax(self.u_min > self.u_max))
-            raise ModelError(f"infeasible input bounds: u_min > u_max at entry {j} ({self.u_min[j]} > "
-                             f"{self.u_max[j]})")
+        self.u_min, self.u_max = _input_box(u_min, u_max, m, Nh)
         self.has_y_bounds = y_min is not None or y_max is not None
         self.y_min = _bound(y_min, p, Nh, "y_min", -np.inf)
         self.y_max = _bound(y_max, p, Nh, "y_max", np.inf)
@@ -522,13 +538,7 @@ class DeePC:
             j = int(np.argmax(self.y_min > self.y_max))
             raise ModelError(f"infeasible output bounds: y_min > y_max at entry {j} ({self.y_min[j]} > "
                              f"{self.y_max[j]})")
-        self.du_max = None
-        if du_max is not None:
-            d = np.asarray(du_max, dtype=float)
-            d = np.full(m, float(d)) if d.ndim == 0 else d
-            if d.shape != (m,) or np.any(np.isnan(d)) or np.any(d < 0):
-                raise ModelError(f"du_max must be a non-negative scalar or ({m},); got {du_max!r}")
-            self.du_max = np.tile(d, Nh)
+        self.du_max = _rate_limit(du_max, m, Nh)
         # u must be freely assignable: [U_p; U_f] of full row rank m L
         A = np.vstack([data.Up, data.Uf])
         sA = np.linalg.svd(A, compute_uv=False)
@@ -802,19 +812,8 @@ class IncrementalDeePC:
         self.lambda_y, self.lambda_g, self.Q, self.R = (self.inner.lambda_y, self.inner.lambda_g, self.inner.Q,
                                                         self.inner.R)
         m, Nh = self.m, self.N
-        self.u_min = _bound(u_min, m, Nh, "u_min", -np.inf)
-        self.u_max = _bound(u_max, m, Nh, "u_max", np.inf)
-        if np.any(self.u_min > self.u_max):
-            j = int(np.argmax(self.u_min > self.u_max))
-            raise ModelError(f"infeasible input bounds: u_min > u_max at entry {j} ({self.u_min[j]} > "
-                             f"{self.u_max[j]})")
-        self.du_max = None
-        if du_max is not None:
-            dm = np.asarray(du_max, dtype=float)
-            dm = np.full(m, float(dm)) if dm.ndim == 0 else dm
-            if dm.shape != (m,) or np.any(np.isnan(dm)) or np.any(dm < 0):
-                raise ModelError(f"du_max must be a non-negative scalar or ({m},); got {du_max!r}")
-            self.du_max = np.tile(dm, Nh)
+        self.u_min, self.u_max = _input_box(u_min, u_max, m, Nh)
+        self.du_max = _rate_limit(du_max, m, Nh)
         self.has_y_bounds = False
         self._cond = None
         self._osqp = None
