@@ -845,7 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "model-based <= 0.5, for the paper's DeePC and the offset-free one); the reference's X = f(Z) and feed-forward through a static "
                                    "sweep's settled points (a path the arm can hold); --dataset reuses an 8 Hz "
                                    "planar_arm babbling set; --seeds 0,1,2 reruns it per seed and says how often the "
-                                   "goal holds (a full run is ~5 min per seed).")
+                                   "goal holds (a full run is ~6 min per seed).")
     x.add_argument("name", choices=["rom-sweep", "visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis",
                                     "hybrid", "node", "deepc-table"],
                    help="the experiment")
