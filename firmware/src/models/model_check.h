@@ -71,6 +71,14 @@ SL_STATIC_ASSERT(sizeof(sl_model_A_con) == sizeof(float) * SL_QP_M * SL_QP_N,
 SL_STATIC_ASSERT(sizeof(sl_model_u_min) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_min_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_u_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_u_max_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_du_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_du_max_is_not_SL_MODEL_NU);
+/* the offset-free DeePC (host.learn.deepc.IncrementalDeePC): the flag is 1 and F_prev is there */
+#if defined(SL_MODEL_DEEPC_INCREMENTAL)
+#if SL_MODEL_DEEPC_INCREMENTAL != 1
+#error "model header: SL_MODEL_DEEPC_INCREMENTAL is defined but not 1"
+#endif
+SL_STATIC_ASSERT(sizeof(sl_model_F_prev) == sizeof(float) * SL_QP_N * SL_MODEL_NU,
+                 model_header_sl_model_F_prev_is_not_SL_QP_N_x_SL_MODEL_NU);
+#endif
 #endif
 
 /* --- ROM-MPC: the condensed QP in the independent inputs (host/control/rom_mpc.py) -------- */
