@@ -467,6 +467,33 @@ def _rate_limit(du_max, m: int, horizon: int):
     return np.tile(d, horizon)
 
 
+def _rate_bounds(du_max, m: int, up):
+    """The rate rows' bounds -+du_max (N m,), the first m shifted by u_prev (unbounded without it)."""
+    e = np.zeros(len(du_max))
+    lo, hi = -du_max.copy(), du_max.copy()
+    if up is None:
+        lo[:m], hi[:m] = -np.inf, np.inf
+    else:
+        e[:m] = up
+    return lo + e, hi + e
+
+
+def _solve_condensed_qp(solver, C: dict, v: dict):
+    """One condensed solve with OSQP (C: condense()'s H, A_con; v: q, l, u): set up on the first
+    call, then only the vectors updated (warm start). Returns (solver, result, solve seconds)."""
+    import osqp
+
+    if solver is None:
+        solver = osqp.OSQP()
+        solver.setup(P=sp.triu(sp.csc_matrix(C["H"]), format="csc"), q=v["q"], A=sp.csc_matrix(C["A_con"]),
+                     l=v["l"], u=v["u"], **OSQP_SETTINGS)
+    else:
+        solver.update(q=v["q"], l=v["l"], u=v["u"])
+    t0 = time.perf_counter()
+    res = solver.solve(raise_error=False)
+    return solver, res, time.perf_counter() - t0
+
+
 def _vec(v, k: int, horizon: int, name: str, allow_constant: bool = False) -> np.ndarray:
     """A trajectory (horizon, k) or flat (horizon k,) (or (k,) constant) as a flat vector."""
     v = np.asarray(v, dtype=float)
@@ -568,14 +595,7 @@ class DeePC:
         return ui, yi, yr, up, ur
 
     def _rate_bounds(self, up):
-        m, Nh = self.m, self.N
-        e = np.zeros(Nh * m)
-        lo, hi = -self.du_max.copy(), self.du_max.copy()
-        if up is None:
-            lo[:m], hi[:m] = -np.inf, np.inf
-        else:
-            e[:m] = up
-        return lo + e, hi + e
+        return _rate_bounds(self.du_max, self.m, up)
 
     def _rate_matrix(self) -> sp.csc_matrix:
         Nm = self.N * self.m
@@ -754,20 +774,10 @@ class DeePC:
     def solve_condensed(self, u_ini, y_ini, y_ref, u_prev=None, u_ref=None):
         """The condensed QP (in u only) solved with OSQP; same arguments and returns as
         :meth:`solve_uncondensed` (g, y and sigma_y recovered from the affine maps)."""
-        import osqp
-
         ui, yi, yr, up, ur = self._args(u_ini, y_ini, y_ref, u_prev, u_ref)
         C = self.condense()
         v = self._condensed_vectors(ui, yi, yr, up, ur)
-        if self._osqp_c is None:
-            self._osqp_c = osqp.OSQP()
-            self._osqp_c.setup(P=sp.triu(sp.csc_matrix(C["H"]), format="csc"), q=v["q"],
-                               A=sp.csc_matrix(C["A_con"]), l=v["l"], u=v["u"], **OSQP_SETTINGS)
-        else:
-            self._osqp_c.update(q=v["q"], l=v["l"], u=v["u"])
-        t0 = time.perf_counter()
-        res = self._osqp_c.solve(raise_error=False)
-        dt = time.perf_counter() - t0
+        self._osqp_c, res, dt = _solve_condensed_qp(self._osqp_c, C, v)
         self._status_check(res, "condensed")
         uu = res.x.copy()
         g = C["G_u"] @ uu + C["G_ini"] @ v["z_ini"] + C["G_ref"] @ yr
@@ -873,9 +883,7 @@ class IncrementalDeePC:
         q = C["F_ini"] @ z + C["F_ref"] @ r_dev + C["F_prev"] @ up
         lo, hi = [self.u_min], [self.u_max]
         if self.du_max is not None:
-            a, b = -self.du_max.copy(), self.du_max.copy()
-            a[:self.m] += up
-            b[:self.m] += up
+            a, b = _rate_bounds(self.du_max, self.m, up)
             lo.append(a)
             hi.append(b)
         return {"q": q, "l": np.concatenate(lo), "u": np.concatenate(hi), "z_ini": z, "r_dev": r_dev,
@@ -884,19 +892,9 @@ class IncrementalDeePC:
     def solve(self, u_win, y_win, y_ref, u_prev=None):
         """The absolute-input QP (the firmware's) with OSQP: U (N, m) and info (y: the predicted
         outputs (N, p), du (N, m), status, iter, solve_time)."""
-        import osqp
-
         C = self.condense()
         v = self.qp_vectors(u_win, y_win, y_ref, u_prev)
-        if self._osqp is None:
-            self._osqp = osqp.OSQP()
-            self._osqp.setup(P=sp.triu(sp.csc_matrix(C["H"]), format="csc"), q=v["q"], A=sp.csc_matrix(C["A_con"]),
-                             l=v["l"], u=v["u"], **OSQP_SETTINGS)
-        else:
-            self._osqp.update(q=v["q"], l=v["l"], u=v["u"])
-        t0 = time.perf_counter()
-        res = self._osqp.solve(raise_error=False)
-        dt = time.perf_counter() - t0
+        self._osqp, res, dt = _solve_condensed_qp(self._osqp, C, v)
         DeePC._status_check(res, "offset-free")
         U = res.x.copy()
         y = (np.tile(v["y_last"], self.N) + C["M"] @ U + C["M_prev"] @ v["u_prev"] + C["M_ini"] @ v["z_ini"]
