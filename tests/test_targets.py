@@ -136,7 +136,11 @@ def test_avr_bench_in_simavr():
     assert out["adc_bits"] == 10 and out["adc_max_counts"] == 972
     last = BENCH_TICKS - 1
     assert out["pressure_pa_0"] == pytest.approx(expected_pressure(103 + last % 50, 10), abs=1.0)
-    assert out["cycles_per_tick"] > 0
+    # simavr counts cycles exactly (deterministic for the same image and inputs): a pressure tick
+    # over 16,000 cycles overruns the 1 ms tick of a 16 MHz board, which is a failure of the
+    # image, not a speed preference; under 1,000 cycles the bench measured no tick at all (two
+    # chambers' soft-float PID alone take more)
+    assert 1_000 <= out["cycles_per_tick"] <= 16_000
 
 
 # ------------------------------------------------------------------ images with a ROM-MPC model

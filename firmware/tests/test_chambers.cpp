@@ -47,6 +47,7 @@ TEST_P(Chambers, EveryChamberInEveryFamily) {
         sp[c] = 50e3 * (c + 1);
         pa[c] = sp[c] + ((c % 2 == 0) ? -30e3 : 30e3);
     }
+    fwt::heartbeat();  // a host is watching: pressure mode may be entered
     {
         softloop_dbc_mode_cmd_t m{};
         m.mode = SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE;

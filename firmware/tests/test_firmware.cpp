@@ -1,10 +1,12 @@
 // The firmware application (core/firmware.c): dispatch, parameters over the wire, the control
-// tick through the supervisor, HIL lockstep, watchdog venting and fault clearing. Messages are
+// tick through the supervisor, HIL lockstep, watchdog venting and fault clearing, no active mode
+// before a host heartbeat, the fail-safe reaching the valves mid-period, the boot id. Messages are
 // built with the cantools-generated pack functions and captured from the host HAL's link.
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <cstring>
+#include <utility>
 #include <vector>
 
 #include "core/firmware.h"
@@ -76,8 +78,31 @@ protected:
     }
     void TearDown() override { hal_host_set_link(nullptr, nullptr); }
     uint16_t tick_ = 0;
+    bool beat_ = false;  // host(): a heartbeat now and every 100 ticks, as the host sends them
     static void deliver(const sl_msg_t m) { fw_on_message(&m); }
-    void hil_tick(float p0, float p1) { deliver(hil_sensor(++tick_, counts_for(p0), counts_for(p1))); }
+    void host() {
+        deliver(heartbeat(0));
+        beat_ = true;
+    }
+    void hil_tick(float p0, float p1) {
+        if (beat_ && tick_ % 100u == 99u) deliver(heartbeat(0));
+        deliver(hil_sensor(++tick_, counts_for(p0), counts_for(p1)));
+    }
+    // the on-times (us) of chamber 0's valves in the HIL_ACTUATOR answer of the last tick
+    static std::pair<uint32_t, uint32_t> on_times0() {
+        auto act = sent_with_id(SOFTLOOP_DBC_HIL_ACTUATOR_FRAME_ID);
+        EXPECT_FALSE(act.empty());
+        softloop_dbc_hil_actuator_t a{};
+        if (!act.empty()) softloop_dbc_hil_actuator_unpack(&a, act.back().data, act.back().len);
+        return {a.inlet_on_us_0, a.exhaust_on_us_0};
+    }
+    static uint8_t last_param_status() {
+        auto pv = sent_with_id(SOFTLOOP_DBC_PARAM_VALUE_FRAME_ID);
+        EXPECT_FALSE(pv.empty());
+        softloop_dbc_param_value_t r{};
+        if (!pv.empty()) softloop_dbc_param_value_unpack(&r, pv.back().data, pv.back().len);
+        return r.status;
+    }
 };
 
 TEST_F(Firmware, BootsToIdleAndReportsNoModel) {
@@ -154,6 +179,7 @@ TEST_F(Firmware, ParamSetAnswersWithStatusAndRefusesWhileRunning) {
     EXPECT_FLOAT_EQ(fw_state()->params.pid_kp, 3.0e-5f);
     EXPECT_FLOAT_EQ(fw_state()->params.setpoint_max_pa[0], 620528.0f);
 
+    host();
     m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
     m = param_set(SOFTLOOP_DBC_PARAM_SET_ID_PID_KP_CHOICE, 1.0e-5f);
@@ -165,6 +191,7 @@ TEST_F(Firmware, ParamSetAnswersWithStatusAndRefusesWhileRunning) {
 }
 
 TEST_F(Firmware, LockstepTickRunsPidAndAnswersActuatorFrame) {
+    host();
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
     m = setpoints(30000.0f, 20000.0f);
@@ -204,6 +231,7 @@ TEST_F(Firmware, LockstepTickRunsPidAndAnswersActuatorFrame) {
 }
 
 TEST_F(Firmware, ZeroSetpointVentsWithoutIntegratorWindup) {
+    host();
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
     m = setpoints(0.0f, 30000.0f);
@@ -232,6 +260,7 @@ TEST_F(Firmware, RepeatedTickIsAnsweredWithoutRunningTwice) {
 }
 
 TEST_F(Firmware, OverpressureVentsAndLatches) {
+    host();
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
     hil_tick(680000.0f, 0.0f);  // cap is 655 kPa
@@ -294,6 +323,7 @@ TEST_F(Firmware, SensorOutOfBandIsASensorFault) {
 }
 
 TEST_F(Firmware, SetpointsAreClampedToSetpointMax) {
+    host();
     sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     fw_on_message(&m);
     m = setpoints(640000.0f, 0.0f);  // above setpoint_max (620.5 kPa), below the cap
@@ -313,10 +343,144 @@ TEST_F(Firmware, TelemetryAndHeartbeatScheduled) {
     EXPECT_EQ(s.state, SL_STATE_IDLE);
     EXPECT_EQ(s.n_chambers, 2u);
     EXPECT_EQ(s.uptime_ms, 100u);
+    EXPECT_EQ(s.boot_id, fw_state()->boot_id);
+    EXPECT_NE(s.boot_id, 0u);  // 0 is "not booted"
     auto tl = sent_with_id(SOFTLOOP_DBC_PRESSURE_TELEMETRY_FRAME_ID).back();
     softloop_dbc_pressure_telemetry_t t{};
     softloop_dbc_pressure_telemetry_unpack(&t, tl.data, tl.len);
     EXPECT_NEAR(softloop_dbc_pressure_telemetry_pressure_0_decode(t.pressure_0), 25000.0, 220.0);
+}
+
+// ---------------------------------------------------------------- no active mode before a host
+
+TEST_F(Firmware, ModeCmdPressureBeforeAnyHeartbeatIsRefused) {
+    const uint16_t rejected = fw_state()->sup.rejected_events;
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE));
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
+    EXPECT_EQ(fw_state()->sup.rejected_events, rejected + 1u);  // counted as a refusal
+    EXPECT_EQ(fw_state()->counters.rx_ok, 1u);                  // a well-formed message all the same
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PREDICTIVE_CHOICE));
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
+    EXPECT_EQ(fw_state()->sup.rejected_events, rejected + 2u);
+    // VENT needs no host: it only empties the chambers
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_VENT_CHOICE));
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_VENT);
+    // the host's first heartbeat arms the watchdog: now the command is taken
+    deliver(heartbeat(0));
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE));
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_PRESSURE);
+}
+
+// The finding: MODE_CMD PRESSURE with no heartbeat ever, then 3 s of silence. The old
+// firmware sat in PRESSURE filling chamber 0 toward its set-point with the watchdog unarmed.
+TEST_F(Firmware, ThreeSilentSecondsWithoutAHostNeverDrive) {
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE));
+    deliver(setpoints(300000.0f, 0.0f));
+    uint32_t inlet_us = 0;
+    for (int k = 0; k < 3000; ++k) {
+        g_sent.clear();
+        hil_tick(0.0f, 0.0f);
+        inlet_us += on_times0().first;
+        ASSERT_FALSE(sl_state_is_active(fw_state()->sup.state)) << "tick " << tick_;
+    }
+    EXPECT_EQ(fw_state()->tick, 3000u);
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
+    EXPECT_EQ(inlet_us, 0u);  // not one microsecond of filling
+}
+
+// ---------------------------------------------------------------- the fail-safe reaches the valves at once
+
+// Chamber 0 filling at a saturated duty (300 kPa set-point, 0 Pa measured: u = 1, inlet duty 1)
+// in the 10 ms PWM period; the period that latches the duty starts at tick 11 (ticks 1..10 run
+// the boot period at duty 0, as LockstepTickRunsPidAndAnswersActuatorFrame shows).
+TEST_F(Firmware, OverpressureMidPeriodShutsTheInletInTheSameTick) {
+    host();
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE));
+    deliver(setpoints(300000.0f, 0.0f));
+    for (int k = 1; k <= 11; ++k) {
+        g_sent.clear();
+        hil_tick(0.0f, 0.0f);
+    }
+    ASSERT_EQ(on_times0(), std::make_pair(1000u, 0u));  // tick 11: the period opened the inlet
+    // tick 12, one ms into the period: the chamber reads 680 kPa, above its 655 kPa cap
+    uint32_t inlet_after_fault = 0, exhaust_after_fault = 0;
+    for (int k = 12; k <= 30; ++k) {
+        g_sent.clear();
+        hil_tick(k == 12 ? 680000.0f : 100000.0f, 0.0f);
+        const auto on = on_times0();
+        EXPECT_EQ(on.first, 0u) << "tick " << k;      // inlet shut from the fault's tick on
+        EXPECT_EQ(on.second, 1000u) << "tick " << k;  // exhaust wide open from that tick on
+        inlet_after_fault += on.first;
+        exhaust_after_fault += on.second;
+    }
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_FAULT);
+    EXPECT_EQ(fw_state()->sup.last_fault, SL_FAULT_OVERPRESSURE);
+    // (the old firmware: the inlet stayed open to the period's end, 9000 us of ticks 12..20)
+    EXPECT_EQ(inlet_after_fault, 0u);
+    EXPECT_EQ(exhaust_after_fault, 19u * 1000u);
+}
+
+TEST_F(Firmware, VentCommandMidPeriodVentsAtOnce) {
+    host();
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE));
+    deliver(setpoints(300000.0f, 0.0f));
+    for (int k = 1; k <= 13; ++k) hil_tick(0.0f, 0.0f);
+    g_sent.clear();
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_VENT_CHOICE));  // between ticks 13 and 14
+    hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_VENT);
+    EXPECT_EQ(on_times0(), std::make_pair(0u, 1000u));  // old firmware: (1000, 0) to tick 20
+    // IDLE (hold) shuts both at once as well
+    deliver(mode(SOFTLOOP_DBC_MODE_CMD_MODE_IDLE_CHOICE));
+    g_sent.clear();
+    hil_tick(0.0f, 0.0f);
+    EXPECT_EQ(on_times0(), std::make_pair(0u, 0u));
+}
+
+TEST_F(Firmware, PwmPeriodIsBoundedByTheFaultReaction) {
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_PWM_PERIOD_S_CHOICE, 1.0f));
+    EXPECT_EQ(last_param_status(), SL_PARAM_OUT_OF_RANGE);
+    EXPECT_FLOAT_EQ(fw_state()->params.pwm.period_s, 0.01f);  // unchanged
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_PWM_PERIOD_S_CHOICE, std::nextafter(0.1f, 1.0f)));
+    EXPECT_EQ(last_param_status(), SL_PARAM_OUT_OF_RANGE);
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_PWM_PERIOD_S_CHOICE, 0.1f));  // the bound itself
+    EXPECT_EQ(last_param_status(), SL_PARAM_OK);
+    EXPECT_FLOAT_EQ(fw_state()->params.pwm.period_s, 0.1f);
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_PWM_MIN_PULSE_S_CHOICE, 0.06f));  // > 0.1 s / 2
+    EXPECT_EQ(last_param_status(), SL_PARAM_OUT_OF_RANGE);
+}
+
+// ---------------------------------------------------------------- boot id
+
+std::vector<uint8_t> heartbeat_boot_ids() {
+    std::vector<uint8_t> ids;
+    for (const auto &m : sent_with_id(SOFTLOOP_DBC_FW_HEARTBEAT_FRAME_ID)) {
+        softloop_dbc_fw_heartbeat_t s{};
+        EXPECT_EQ(softloop_dbc_fw_heartbeat_unpack(&s, m.data, m.len), 0);
+        ids.push_back(s.boot_id);
+    }
+    return ids;
+}
+
+TEST_F(Firmware, BootIdIsNonzeroAndNewAtEveryBoot) {
+    for (int k = 0; k < 200; ++k) hil_tick(0.0f, 0.0f);
+    const auto first = heartbeat_boot_ids();
+    ASSERT_EQ(first.size(), 2u);  // ticks 100, 200
+    EXPECT_NE(first[0], 0u);
+    EXPECT_EQ(first[1], first[0]);  // one id per boot
+    // a reboot (fw_init again, as fw_emu's SIGUSR1 or a watchdog reset): a new id, uptime from 0
+    g_sent.clear();
+    fw_init(SL_CLOCK_LOCKSTEP);
+    tick_ = 0;
+    for (int k = 0; k < 100; ++k) hil_tick(0.0f, 0.0f);
+    const auto second = heartbeat_boot_ids();
+    ASSERT_EQ(second.size(), 1u);
+    EXPECT_NE(second[0], 0u);
+    EXPECT_NE(second[0], first[0]);
+    softloop_dbc_fw_heartbeat_t s{};
+    auto hb = sent_with_id(SOFTLOOP_DBC_FW_HEARTBEAT_FRAME_ID);
+    softloop_dbc_fw_heartbeat_unpack(&s, hb[0].data, hb[0].len);
+    EXPECT_EQ(s.uptime_ms, 100u);
 }
 
 }  // namespace

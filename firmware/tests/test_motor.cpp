@@ -299,6 +299,35 @@ TEST_F(Motors, IdleVentAndHeartbeatLossStopTheMotors) {
     EXPECT_NEAR(motors_[0].x, x, 60e-6);  // coasts to a stop (v * tau), not driven to an end
 }
 
+// With a PWM period of 10 ticks the stop still comes at once, mid-period: VENT and a fault
+// shut both H-bridge outputs in the tick they happen (the old firmware drove on at the latched
+// duty to the period's end).
+TEST_F(Motors, StopsMidPeriodAtOnce) {
+    ASSERT_EQ(param(SOFTLOOP_DBC_PARAM_SET_ID_PWM_PERIOD_S_CHOICE, 0.01f), SL_PARAM_OK);
+    heartbeat();
+    mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
+    positions({ 0.01f, -0.01f, 0.01f, -0.01f });
+    OnTimes o = run(13);  // the period that latched the full duty began at tick 11
+    ASSERT_EQ(o.in[0], 1000u);
+    ASSERT_EQ(o.ex[1], 1000u);
+    mode(SOFTLOOP_DBC_MODE_CMD_MODE_VENT_CHOICE);  // 3 ms into the period
+    for (int k = 14; k <= 20; ++k) {
+        o = run(1);
+        for (uint8_t c = 0; c < kN; ++c) {
+            EXPECT_EQ(o.in[c] + o.ex[c], 0u) << "tick " << k << " motor " << int(c);
+        }
+    }
+    // back to driving, then over travel of rod 0 in the middle of a period
+    mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
+    o = run(13);  // ticks 21..33: driving again from tick 21, a period start
+    ASSERT_EQ(o.ex[1], 1000u);
+    motors_[0].x = 0.06;  // beyond TRAVEL_MAX_M_0 (50 mm)
+    o = run(1);
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_FAULT);
+    EXPECT_EQ(fw_state()->sup.last_fault, SL_FAULT_OVER_TRAVEL);
+    for (uint8_t c = 0; c < kN; ++c) EXPECT_EQ(o.in[c] + o.ex[c], 0u) << c;
+}
+
 TEST_F(Motors, OverTravelFaultsAndStops) {
     heartbeat();
     mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);

@@ -60,7 +60,8 @@ TEST(Pid, InitRejectsNonFiniteFields)
             c.*f = bad;
             sl_pid_t pid;
             std::memset(&pid, 0xA5, sizeof pid);
-            sl_pid_t before = pid;
+            sl_pid_t before;  // the same bytes, padding included (a struct copy need not copy it)
+            std::memset(&before, 0xA5, sizeof before);
             EXPECT_EQ(sl_pid_init(&pid, &c), SL_ERR_NONFINITE);
             EXPECT_EQ(std::memcmp(&pid, &before, sizeof pid), 0) << "pid written on error";
         }
@@ -325,6 +326,21 @@ TEST(Pid, OutputAlwaysWithinLimits)
     EXPECT_GT(n_in, 100);
 }
 
+// Field by field and bit for bit (sl_pid_t has padding after `primed`, which a struct copy need
+// not carry: a bytewise memcmp would read those undefined bytes).
+static void expect_same_state(const sl_pid_t &a, const sl_pid_t &b)
+{
+    auto same = [](float x, float y) { return std::memcmp(&x, &y, sizeof x) == 0; };
+    EXPECT_TRUE(same(a.cfg.kp, b.cfg.kp) && same(a.cfg.ki, b.cfg.ki) && same(a.cfg.kd, b.cfg.kd));
+    EXPECT_TRUE(same(a.cfg.d_filter_tau_s, b.cfg.d_filter_tau_s) && same(a.cfg.out_min, b.cfg.out_min) &&
+                same(a.cfg.out_max, b.cfg.out_max) && same(a.cfg.dt_s, b.cfg.dt_s));
+    EXPECT_TRUE(same(a.integ, b.integ));
+    EXPECT_TRUE(same(a.prev_meas, b.prev_meas));
+    EXPECT_TRUE(same(a.d_filt, b.d_filt));
+    EXPECT_EQ(a.primed, b.primed);
+    EXPECT_TRUE(same(a.d_gain_a, b.d_gain_a) && same(a.d_gain_b, b.d_gain_b));
+}
+
 TEST(Pid, NonFiniteInputsRejectedWithStateUntouched)
 {
     sl_pid_t pid;
@@ -343,7 +359,7 @@ TEST(Pid, NonFiniteInputsRejectedWithStateUntouched)
         float u = 42.0f;
         EXPECT_EQ(sl_pid_step(&pid, b[0], b[1], &u), SL_ERR_NONFINITE);
         EXPECT_EQ(u, 0.0f);
-        EXPECT_EQ(std::memcmp(&pid, &before, sizeof pid), 0);
+        expect_same_state(pid, before);
     }
     // The controller continues from where it was.
     sl_pid_t copy = before;

@@ -8,6 +8,7 @@
 
 #include "core/params.h"
 #include "core/scheduler.h"
+#include "hal/hal.h"
 #include "hal/host/hal_host.h"
 #include "hal/host/link.h"
 
@@ -95,6 +96,54 @@ TEST(HostPwm, PeriodShorterThanATick) {
     t.period_us = 250u;  // four periods per tick
     t.latched = t.pending = 0.5f;
     EXPECT_EQ(hal_host_pwm_on_us(&t, 0u, 1000u), 500u);
+}
+
+// The fail-safe override: the output goes to its level at once, in the middle of the period,
+// and the rest of the period stays there (the old model had no override: a duty written mid-period
+// waited for the next period start, 7 ms of the open inlet here).
+TEST(HostPwm, ForceOverridesTheLatchedDutyMidPeriod) {
+    hal_host_pwm_t t;
+    hal_host_pwm_init(&t);  // 10 ms period
+    t.latched = t.pending = 1.0f;
+    uint32_t before = 0;
+    for (int k = 0; k < 3; ++k) before += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    EXPECT_EQ(before, 3000u);
+    hal_host_pwm_force(&t, 0.0f);  // 3 ms into the period
+    uint32_t after = 0;
+    for (int k = 3; k < 30; ++k) after += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    EXPECT_EQ(after, 0u);  // shut for the rest of this period and every later one
+    // a new duty returns to PWM from the next period start (30 ms)
+    t.pending = 0.5f;
+    std::vector<uint16_t> on;
+    for (int k = 30; k < 40; ++k) on.push_back(hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
+    EXPECT_EQ(on, (std::vector<uint16_t>{1000, 1000, 1000, 1000, 1000, 0, 0, 0, 0, 0}));
+    // forced open in the closed half of a period: open at once
+    EXPECT_EQ(hal_host_pwm_on_us(&t, 44000u, 1000u), 1000u);  // period 40..50 ms at duty 0.5
+    hal_host_pwm_force(&t, 1.0f);
+    EXPECT_EQ(hal_host_pwm_on_us(&t, 45000u, 1000u), 1000u);  // 0 without the override
+}
+
+TEST(HostHal, BootIdIsNeverZeroNorTheSameTwiceInARow) {
+    // the emulator's boot is fw_init, which draws one per call (fw_emu's SIGUSR1 reboot too)
+    uint8_t prev = hal_boot_id();
+    ASSERT_NE(prev, 0u);
+    for (int k = 0; k < 5000; ++k) {
+        const uint8_t id = hal_boot_id();
+        ASSERT_NE(id, 0u);
+        ASSERT_NE(id, prev);  // a reboot always shows in BOOT_ID
+        prev = id;
+    }
+}
+
+TEST(Params, PwmPeriodIsBounded) {
+    sl_params_t p;
+    sl_params_default(&p);
+    EXPECT_EQ(sl_params_set(&p, 1, 1.0f), SL_PARAM_OUT_OF_RANGE);  // PWM_PERIOD_S: 999 ms late
+    EXPECT_FLOAT_EQ(p.pwm.period_s, 0.01f);
+    EXPECT_EQ(sl_params_set(&p, 1, SL_PWM_PERIOD_MAX_S), SL_PARAM_OK);
+    EXPECT_FLOAT_EQ(SL_PWM_PERIOD_MAX_S, 0.1f);
+    EXPECT_EQ(sl_params_set(&p, 2, 0.5f * SL_PWM_PERIOD_MAX_S), SL_PARAM_OK);  // half a period
+    EXPECT_EQ(sl_params_set(&p, 2, 0.06f), SL_PARAM_OUT_OF_RANGE);
 }
 
 TEST(Slcan, FormatAndParseRoundTrip) {

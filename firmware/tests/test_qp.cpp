@@ -758,12 +758,16 @@ TEST(Qp, BadVectorsGiveErrorsAndLeaveWorkspaceUnchanged)
 {
     std::mt19937 rng(10);
     const Qp p = random_rate_qp(rng, 20, 0.3);
+    // The point is bytewise identity (a refused solve writes nothing into the workspace), so every
+    // byte of it must be defined: the workspace is zeroed by Solver, and the settings it copies in
+    // whole (padding after warm_start included) are zeroed here before their defaults.
     sl_qp_settings_t st;
+    std::memset(&st, 0, sizeof st);
     sl_qp_settings_default(&st);
     Solver s(p, st);
     ASSERT_EQ(s.solve(), SL_OK);
     ASSERT_EQ(s.info.status, SL_QP_SOLVED);
-    const sl_qp_solution_t good = s.sol;
+    const sl_qp_solution_t good = s.sol;  // float arrays only: no padding
     std::vector<unsigned char> before(sizeof(sl_qp_workspace_t));
     std::memcpy(before.data(), s.ws.get(), before.size());
     auto unchanged = [&]() {

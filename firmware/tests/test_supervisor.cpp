@@ -1,5 +1,6 @@
-// Safety supervisor (firmware/src/core/supervisor.c): the whole transition table, latching,
-// every safety check with its boundaries, actions, name tables.
+// Safety supervisor (firmware/src/core/supervisor.c): the safety properties its transition
+// table must have (checked over every state and event, not against a copy of the table),
+// latching, every safety check with its boundaries, actions, name tables.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -18,28 +19,41 @@
 namespace {
 
 constexpr uint8_t kNoChamber = 0xFF;
-constexpr int kRefused = -1;
 
 const float kNaN = std::numeric_limits<float>::quiet_NaN();
 const float kInf = std::numeric_limits<float>::infinity();
 
-// Expected next state for every (state, event); kRefused = SL_ERR_STATE. Written out from the
-// specification, independently of the firmware's table.
-const int kExpected[SL_STATE_COUNT][SL_EV_COUNT] = {
-    //                BOOT_DONE        CMD_IDLE         CMD_VENT         CMD_PRESSURE         CMD_CLEAR            FAULT            CMD_PREDICTIVE
-    /* BOOT     */ {SL_STATE_IDLE,  kRefused,        kRefused,        kRefused,            kRefused,            SL_STATE_FAULT,  kRefused},
-    /* IDLE     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_IDLE,       SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
-    /* PRESSURE */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_PRESSURE,   SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
-    /* VENT     */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_VENT,       SL_STATE_FAULT,  kRefused},
-    /* FAULT    */ {kRefused,       kRefused,        kRefused,        kRefused,            SL_STATE_IDLE,       SL_STATE_FAULT,  kRefused},
-    /* PREDICT. */ {kRefused,       SL_STATE_IDLE,   SL_STATE_VENT,   SL_STATE_PRESSURE,   SL_STATE_PREDICTIVE, SL_STATE_FAULT,  SL_STATE_PREDICTIVE},
-};
+const sl_state_t kAllStates[] = {SL_STATE_BOOT,  SL_STATE_IDLE,  SL_STATE_PRESSURE,
+                                 SL_STATE_VENT,  SL_STATE_FAULT, SL_STATE_PREDICTIVE};
+static_assert(sizeof kAllStates / sizeof kAllStates[0] == SL_STATE_COUNT, "every state listed");
 
-// Brings a fresh supervisor into state s through legitimate events/faults only.
-sl_supervisor_t in_state(sl_state_t s)
+bool is_command(int e)
+{
+    return e != SL_EV_BOOT_DONE && e != SL_EV_FAULT;
+}
+
+// Field by field (the struct has padding, whose bytes a copy need not carry).
+void expect_same(const sl_supervisor_t &a, const sl_supervisor_t &b)
+{
+    EXPECT_EQ(a.state, b.state);
+    EXPECT_EQ(a.fault_bits, b.fault_bits);
+    EXPECT_EQ(a.last_fault, b.last_fault);
+    EXPECT_EQ(a.last_chamber, b.last_chamber);
+    EXPECT_EQ(a.last_value, b.last_value);
+    EXPECT_EQ(a.fault_count, b.fault_count);
+    EXPECT_EQ(a.rejected_events, b.rejected_events);
+    EXPECT_EQ(a.host_seen, b.host_seen);
+}
+
+// Brings a fresh supervisor into state s through legitimate events/faults only; host: a host
+// heartbeat has been seen (sl_sup_host_seen) before the first event.
+sl_supervisor_t in_state(sl_state_t s, bool host = true)
 {
     sl_supervisor_t sup;
     sl_sup_init(&sup);
+    if (host) {
+        sl_sup_host_seen(&sup);
+    }
     switch (s) {
     case SL_STATE_BOOT:
         break;
@@ -119,37 +133,235 @@ TEST(Supervisor, InitState)
     sl_sup_init(nullptr);  // must not crash
 }
 
-TEST(Supervisor, EveryStateEventPairMatchesExpectedTable)
+// Every (state, event) pair: a refused event changes nothing but the refusal count, an accepted
+// one changes no fault bit (CLEAR clears them all) and no refusal count.
+TEST(Supervisor, RefusedEventsChangeNothingAcceptedOnesOnlyTheState)
 {
     int checked = 0;
-    for (int s = 0; s < SL_STATE_COUNT; ++s) {
+    for (sl_state_t s : kAllStates) {
         for (int e = 0; e < SL_EV_COUNT; ++e) {
-            sl_supervisor_t sup = in_state(static_cast<sl_state_t>(s));
-            const uint16_t bits_before = sup.fault_bits;
-            const uint16_t rej_before = sup.rejected_events;
-            sl_err_t err = sl_sup_event(&sup, static_cast<sl_event_t>(e));
-            const int want = kExpected[s][e];
-            SCOPED_TRACE(std::string(sl_state_name(static_cast<sl_state_t>(s))) + " + " +
-                         sl_event_name(static_cast<sl_event_t>(e)));
-            if (want == kRefused) {
-                EXPECT_EQ(err, SL_ERR_STATE);
-                EXPECT_EQ(sup.state, s);
-                EXPECT_EQ(sup.rejected_events, rej_before + 1);
-                EXPECT_EQ(sup.fault_bits, bits_before);
+            SCOPED_TRACE(std::string(sl_state_name(s)) + " + " + sl_event_name(static_cast<sl_event_t>(e)));
+            sl_supervisor_t sup = in_state(s);
+            const sl_supervisor_t before = sup;
+            const sl_err_t err = sl_sup_event(&sup, static_cast<sl_event_t>(e));
+            ASSERT_TRUE(err == SL_OK || err == SL_ERR_STATE) << err;
+            if (err == SL_ERR_STATE) {
+                sl_supervisor_t want = before;
+                want.rejected_events = static_cast<uint16_t>(before.rejected_events + 1u);
+                expect_same(sup, want);
             } else {
-                EXPECT_EQ(err, SL_OK);
-                EXPECT_EQ(sup.state, want);
-                EXPECT_EQ(sup.rejected_events, rej_before);
-                if (e == SL_EV_CMD_CLEAR) {
-                    EXPECT_EQ(sup.fault_bits, 0u);
-                } else {
-                    EXPECT_EQ(sup.fault_bits, bits_before);
-                }
+                EXPECT_LT(static_cast<unsigned>(sup.state), static_cast<unsigned>(SL_STATE_COUNT));
+                EXPECT_EQ(sup.rejected_events, before.rejected_events);
+                EXPECT_EQ(sup.fault_bits, e == SL_EV_CMD_CLEAR ? 0u : before.fault_bits);
+                EXPECT_EQ(sup.fault_count, before.fault_count);
             }
             ++checked;
         }
     }
-    EXPECT_EQ(checked, 6 * 7);  // every (state, event) pair, PREDICTIVE included
+    EXPECT_EQ(checked, SL_STATE_COUNT * SL_EV_COUNT);
+}
+
+// A fault leads to FAULT from every state, by the FAULT event and by every fault code raised.
+TEST(Supervisor, EveryFaultLeadsToFaultFromEveryState)
+{
+    for (sl_state_t s : kAllStates) {
+        for (bool host : {false, true}) {
+            if (sl_state_is_active(s) && !host) continue;  // not reachable without a host
+            sl_supervisor_t sup = in_state(s, host);
+            EXPECT_EQ(sl_sup_event(&sup, SL_EV_FAULT), SL_OK) << sl_state_name(s);
+            EXPECT_EQ(sup.state, SL_STATE_FAULT) << sl_state_name(s);
+            for (int f = 1; f < SL_FAULT_COUNT; ++f) {
+                sup = in_state(s, host);
+                sl_sup_raise(&sup, static_cast<sl_fault_t>(f), 0, 1);
+                EXPECT_EQ(sup.state, SL_STATE_FAULT) << sl_state_name(s) << " " << f;
+                EXPECT_EQ(sl_sup_action(&sup), SL_ACT_VENT);
+                EXPECT_TRUE(sup.fault_bits & SL_FAULT_BIT(f));
+            }
+        }
+    }
+}
+
+// FAULT is left only by CLEAR, and only to IDLE (which holds: nothing is driven until the host
+// commands a mode again); every other event keeps FAULT and its fault bits.
+TEST(Supervisor, FaultIsLeftOnlyByClearAndOnlyToIdle)
+{
+    for (int e = 0; e < SL_EV_COUNT; ++e) {
+        sl_supervisor_t sup = in_state(SL_STATE_FAULT);
+        (void)sl_sup_event(&sup, static_cast<sl_event_t>(e));
+        if (e == SL_EV_CMD_CLEAR) {
+            EXPECT_EQ(sup.state, SL_STATE_IDLE);
+            EXPECT_EQ(sl_sup_action(&sup), SL_ACT_HOLD);
+            EXPECT_EQ(sup.fault_bits, 0u);
+        } else {
+            EXPECT_EQ(sup.state, SL_STATE_FAULT) << sl_event_name(static_cast<sl_event_t>(e));
+            EXPECT_EQ(sup.fault_bits, SL_FAULT_BIT(SL_FAULT_OVERPRESSURE));
+        }
+    }
+}
+
+namespace {
+// The states reachable from BOOT by any sequence of events (breadth first over the table as
+// sl_sup_event applies it), and every edge (from, event, to) that enters an active state.
+struct Reach {
+    std::set<int> states;
+    std::vector<std::vector<int>> into_active;  // {from, event, to}
+};
+Reach reachable(bool host)
+{
+    Reach r;
+    std::vector<sl_supervisor_t> todo{in_state(SL_STATE_BOOT, host)};
+    r.states.insert(SL_STATE_BOOT);
+    while (!todo.empty()) {
+        const sl_supervisor_t cur = todo.back();
+        todo.pop_back();
+        for (int e = 0; e < SL_EV_COUNT; ++e) {
+            sl_supervisor_t next = cur;
+            if (sl_sup_event(&next, static_cast<sl_event_t>(e)) != SL_OK) continue;
+            if (sl_state_is_active(next.state) && !sl_state_is_active(cur.state))
+                r.into_active.push_back({cur.state, e, next.state});
+            if (r.states.insert(next.state).second) todo.push_back(next);
+        }
+    }
+    return r;
+}
+}  // namespace
+
+// No active state (one that fills) is reachable before a host heartbeat; with one, an active
+// state is entered only by the host's own command for it, from IDLE or from the other active
+// state (PRESSURE from VENT too), never from BOOT or FAULT, and PREDICTIVE never from VENT
+// (supervisor.c: the predictor's past window does not describe a deflating arm).
+TEST(Supervisor, ActiveStatesOnlyByCommandAfterAHostHeartbeat)
+{
+    const Reach silent = reachable(false);
+    EXPECT_EQ(silent.states, (std::set<int>{SL_STATE_BOOT, SL_STATE_IDLE, SL_STATE_VENT, SL_STATE_FAULT}));
+    EXPECT_TRUE(silent.into_active.empty());
+    const Reach hosted = reachable(true);
+    EXPECT_EQ(hosted.states.size(), static_cast<size_t>(SL_STATE_COUNT));  // every state is reachable
+    ASSERT_FALSE(hosted.into_active.empty());
+    for (const auto &edge : hosted.into_active) {
+        const int from = edge[0], ev = edge[1], to = edge[2];
+        SCOPED_TRACE(std::string(sl_state_name(static_cast<sl_state_t>(from))) + " -> " +
+                     sl_state_name(static_cast<sl_state_t>(to)));
+        EXPECT_TRUE(from == SL_STATE_IDLE || from == SL_STATE_VENT);
+        EXPECT_EQ(ev, to == SL_STATE_PRESSURE ? SL_EV_CMD_PRESSURE : SL_EV_CMD_PREDICTIVE);
+        EXPECT_FALSE(from == SL_STATE_VENT && to == SL_STATE_PREDICTIVE);
+    }
+    // and within the active states, only the host's commands move between them
+    for (sl_state_t s : {SL_STATE_PRESSURE, SL_STATE_PREDICTIVE}) {
+        for (int e = 0; e < SL_EV_COUNT; ++e) {
+            sl_supervisor_t sup = in_state(s);
+            if (sl_sup_event(&sup, static_cast<sl_event_t>(e)) != SL_OK) continue;
+            if (sl_state_is_active(sup.state) && sup.state != s) {
+                EXPECT_EQ(e, sup.state == SL_STATE_PRESSURE ? SL_EV_CMD_PRESSURE : SL_EV_CMD_PREDICTIVE);
+            }
+        }
+    }
+}
+
+// Before a host heartbeat, MODE_CMD PRESSURE and PREDICTIVE are refused (and counted) in every
+// state they would otherwise be accepted in.
+TEST(Supervisor, ActiveCommandsAreRefusedUntilAHostHeartbeat)
+{
+    for (sl_state_t s : {SL_STATE_IDLE, SL_STATE_VENT}) {
+        for (sl_event_t e : {SL_EV_CMD_PRESSURE, SL_EV_CMD_PREDICTIVE}) {
+            sl_supervisor_t sup = in_state(s, false);
+            EXPECT_EQ(sl_sup_event(&sup, e), SL_ERR_STATE);
+            EXPECT_EQ(sup.state, s);
+            EXPECT_EQ(sup.rejected_events, 1u);
+        }
+        sl_supervisor_t sup = in_state(s, false);
+        sl_sup_host_seen(&sup);
+        EXPECT_EQ(sl_sup_event(&sup, SL_EV_CMD_PRESSURE), SL_OK);
+        EXPECT_EQ(sup.state, SL_STATE_PRESSURE);
+    }
+    // a new boot forgets the host
+    sl_supervisor_t sup = in_state(SL_STATE_IDLE);
+    sl_sup_init(&sup);
+    EXPECT_FALSE(sup.host_seen);
+    sl_sup_host_seen(nullptr);  // must not crash
+}
+
+// The actions: only the active states drive (PID); BOOT and IDLE hold (all valves shut), VENT
+// and FAULT vent, and so does a state value out of range.
+TEST(Supervisor, ActionOfEachStateIsSafe)
+{
+    for (sl_state_t s : kAllStates) {
+        const sl_supervisor_t sup = in_state(s);
+        const sl_action_t a = sl_sup_action(&sup);
+        EXPECT_EQ(a, sl_state_action(s));
+        EXPECT_EQ(a == SL_ACT_PID, sl_state_is_active(s)) << sl_state_name(s);
+        if (s == SL_STATE_VENT || s == SL_STATE_FAULT) EXPECT_EQ(a, SL_ACT_VENT) << sl_state_name(s);
+        if (s == SL_STATE_BOOT || s == SL_STATE_IDLE) EXPECT_EQ(a, SL_ACT_HOLD) << sl_state_name(s);
+    }
+    EXPECT_EQ(sl_sup_action(nullptr), SL_ACT_VENT);
+    EXPECT_EQ(sl_state_action(SL_STATE_COUNT), SL_ACT_VENT);
+    EXPECT_EQ(sl_state_action(static_cast<sl_state_t>(200)), SL_ACT_VENT);
+}
+
+// The host can always stop: from every state but BOOT (which holds), VENT and IDLE commands
+// never leave the supervisor driving, and VENT vents.
+TEST(Supervisor, VentAndIdleCommandsNeverDrive)
+{
+    for (sl_state_t s : kAllStates) {
+        sl_supervisor_t sup = in_state(s);
+        (void)sl_sup_event(&sup, SL_EV_CMD_VENT);
+        EXPECT_NE(sl_sup_action(&sup), SL_ACT_PID) << sl_state_name(s);
+        if (s != SL_STATE_BOOT) EXPECT_EQ(sl_sup_action(&sup), SL_ACT_VENT) << sl_state_name(s);
+        sup = in_state(s);
+        (void)sl_sup_event(&sup, SL_EV_CMD_IDLE);
+        EXPECT_NE(sl_sup_action(&sup), SL_ACT_PID) << sl_state_name(s);
+    }
+}
+
+// Host silence in an active state vents (FAULT, HEARTBEAT_LOST) and latches.
+TEST(Supervisor, HeartbeatLossFromAnActiveStateVents)
+{
+    const sl_safety_config_t cfg = safety_cfg();
+    for (sl_state_t s : {SL_STATE_PRESSURE, SL_STATE_PREDICTIVE}) {
+        sl_supervisor_t sup = in_state(s);
+        sl_safety_inputs_t in = good_inputs();
+        in.ms_since_heartbeat = cfg.heartbeat_timeout_ms + 1u;
+        EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 1);
+        EXPECT_EQ(sup.state, SL_STATE_FAULT);
+        EXPECT_EQ(sup.fault_bits, SL_FAULT_BIT(SL_FAULT_HEARTBEAT_LOST));
+        EXPECT_EQ(sl_sup_action(&sup), SL_ACT_VENT);
+    }
+}
+
+// A state value out of range (memory corruption) fails safe: it vents, every event moves it to
+// FAULT, and a raised fault repairs it to FAULT too.
+TEST(Supervisor, CorruptStateFailsSafe)
+{
+    for (int bad : {static_cast<int>(SL_STATE_COUNT), 7, 0x7F}) {
+        for (int e = 0; e < SL_EV_COUNT; ++e) {
+            sl_supervisor_t sup = in_state(SL_STATE_PRESSURE);
+            sup.state = static_cast<sl_state_t>(bad);
+            EXPECT_EQ(sl_sup_action(&sup), SL_ACT_VENT);
+            EXPECT_NE(sl_sup_event(&sup, static_cast<sl_event_t>(e)), SL_OK);
+            EXPECT_EQ(sup.state, SL_STATE_FAULT) << bad << " + " << e;
+        }
+        sl_supervisor_t sup = in_state(SL_STATE_IDLE);
+        sup.state = static_cast<sl_state_t>(bad);
+        EXPECT_TRUE(sl_sup_raise(&sup, SL_FAULT_SENSOR_RANGE, 0, 1));
+        EXPECT_EQ(sup.state, SL_STATE_FAULT);
+    }
+}
+
+// BOOT: nothing but the self-test's BOOT_DONE (to IDLE) or a fault moves it; no command is taken.
+TEST(Supervisor, BootTakesNoCommand)
+{
+    for (int e = 0; e < SL_EV_COUNT; ++e) {
+        sl_supervisor_t sup = in_state(SL_STATE_BOOT);
+        const sl_err_t err = sl_sup_event(&sup, static_cast<sl_event_t>(e));
+        if (is_command(e)) {
+            EXPECT_EQ(err, SL_ERR_STATE) << sl_event_name(static_cast<sl_event_t>(e));
+            EXPECT_EQ(sup.state, SL_STATE_BOOT);
+        }
+    }
+    sl_supervisor_t sup = in_state(SL_STATE_BOOT);
+    EXPECT_EQ(sl_sup_event(&sup, SL_EV_BOOT_DONE), SL_OK);
+    EXPECT_EQ(sup.state, SL_STATE_IDLE);
+    EXPECT_EQ(sl_sup_event(&sup, SL_EV_BOOT_DONE), SL_ERR_STATE);  // once
 }
 
 TEST(Supervisor, EventRejectsNullInvalidEventAndCorruptState)
@@ -175,17 +387,6 @@ TEST(Supervisor, RejectedEventsSaturate)
     EXPECT_EQ(sup.rejected_events, 0xFFFF);
     EXPECT_EQ(sl_sup_event(&sup, SL_EV_CMD_PRESSURE), SL_ERR_STATE);
     EXPECT_EQ(sup.rejected_events, 0xFFFF);
-}
-
-TEST(Supervisor, ActionOfEachState)
-{
-    const sl_action_t want[SL_STATE_COUNT] = {SL_ACT_HOLD, SL_ACT_HOLD, SL_ACT_PID, SL_ACT_VENT,
-                                              SL_ACT_VENT, SL_ACT_PID};
-    for (int s = 0; s < SL_STATE_COUNT; ++s) {
-        sl_supervisor_t sup = in_state(static_cast<sl_state_t>(s));
-        EXPECT_EQ(sl_sup_action(&sup), want[s]) << sl_state_name(static_cast<sl_state_t>(s));
-    }
-    EXPECT_EQ(sl_sup_action(nullptr), SL_ACT_VENT);
 }
 
 TEST(Supervisor, RaiseLatchesRecordsAndEntersFault)
@@ -218,7 +419,7 @@ TEST(Supervisor, RaiseIgnoresNullAndInvalidCodes)
     const sl_supervisor_t before = sup;
     EXPECT_FALSE(sl_sup_raise(&sup, SL_FAULT_NONE, 0, 0));
     EXPECT_FALSE(sl_sup_raise(&sup, SL_FAULT_COUNT, 0, 0));
-    EXPECT_EQ(std::memcmp(&sup, &before, sizeof sup), 0);
+    expect_same(sup, before);
 }
 
 TEST(Supervisor, FaultCountSaturates)
@@ -377,17 +578,27 @@ TEST(Supervisor, NonFinitePressure)
     }
 }
 
-TEST(Supervisor, WatchdogArmedOnlyAfterFirstHeartbeat)
+TEST(Supervisor, WatchdogBeforeTheFirstHeartbeat)
 {
     sl_safety_config_t cfg = safety_cfg();
-    sl_supervisor_t sup = running();
     sl_safety_inputs_t in = good_inputs();
     in.heartbeat_seen = false;
-    in.ms_since_heartbeat = 4000000000u;  // long silence, but never heard the host
+    in.ms_since_heartbeat = 4000000000u;  // long since boot, the host never heard
+    // a board waiting for its host in IDLE or VENT: no fault
+    for (sl_state_t s : {SL_STATE_IDLE, SL_STATE_VENT}) {
+        sl_supervisor_t sup = in_state(s, false);
+        EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 0);
+        EXPECT_EQ(sup.state, s);
+    }
+    // an active state nobody watches (only reachable by a corrupted state): the silence since
+    // boot trips the watchdog
+    sl_supervisor_t sup = in_state(SL_STATE_IDLE, false);
+    sup.state = SL_STATE_PRESSURE;
+    in.ms_since_heartbeat = cfg.heartbeat_timeout_ms;  // == timeout: not yet
     EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 0);
-    EXPECT_EQ(sup.state, SL_STATE_PRESSURE);
-    in.heartbeat_seen = true;
+    in.ms_since_heartbeat = 4000000000u;
     EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 1);
+    EXPECT_EQ(sup.state, SL_STATE_FAULT);
     EXPECT_EQ(sup.last_fault, SL_FAULT_HEARTBEAT_LOST);
     EXPECT_EQ(sup.last_value, INT32_MAX);  // ms saturated into int32
 }

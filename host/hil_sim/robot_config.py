@@ -332,7 +332,7 @@ _SCHEMA: dict[str, dict[str, _P]] = {
         "noise_m": _FLOAT_GE0,
     },
     "board": {
-        "pwm_period_s": _P("float", _in(0.001, 1.0)),
+        "pwm_period_s": _P("float", _in(0.001, 0.1)),  # the firmware's PWM_PERIOD_S bound (params.c)
         "min_pulse_s": _FLOAT_GE0,
         "dead_band": _P("float", _in(0, 1, hi_open=True)),
         "heartbeat_timeout_ms": _P("int", _in(10, 60000)),

@@ -17,9 +17,32 @@ static void deliver(uint16_t id, const uint8_t *data, int len)
     fw_on_message(&m);
 }
 
+static void host_heartbeat(void)
+{
+    uint8_t buf[8];
+    struct softloop_dbc_host_heartbeat_t hb;
+    softloop_dbc_host_heartbeat_init(&hb);
+    deliver(SOFTLOOP_DBC_HOST_HEARTBEAT_FRAME_ID, buf, softloop_dbc_host_heartbeat_pack(buf, &hb, sizeof buf));
+}
+
+/* ticks to the next heartbeat: a countdown, not k % 100 (a 32-bit division costs hundreds of
+ * cycles on the AVR, more than the bench should measure) */
+static uint8_t g_hb_left;
+
+void sl_bench_host_heartbeat(void)
+{
+    if (g_hb_left == 0u) {
+        host_heartbeat();
+        g_hb_left = 100u;
+    }
+    g_hb_left--;
+}
+
 void sl_bench_start(void)
 {
     uint8_t buf[8];
+    host_heartbeat(); /* a host is watching: pressure mode may be entered */
+    g_hb_left = 100u; /* the next one before bench tick 100 */
     struct softloop_dbc_mode_cmd_t mc;
     softloop_dbc_mode_cmd_init(&mc);
     mc.mode = SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE;

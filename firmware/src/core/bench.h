@@ -1,7 +1,7 @@
 /* The synthetic workload every per-tick benchmark counts (fw_emu --bench-ticks, the board
  * images built with SL_BENCH_TICKS): pressure mode, set-points 30 kPa / 10 kPa on chambers 0
- * and 1, and a sensor reading that moves every tick. One definition, so the host, AVR and M4
- * numbers are for the same work. */
+ * and 1, a sensor reading that moves every tick and a host heartbeat every 100 ticks. One
+ * definition, so the host, AVR and M4 numbers are for the same work. */
 #ifndef SL_BENCH_H
 #define SL_BENCH_H
 
@@ -11,8 +11,13 @@
 extern "C" {
 #endif
 
-/* After fw_init: enters pressure mode and sets the set-points, through fw_on_message. */
+/* After fw_init: a host heartbeat (pressure mode needs one), then pressure mode and the
+ * set-points, through fw_on_message. */
 void sl_bench_start(void);
+/* Before every bench tick: a host heartbeat every 100 ticks (ticks 100, 200, ..; sl_bench_start
+ * sent the first), as a host sends them, so that the watchdog (300 ms) stays quiet however long
+ * the bench runs. */
+void sl_bench_host_heartbeat(void);
 /* Sensor reading of chamber 0 or 1 at bench tick k for an ADC whose 0 Pa reading is `zero`
  * counts: zero + k % span (chamber 0), zero + (7 k) % (span / 2) (chamber 1). */
 uint16_t sl_bench_counts(uint8_t chamber, uint32_t k, uint16_t zero, uint16_t span);

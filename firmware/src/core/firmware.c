@@ -65,6 +65,9 @@ static void send(uint16_t id, const uint8_t *data, int len)
     }
 }
 
+/* FW_HEARTBEAT.FAULT_BITS is 8 bits wide: bit (code - 1) of every fault code must fit */
+SL_STATIC_ASSERT(SL_FAULT_COUNT <= 9u, heartbeat_fault_bits_fit);
+
 static void send_fw_heartbeat(uint32_t tick)
 {
     (void)tick;
@@ -74,7 +77,8 @@ static void send_fw_heartbeat(uint32_t tick)
     hb.state = (uint8_t)g.sup.state;
     hb.n_chambers = g.params.n_chambers;
     hb.seq = g_hb_seq++;
-    hb.fault_bits = g.sup.fault_bits;
+    hb.fault_bits = (uint8_t)(g.sup.fault_bits & 0xFFu); /* SL_FAULT_COUNT - 1 <= 8 codes */
+    hb.boot_id = g.boot_id;
     hb.uptime_ms = g.tick;
     send(SOFTLOOP_DBC_FW_HEARTBEAT_FRAME_ID, buf, softloop_dbc_fw_heartbeat_pack(buf, &hb, sizeof buf));
 }
@@ -190,9 +194,10 @@ static void send_link_status(uint32_t tick)
     struct softloop_dbc_link_status_t s;
     uint8_t buf[8];
     softloop_dbc_link_status_init(&s);
-    s.rx_ok = g.counters.rx_ok;
+    s.rx_ok = g.counters.rx_ok & 0xFFFFFFu; /* modulo 2^24, as the DBC says */
     s.rx_dropped = (uint16_t)(g.counters.rx_dropped > 0xFFFFu ? 0xFFFFu : g.counters.rx_dropped);
-    s.tx_dropped = (uint16_t)(g.counters.tx_dropped > 0xFFFFu ? 0xFFFFu : g.counters.tx_dropped);
+    s.resync = (uint16_t)(g.counters.resync > 0xFFFFu ? 0xFFFFu : g.counters.resync);
+    s.tx_dropped = (uint8_t)(g.counters.tx_dropped > 0xFFu ? 0xFFu : g.counters.tx_dropped);
     send(SOFTLOOP_DBC_LINK_STATUS_FRAME_ID, buf, softloop_dbc_link_status_pack(buf, &s, sizeof buf));
 }
 
@@ -341,10 +346,30 @@ static void apply_params(void)
     g_jobs[3] = (sl_job_t){ "model_info", MODEL_INFO_PERIOD_MS, 0u, send_model_info_job, 0u, 0u };
 }
 
-/* The supervisor left PREDICTIVE (by command or fault): the reference ring is emptied and the
+/* The supervisor entered a state whose action is not PID (FAULT, VENT, IDLE, ...): its action
+ * is applied to the outputs at once, through the HAL's override, not at the next PWM period
+ * start: every inlet shut, every exhaust open (VENT, FAULT) or shut (HOLD); in ACTUATOR_KIND
+ * MOTOR both H-bridge outputs off. The tick's run_actuators then writes the same duties. */
+static void force_outputs(sl_action_t act)
+{
+    const bool vent = act == SL_ACT_VENT && !motor_kind();
+    for (uint8_t c = 0; c < g.params.n_chambers; ++c) {
+        hal_valves_force_safe(c, vent);
+        g.command[c] = vent ? -1.0f : 0.0f;
+    }
+}
+
+/* After every event or fault: a new non-PID state takes effect at once (force_outputs); the
+ * supervisor left PREDICTIVE (by command or fault): the reference ring is emptied and the
  * predictor's set-points stay as they were (PRESSURE then holds them; VENT/FAULT vent). */
 static void after_state_change(sl_state_t before)
 {
+    if (g.sup.state != before) {
+        const sl_action_t act = sl_sup_action(&g.sup);
+        if (act != SL_ACT_PID) {
+            force_outputs(act);
+        }
+    }
     if (before == SL_STATE_PREDICTIVE && g.sup.state != SL_STATE_PREDICTIVE) {
         sl_pred_end();
     }
@@ -406,6 +431,7 @@ void fw_init(sl_clock_mode_t clock)
     g_pred_next_tick = 0u;
     g_y_fresh_mask = 0u;
     g.pred_ok = (sl_pred_init() == SL_OK);
+    g.boot_id = hal_boot_id();
     sl_params_default(&g.params);
     sl_sup_init(&g.sup);
     apply_params();
@@ -423,9 +449,10 @@ const sl_fw_state_t *fw_state(void) { return &g; }
  * path (u > 0 forward = inlet output, u < 0 reverse = exhaust output). Every supervisor action
  * but PID (IDLE, VENT, FAULT, heartbeat loss, BOOT) stops the motors: duty 0 on both outputs,
  * never "vent" (a vent would drive a motor to its end). */
-static void run_motors(sl_action_t act)
+static void run_motors(void)
 {
     const uint8_t n = g.params.n_chambers;
+    sl_action_t act = sl_sup_action(&g.sup);
     for (uint8_t c = 0; c < n; ++c) {
         sl_valve_duty_t d = { 0.0f, 0.0f };
         float u = 0.0f;
@@ -437,6 +464,7 @@ static void run_motors(sl_action_t act)
             if (sl_pid_step(&g_pid[c], sp, g.position_m[c], &u) != SL_OK ||
                 sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
                 raise_fault(SL_FAULT_NONFINITE, c, 0);
+                act = sl_sup_action(&g.sup); /* FAULT: the later channels stop this tick too */
                 d.inlet = 0.0f;
                 d.exhaust = 0.0f;
                 u = 0.0f;
@@ -449,13 +477,13 @@ static void run_motors(sl_action_t act)
 
 static void run_actuators(void)
 {
-    const sl_action_t act = sl_sup_action(&g.sup);
     const uint8_t n = g.params.n_chambers;
     if (motor_kind()) {
-        run_motors(act);
+        run_motors();
         return;
     }
     /* chambers beyond n_chambers are closed once, by apply_params */
+    sl_action_t act = sl_sup_action(&g.sup);
     for (uint8_t c = 0; c < n; ++c) {
         sl_valve_duty_t d = { 0.0f, 0.0f };
         float u = 0.0f;
@@ -472,6 +500,9 @@ static void run_actuators(void)
                 } else if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
                     sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
                     raise_fault(SL_FAULT_NONFINITE, c, 0);
+                    /* FAULT: force_outputs vented the chambers before this one, the later
+                     * ones vent this tick too (not on the PID a fault has stopped) */
+                    act = sl_sup_action(&g.sup);
                     d.inlet = 0.0f;
                     d.exhaust = 1.0f;
                     u = -1.0f;
@@ -587,6 +618,7 @@ static bool on_host_heartbeat(const uint8_t *d, uint8_t len)
         send_model_info(); /* a host that connected after boot learns the model at once */
     }
     g.heartbeat_seen = true;
+    sl_sup_host_seen(&g.sup); /* the watchdog is armed: active modes may be entered */
     g.last_heartbeat_tick = g.tick;
     return true;
 }
@@ -615,6 +647,8 @@ static bool on_mode_cmd(const uint8_t *d, uint8_t len)
         if (g.sup.rejected_events < UINT16_MAX) g.sup.rejected_events++;
         return true;
     }
+    /* PRESSURE / PREDICTIVE before the first host heartbeat: refused and counted by the
+     * supervisor (no active mode while no host watches, supervisor.h) */
     sup_event(k_mode_event[m.mode]);
     return true;
 }
@@ -857,6 +891,12 @@ void fw_on_message(const sl_msg_t *msg)
 
 void fw_on_link_error(sl_err_t reason)
 {
-    (void)reason;
     g.counters.rx_dropped++;
+    /* The receiver discarded bytes that were not a frame to find the next boundary (a 0x00, an
+     * slcan line end): garbage, a frame cut short, an over-long run, bytes lost in the UART.
+     * A well-formed frame it refuses (version, id, length, a closed slcan channel) is not. */
+    if (reason == SL_ERR_COBS || reason == SL_ERR_TRUNCATED || reason == SL_ERR_OVERSIZE ||
+        reason == SL_ERR_CRC || reason == SL_ERR_RANGE || reason == SL_ERR_IO) {
+        g.counters.resync++;
+    }
 }

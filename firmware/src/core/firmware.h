@@ -24,6 +24,8 @@ typedef struct {
     uint32_t rx_ok;        /* messages accepted by dispatch */
     uint32_t rx_dropped;   /* malformed frames and messages refused (bad CRC, length, unknown id, range) */
     uint32_t tx_dropped;   /* messages the link could not send */
+    uint32_t resync;       /* times the link receiver discarded bytes to find the next frame
+                            * boundary (garbage, a frame cut short, an over-long run) */
     uint32_t hil_ticks;    /* ticks run by HIL frames */
     uint32_t hil_duplicate;/* repeated HIL ticks answered again without running */
 } sl_fw_counters_t;
@@ -39,7 +41,9 @@ typedef struct {
     uint8_t y_valid_count;           /* measurement elements received since boot (saturating) */
     uint32_t tick;                   /* control ticks since boot (= ms) */
     uint32_t last_heartbeat_tick;
-    bool heartbeat_seen;
+    bool heartbeat_seen;             /* a host heartbeat arrived since boot (arms the watchdog;
+                                      * MODE_CMD PRESSURE / PREDICTIVE are refused before) */
+    uint8_t boot_id;                 /* FW_HEARTBEAT.BOOT_ID: hal_boot_id() of this boot, != 0 */
     sl_fw_counters_t counters;
     sl_clock_mode_t clock;
     /* predictive mode (predict/predictor.h) */
@@ -59,7 +63,9 @@ void fw_init(sl_clock_mode_t clock);
 void fw_tick(void);
 /* A message from the link (already de-framed / CAN-received). */
 void fw_on_message(const sl_msg_t *msg);
-/* The link layer rejected a frame (bad CRC, COBS, ...): counted in LINK_STATUS.RX_DROPPED. */
+/* The link layer rejected a frame (bad CRC, COBS, ...): counted in LINK_STATUS.RX_DROPPED, and
+ * in RESYNC when the bytes were not a frame (COBS, TRUNCATED, OVERSIZE, CRC, RANGE: a malformed
+ * slcan line, IO: bytes lost in the receiver). */
 void fw_on_link_error(sl_err_t reason);
 const sl_fw_state_t *fw_state(void);
 

@@ -26,8 +26,10 @@ typedef struct {
 /* Indexed by the DBC's PARAM_SET.ID value table. */
 static const param_desc_t k_params[SL_PARAM_COUNT] = {
     { "N_CHAMBERS", F(n_chambers), PT_U8, 1.0f, (float)SL_MAX_CHAMBERS },
-    { "PWM_PERIOD_S", F(pwm.period_s), PT_F32, 0.001f, 1.0f },
-    { "PWM_MIN_PULSE_S", F(pwm.min_pulse_s), PT_F32, 0.0f, 0.5f },
+    /* PWM period 1 ms .. SL_PWM_PERIOD_MAX_S (params.h: why 0.1 s); a min pulse is at most half
+     * a period (sl_pwm_config_check), so at most 50 ms */
+    { "PWM_PERIOD_S", F(pwm.period_s), PT_F32, 0.001f, SL_PWM_PERIOD_MAX_S },
+    { "PWM_MIN_PULSE_S", F(pwm.min_pulse_s), PT_F32, 0.0f, 0.5f * SL_PWM_PERIOD_MAX_S },
     { "PWM_DEAD_BAND", F(pwm.dead_band), PT_F32, 0.0f, 0.99f },
     { "PID_KP", F(pid_kp), PT_F32, 0.0f, 1.0f },
     { "PID_KI", F(pid_ki), PT_F32, 0.0f, 1.0f },

@@ -54,6 +54,14 @@ typedef enum {
 
 #define SL_PARAM_COUNT 54u
 
+/* Longest PWM_PERIOD_S. A fault, VENT, IDLE or a motor stop reaches the outputs at once, whatever
+ * the period (hal_valves_force_safe), but a new duty from the PID or the predictor, and a zero
+ * set-point's vent, wait for the next period start: the period is a dead time of up to one period
+ * in the control loop. 0.1 s keeps it within one step of the slowest predictive rate the design
+ * names (10 Hz) and below the default heartbeat timeout (0.3 s), and is 10 times the valve
+ * period of every robot file (0.01 s; the tendon arm's H-bridges 0.001 s). */
+#define SL_PWM_PERIOD_MAX_S 0.1f
+
 /* Defaults: the planar two-chamber arm (host/hil_sim/robots/planar_arm.toml). */
 void sl_params_default(sl_params_t *p);
 /* Whole-set consistency (ranges, setpoint_max <= cap, position_max <= travel_max, adc_min <

@@ -23,7 +23,8 @@ SL_STATIC_ASSERT((unsigned)SL_FAULT_COUNT - 1u <= 16u, fault_bits_fit_uint16);
 #define D SL_STATE_PREDICTIVE
 #define X SUP_REFUSED
 
-/* k_next[state][event]: next state, or X (refused). Columns follow sl_event_t:
+/* k_next[state][event]: next state, or X (refused); an entry that is an active state (P, D) is
+ * refused as well until sl_sup_host_seen (sl_sup_event). Columns follow sl_event_t:
  *                 BOOT_DONE CMD_IDLE CMD_VENT CMD_PRESSURE CMD_CLEAR FAULT CMD_PREDICTIVE
  * PREDICTIVE is entered from IDLE or PRESSURE only (not from VENT: the arm is deflating toward
  * a state the predictor's past window does not describe). */
@@ -91,6 +92,19 @@ void sl_sup_init(sl_supervisor_t *sup)
     sup->last_value = 0;
     sup->fault_count = 0u;
     sup->rejected_events = 0u;
+    sup->host_seen = false;
+}
+
+void sl_sup_host_seen(sl_supervisor_t *sup)
+{
+    if (sup != NULL) {
+        sup->host_seen = true;
+    }
+}
+
+bool sl_state_is_active(sl_state_t s)
+{
+    return s == SL_STATE_PRESSURE || s == SL_STATE_PREDICTIVE;
 }
 
 sl_err_t sl_sup_event(sl_supervisor_t *sup, sl_event_t ev)
@@ -111,7 +125,8 @@ sl_err_t sl_sup_event(sl_supervisor_t *sup, sl_event_t ev)
         return SL_ERR_RANGE;
     }
     next = k_next[sup->state][ev];
-    if (next == SUP_REFUSED) {
+    if (next == SUP_REFUSED || (sl_state_is_active((sl_state_t)next) && !sup->host_seen)) {
+        /* refused by the table, or an active state before the host watchdog is armed */
         sup->rejected_events = sat_inc16(sup->rejected_events);
         return SL_ERR_STATE;
     }
@@ -202,7 +217,8 @@ int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_s
             fresh += sl_sup_raise(sup, SL_FAULT_OVERPRESSURE, ch, pa_to_i32(p)) ? 1 : 0;
         }
     }
-    if (in->heartbeat_seen && in->ms_since_heartbeat > cfg->heartbeat_timeout_ms) {
+    if ((in->heartbeat_seen || sl_state_is_active(sup->state)) &&
+        in->ms_since_heartbeat > cfg->heartbeat_timeout_ms) {
         int32_t ms = (in->ms_since_heartbeat > (uint32_t)INT32_MAX) ? INT32_MAX
                                                                     : (int32_t)in->ms_since_heartbeat;
         fresh += sl_sup_raise(sup, SL_FAULT_HEARTBEAT_LOST, SUP_NO_CHAMBER, ms) ? 1 : 0;
@@ -210,12 +226,17 @@ int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_s
     return fresh;
 }
 
-sl_action_t sl_sup_action(const sl_supervisor_t *sup)
+sl_action_t sl_state_action(sl_state_t s)
 {
-    if (sup == NULL || (unsigned)sup->state >= (unsigned)SL_STATE_COUNT) {
+    if ((unsigned)s >= (unsigned)SL_STATE_COUNT) {
         return SL_ACT_VENT; /* fail safe */
     }
-    return k_action[sup->state];
+    return k_action[s];
+}
+
+sl_action_t sl_sup_action(const sl_supervisor_t *sup)
+{
+    return (sup == NULL) ? SL_ACT_VENT : sl_state_action(sup->state); /* fail safe */
 }
 
 const char *sl_state_name(sl_state_t s)

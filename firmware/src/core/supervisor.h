@@ -6,6 +6,10 @@
  * Commands in BOOT (CLEAR included) and commands other than CLEAR in FAULT are refused;
  * repeated commands (IDLE in IDLE, ...) and CLEAR outside FAULT are accepted no-ops;
  * BOOT_DONE outside BOOT is refused.
+ * The active states (PRESSURE, PREDICTIVE: the only ones that fill) are entered only once a
+ * host heartbeat has been seen (sl_sup_host_seen): until then the host watchdog is not armed,
+ * so a board that no host watches never drives its actuators; such a command is refused and
+ * counted in rejected_events like any refusal.
  * The state decides what the actuators do (sl_sup_action): BOOT/IDLE hold (all valves
  * closed), PRESSURE and PREDICTIVE run the PID (in PREDICTIVE on the predictor's set-points),
  * VENT and FAULT open the exhausts (firmware.c: in ACTUATOR_KIND MOTOR every action but PID
@@ -82,7 +86,8 @@ typedef struct {
     float pressure_pa[SL_MAX_CHAMBERS];  /* converted sensor readings */
     uint16_t adc[SL_MAX_CHAMBERS];       /* raw counts */
     uint32_t ms_since_heartbeat;         /* time since the last host heartbeat */
-    bool heartbeat_seen;                 /* watchdog is armed by the first heartbeat */
+    bool heartbeat_seen;                 /* a host heartbeat arrived since boot: the watchdog runs
+                                          * in every state (without: in active states only) */
     float position_m[SL_MAX_CHAMBERS];   /* motor kind: encoder position, m */
 } sl_safety_inputs_t;
 
@@ -94,11 +99,16 @@ typedef struct {
     int32_t last_value;        /* offending value (Pa, counts, ms or um) */
     uint8_t fault_count;       /* faults latched since boot, saturating */
     uint16_t rejected_events;  /* events the table refused, saturating */
+    bool host_seen;            /* a host heartbeat arrived since boot: active states allowed */
 } sl_supervisor_t;
 
 void sl_sup_init(sl_supervisor_t *sup);
+/* The first host heartbeat arrived (the watchdog is armed from now on): active states may be
+ * entered. Stays set until sl_sup_init (the next boot). */
+void sl_sup_host_seen(sl_supervisor_t *sup);
 /* Applies an event through the transition table. Refused transitions return SL_ERR_STATE and
- * leave the state unchanged. CLEAR clears fault_bits (the next check re-latches any fault whose
+ * leave the state unchanged; so does a transition into an active state before
+ * sl_sup_host_seen. CLEAR clears fault_bits (the next check re-latches any fault whose
  * condition persists). */
 sl_err_t sl_sup_event(sl_supervisor_t *sup, sl_event_t ev);
 /* Latches a fault and enters FAULT. Returns true if this fault bit was newly latched.
@@ -114,10 +124,16 @@ bool sl_sup_raise(sl_supervisor_t *sup, sl_fault_t code, uint8_t chamber, int32_
  * With cfg->motor (ACTUATOR_KIND MOTOR) instead, per channel:
  *   position not finite             -> NONFINITE, value as above
  *   !(|position| <= travel_max)     -> OVER_TRAVEL, value = micrometres rounded (saturated)
- * heartbeat_seen && ms_since_heartbeat > heartbeat_timeout_ms -> HEARTBEAT_LOST, chamber 0xFF,
+ * ms_since_heartbeat > heartbeat_timeout_ms with heartbeat_seen, or in an active state without
+ * (then ms_since_heartbeat counts from boot: an active state that no host has ever watched, only
+ * reachable through a corrupted state, trips as silence) -> HEARTBEAT_LOST, chamber 0xFF,
  * value = ms. Returns the number of newly latched faults, or -1 if an argument is NULL. */
 int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_safety_inputs_t *in);
 sl_action_t sl_sup_action(const sl_supervisor_t *sup);
+/* The action of a state (the table sl_sup_action reads); VENT for a value out of range. */
+sl_action_t sl_state_action(sl_state_t s);
+/* PRESSURE and PREDICTIVE: the states whose action is PID (they may fill). */
+bool sl_state_is_active(sl_state_t s);
 const char *sl_state_name(sl_state_t s);
 const char *sl_fault_name(sl_fault_t f);
 const char *sl_event_name(sl_event_t e);

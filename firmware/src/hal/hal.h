@@ -4,6 +4,7 @@
 #ifndef SL_HAL_H
 #define SL_HAL_H
 
+#include <stdbool.h>
 #include <stdint.h>
 #include "../core/sl_error.h"
 #include "../comm/frame.h"
@@ -24,10 +25,21 @@ sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts);
  * exhaust = reverse (the firmware never drives both).
  * The PWM timer latches a new duty at the start of its next period. */
 void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float period_s);
+/* The fail-safe override, at once (mid-period, not at the next period start): the chamber's
+ * inlet shut, its exhaust fully open (exhaust_open, the vent of VENT and FAULT) or shut too (a
+ * motor's H-bridge off, or HOLD). It overrides the duty the timer latched for the running
+ * period; hal_valves_set with the same (forced) duties keeps it, another duty returns the
+ * channel to PWM from its next period start. The tick in which it is called reports the forced
+ * levels in hal_valves_on_time_us. */
+void hal_valves_force_safe(uint8_t chamber, bool exhaust_open);
 /* Microseconds each valve of a chamber was open during the tick that just ran (HIL frames). */
 void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaust_us);
 /* Queues a message on the active link (CAN or framed serial). */
 sl_err_t hal_link_send(const sl_msg_t *msg);
+/* Identifier of this boot, never 0, read by fw_init (FW_HEARTBEAT.BOOT_ID): a board draws it
+ * once per reset (an EEPROM boot counter on the AVR, the RNG on the STM32F405); the emulator
+ * draws a new one at every call (fw_init is its boot), never equal to the one before. */
+uint8_t hal_boot_id(void);
 /* Free-running cycle counter (for solve-time statistics). */
 uint32_t hal_cycle_count(void);
 

@@ -34,7 +34,8 @@ TEST(MotorKind, RefusesPredictiveInAnImageWithAModel) {
     mode(SOFTLOOP_DBC_MODE_CMD_MODE_PREDICTIVE_CHOICE);
     EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
     EXPECT_EQ(fw_state()->sup.rejected_events, rejected + 1u);
-    // from PRESSURE too
+    // from PRESSURE too (which needs a host heartbeat first)
+    fwt::heartbeat();
     mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
     mode(SOFTLOOP_DBC_MODE_CMD_MODE_PREDICTIVE_CHOICE);
     EXPECT_EQ(fw_state()->sup.state, SL_STATE_PRESSURE);

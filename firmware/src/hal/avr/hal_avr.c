@@ -13,6 +13,12 @@
  *              chamber 5  inlet OC4C (PH5, D8)   exhaust OC5C (PL5, D44)
  *            Chambers 6 and 7 have no hardware PWM channel left on this part: their valves stay
  *            closed (an image for more than 6 chambers needs the STM32 target).
+ *            The fail-safe override (hal_valves_force_safe) cannot use the compare unit: OCRnx is
+ *            double-buffered (updated at BOTTOM in mode 14) and FOCnx works only in non-PWM modes
+ *            (ATmega2560 datasheet 17.10/17.11). It disconnects the pin from the compare unit
+ *            (COMnx1:0 = 0: the pin is a plain port output again, at once) with PORT set to the
+ *            safe level first (high: exhaust open; low: inlet shut, H-bridge off).
+ *   EEPROM   one byte (g_ee_boot_count, EEMEM): the boot counter behind hal_boot_id (1..254)
  *   PCINT2   motor encoders (ACTUATOR_KIND MOTOR): quadrature A/B of motor c on PK(2c)/PK(2c+1)
  *            (A8..A15, unused by the ADC scan), c = 0..3, internal pull-ups; the pin-change
  *            interrupt decodes x4 with a transition table (an invalid two-bit jump counts 0).
@@ -23,6 +29,7 @@
  * No heap; every buffer is static and fixed. */
 #include "hal_avr.h"
 
+#include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <stddef.h>
@@ -263,8 +270,8 @@ static void pwm_init(void)
 static void pwm_set_period(float period_s)
 {
     static const uint16_t k_div[5] = { 1u, 8u, 64u, 256u, 1024u };
-    if (!(period_s >= 0.001f)) period_s = 0.001f; /* PWM_PERIOD_S range: 1 ms .. 1 s */
-    if (period_s > 1.0f) period_s = 1.0f;
+    if (!(period_s >= 0.001f)) period_s = 0.001f; /* PWM_PERIOD_S range: 1 ms .. 0.1 s */
+    if (period_s > SL_PWM_PERIOD_MAX_S) period_s = SL_PWM_PERIOD_MAX_S;
     const uint32_t period_us = (uint32_t)(period_s * 1.0e6f + 0.5f);
     const uint32_t counts = period_us * (uint32_t)(F_CPU / 1000000UL);
     uint8_t cs = 0;
@@ -319,13 +326,29 @@ static float pwm_set_duty(pwm_channel_t *ch, float duty)
     ch->on = on;
     if (on == 0u) {
         /* OCRnx = 0 would still give a one-count spike: disconnect, the pin stays low */
+        *ch->port = (uint8_t)(*ch->port & ~(1u << ch->bit)); /* low, also after a forced high */
         *ch->tccra = (uint8_t)(*ch->tccra & ~(3u << ch->com_shift));
         *ch->ocr = 0u;
     } else {
         *ch->ocr = (uint16_t)(on > g_top ? g_top : on - 1u); /* OCR = TOP: constantly high */
         *ch->tccra = (uint8_t)(*ch->tccra | (2u << ch->com_shift)); /* COMnx1: clear on match, set at BOTTOM */
+        *ch->port = (uint8_t)(*ch->port & ~(1u << ch->bit)); /* the compare unit drives the pin */
     }
     return duty;
+}
+
+/* The pin to a fixed level at once (hal_valves_force_safe): PORT first, then the compare unit
+ * disconnected, so the pin goes straight from the waveform to the level. on records it as a
+ * duty of 0 or 1 (0xFFFF), so that hal_valves_set with that duty leaves the pin forced. */
+static void pwm_force(pwm_channel_t *ch, bool high)
+{
+    if (high) {
+        *ch->port = (uint8_t)(*ch->port | (1u << ch->bit));
+    } else {
+        *ch->port = (uint8_t)(*ch->port & ~(1u << ch->bit));
+    }
+    *ch->tccra = (uint8_t)(*ch->tccra & ~(3u << ch->com_shift));
+    ch->on = high ? 0xFFFFu : 0u;
 }
 
 void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float period_s)
@@ -348,6 +371,23 @@ void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     }
     g_duty[chamber][0] = pwm_set_duty(&k_valves[chamber][0], inlet_duty);
     g_duty[chamber][1] = pwm_set_duty(&k_valves[chamber][1], exhaust_duty);
+}
+
+void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
+{
+    if (chamber >= SL_MAX_CHAMBERS) {
+        return;
+    }
+    g_duty[chamber][0] = 0.0f;
+    g_duty[chamber][1] = (exhaust_open && chamber < AVR_PWM_CHAMBERS) ? 1.0f : 0.0f;
+    if (chamber >= AVR_PWM_CHAMBERS) {
+        return; /* no PWM channel: the valves are closed already */
+    }
+    const uint8_t sreg = SREG;
+    cli(); /* the two pins of a chamber change together */
+    pwm_force(&k_valves[chamber][0], false);
+    pwm_force(&k_valves[chamber][1], exhaust_open);
+    SREG = sreg;
 }
 
 /* The hardware does not report per-tick on-times: this is the commanded duty's share of one
@@ -485,11 +525,32 @@ void hal_avr_bench_puts(const char *s)
     }
 }
 
+/* ------------------------------------------------------------------ boot id */
+
+static uint8_t EEMEM g_ee_boot_count; /* the boot counter (erased EEPROM reads 0xFF) */
+static uint8_t g_boot_id;
+
+/* Counts the boots in EEPROM: 1, 2, .., 254, 1, ..; one write per reset (an EEPROM cell is rated
+ * for 100,000 writes: that many resets). Consecutive boots always differ. */
+static void boot_id_init(void)
+{
+    uint8_t n = eeprom_read_byte(&g_ee_boot_count);
+    n = (uint8_t)(n + 1u);
+    if (n == 0u || n == 0xFFu) {
+        n = 1u; /* skip 0 (not booted) and 0xFF (the erased value) */
+    }
+    eeprom_update_byte(&g_ee_boot_count, n); /* ~3.4 ms, before the first tick */
+    g_boot_id = n;
+}
+
+uint8_t hal_boot_id(void) { return g_boot_id != 0u ? g_boot_id : 1u; }
+
 /* ------------------------------------------------------------------ init */
 
 void hal_avr_init(void)
 {
     cli();
+    boot_id_init();
     TCCR0A = (uint8_t)(1u << WGM01);               /* CTC, TOP = OCR0A */
     OCR0A = (uint8_t)(TICK_COUNTS - 1u);
     TCCR0B = (uint8_t)((1u << CS01) | (1u << CS00)); /* clk / 64 */

@@ -64,6 +64,7 @@ static void run_bench(void)
     for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
         hal_avr_bench_set_adc(0, sl_bench_counts(0, k, 103u, 50u));
         hal_avr_bench_set_adc(1, sl_bench_counts(1, k, 103u, 50u));
+        sl_bench_host_heartbeat();
         fw_tick();
     }
     const uint32_t cycles = hal_cycle_count() - c0;

@@ -3,9 +3,11 @@
  * software model of the board's PWM timers, reported per tick in HIL_ACTUATOR frames. */
 #include "hal_host.h"
 
+#include <fcntl.h>
 #include <math.h>
 #include <stddef.h>
 #include <time.h>
+#include <unistd.h>
 
 #include "../../core/sl_config.h"
 #include "../hal.h"
@@ -97,6 +99,14 @@ uint16_t hal_host_pwm_on_us(hal_host_pwm_t *t, uint64_t t_us, uint32_t dt_us)
     return (uint16_t)(on > dt_us ? dt_us : on);
 }
 
+void hal_host_pwm_force(hal_host_pwm_t *t, float level)
+{
+    /* the output changes now: the running period goes on at this level, and so do the next
+     * ones until the firmware writes another duty */
+    t->latched = level;
+    t->pending = level;
+}
+
 void hal_tick_begin(uint32_t tick)
 {
     const uint64_t start_us = (uint64_t)(tick - 1u) * SL_TICK_US;
@@ -152,6 +162,22 @@ void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     g_on_ex[chamber] = hal_host_pwm_on_us(&g_exhaust[chamber], g_tick_start_us, SL_TICK_US);
 }
 
+void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
+{
+    if (chamber >= SL_MAX_CHAMBERS) {
+        return;
+    }
+    if (!g_pwm_ready) {
+        hal_tick_begin(1u);
+    }
+    hal_host_pwm_force(&g_inlet[chamber], 0.0f);
+    hal_host_pwm_force(&g_exhaust[chamber], exhaust_open ? 1.0f : 0.0f);
+    /* the firmware forces in its tick's checks, right after reading the sensors: the whole
+     * tick is reported at the forced levels */
+    g_on_in[chamber] = 0u;
+    g_on_ex[chamber] = exhaust_open ? (uint16_t)SL_TICK_US : 0u;
+}
+
 void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaust_us)
 {
     if (inlet_us == NULL || exhaust_us == NULL) {
@@ -175,6 +201,41 @@ sl_err_t hal_link_send(const sl_msg_t *msg)
         return SL_OK; /* no link attached (unit tests): the message goes nowhere */
     }
     return g_tx(msg, g_tx_ctx);
+}
+
+/* xorshift32 state of the boot ids: seeded once from /dev/urandom, the pid and the clocks */
+static uint32_t g_boot_rng;
+static uint8_t g_boot_id;
+
+uint8_t hal_boot_id(void)
+{
+    if (g_boot_rng == 0u) {
+        uint32_t seed = 0u;
+        const int fd = open("/dev/urandom", O_RDONLY | O_CLOEXEC);
+        if (fd >= 0) {
+            if (read(fd, &seed, sizeof seed) != (ssize_t)sizeof seed) {
+                seed = 0u;
+            }
+            (void)close(fd);
+        }
+        struct timespec ts;
+        clock_gettime(CLOCK_REALTIME, &ts);
+        seed ^= (uint32_t)getpid() * 2654435761u;
+        seed ^= (uint32_t)ts.tv_sec ^ ((uint32_t)ts.tv_nsec << 7);
+        g_boot_rng = seed != 0u ? seed : 0x9E3779B9u;
+    }
+    g_boot_rng ^= g_boot_rng << 13;
+    g_boot_rng ^= g_boot_rng >> 17;
+    g_boot_rng ^= g_boot_rng << 5;
+    uint8_t id = (uint8_t)(g_boot_rng ^ (g_boot_rng >> 8) ^ (g_boot_rng >> 16) ^ (g_boot_rng >> 24));
+    if (id == g_boot_id) {
+        id = (uint8_t)(id + 1u); /* never the previous boot's id: a reboot always shows */
+    }
+    if (id == 0u) {
+        id = (uint8_t)(g_boot_id == 1u ? 2u : 1u); /* 0 means "not booted" */
+    }
+    g_boot_id = id;
+    return id;
 }
 
 uint32_t hal_cycle_count(void)

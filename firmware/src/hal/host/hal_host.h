@@ -30,6 +30,9 @@ typedef struct {
     float pending;  /* duty written by the firmware, latched at the next period start */
 } hal_host_pwm_t;
 void hal_host_pwm_init(hal_host_pwm_t *t);
+/* The fail-safe override (hal_valves_force_safe): the output goes to level (0 or 1) at once,
+ * mid-period, and stays there until another duty is written and latched. */
+void hal_host_pwm_force(hal_host_pwm_t *t, float level);
 uint16_t hal_host_pwm_on_us(hal_host_pwm_t *t, uint64_t t_us, uint32_t dt_us);
 
 #ifdef __cplusplus

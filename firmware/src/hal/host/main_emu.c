@@ -7,7 +7,10 @@
  *
  * The first line printed is the pty path (or socketcan:IFACE). With --lockstep the HIL
  * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick. Otherwise a 1 kHz
- * monotonic timer runs the ticks. SIGINT/SIGTERM exit cleanly. */
+ * monotonic timer runs the ticks. SIGINT/SIGTERM exit cleanly. SIGUSR1 reboots the firmware
+ * (fault injection: a board's watchdog reset) on the same link: fw_init again with default
+ * parameters, a new BOOT_ID, uptime and tick back to 0, IDLE with no host heard, the serial
+ * receiver's framing state cleared; what was queued for sending is sent first. */
 #include <errno.h>
 #include <getopt.h>
 #include <poll.h>
@@ -26,11 +29,18 @@
 #include "softloop_dbc.h"
 
 static volatile sig_atomic_t g_stop;
+static volatile sig_atomic_t g_reboot;
 
 static void on_signal(int sig)
 {
     (void)sig;
     g_stop = 1;
+}
+
+static void on_reboot_signal(int sig)
+{
+    (void)sig;
+    g_reboot = 1;
 }
 
 static void usage(FILE *out)
@@ -48,7 +58,11 @@ static void usage(FILE *out)
             "  --lockstep             HIL lockstep: HIL_SENSOR frames (LAST=1) run the 1 kHz tick\n"
             "                         (default: a real-time 1 kHz timer)\n"
             "  --bench-ticks N        no link: run N ticks in pressure mode and exit (instruction counts)\n"
-            "  -h, --help             this text\n");
+            "  -h, --help             this text\n"
+            "\n"
+            "Signals: SIGINT, SIGTERM exit. SIGUSR1 reboots the firmware in place, as a watchdog reset\n"
+            "of a board would (fault injection): default parameters, a new FW_HEARTBEAT.BOOT_ID,\n"
+            "UPTIME_MS from 0, IDLE, no host heard yet; the link (pty, socket, interface) stays open.\n");
 }
 
 /* Deterministic workload for instruction counting: pressure mode, a moving sensor reading. */
@@ -59,6 +73,7 @@ static int run_bench(long n)
     for (long k = 0; k < n; ++k) {
         hal_host_set_adc(0, sl_bench_counts(0, (uint32_t)k, 410u, 200u));
         hal_host_set_adc(1, sl_bench_counts(1, (uint32_t)k, 410u, 200u));
+        sl_bench_host_heartbeat();
         fw_tick();
     }
     const sl_fw_state_t *s = fw_state();
@@ -140,6 +155,10 @@ int main(int argc, char **argv)
     sa.sa_handler = on_signal;
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
+    struct sigaction sr;
+    memset(&sr, 0, sizeof sr);
+    sr.sa_handler = on_reboot_signal; /* no SA_RESTART: poll() returns EINTR at once */
+    sigaction(SIGUSR1, &sr, NULL);
     signal(SIGPIPE, SIG_IGN);
 
     static sl_link_t link; /* large tx buffer: static storage, not the stack */
@@ -174,6 +193,17 @@ int main(int argc, char **argv)
     clock_gettime(CLOCK_MONOTONIC, &last_io);
     int rc = 0;
     while (!g_stop) {
+        if (g_reboot) {
+            /* a watchdog reset of the board: the link (the host's side of the wire) stays */
+            g_reboot = 0;
+            (void)sl_link_flush(&link);
+            sl_frame_stream_init(&link.stream);
+            link.tx_seq = 0u;
+            fw_init(lockstep ? SL_CLOCK_LOCKSTEP : SL_CLOCK_REALTIME);
+            (void)sl_link_flush(&link);
+            fprintf(stderr, "fw_emu: SIGUSR1: firmware rebooted (boot id %u)\n",
+                    (unsigned)fw_state()->boot_id);
+        }
         if (spin && link.fd >= 0) {
             const ssize_t before = (ssize_t)fw_state()->counters.rx_ok + (ssize_t)fw_state()->counters.rx_dropped;
             if (sl_link_poll_rx(&link) != SL_OK) {

@@ -7,7 +7,10 @@
  *   DWT      CYCCNT: hal_cycle_count()
  *   ADC1     12 bits, /4, 84-cycle sampling, one blocking conversion per read (~4.6 us)
  *            chamber 0..7 -> PC0 PC1 PC2 PC3 PC4 PC5 PA4 PA5 (IN10..IN15, IN4, IN5)
- *   valves   PWM mode 1, preloaded CCR/ARR (a new duty starts with the next period):
+ *   valves   PWM mode 1, preloaded CCR/ARR (a new duty starts with the next period); the
+ *            fail-safe override (hal_valves_force_safe) switches a channel's OCxM to forced
+ *            inactive / active (not preloaded: the pin changes at once, mid-period), and the
+ *            next hal_valves_set with another duty back to PWM mode 1:
  *            chambers 0,1 TIM8 CH1..4 PC6..PC9   chambers 2,3 TIM3 CH1..4 PA6 PA7 PB0 PB1
  *            chambers 4,5 TIM2 CH1..4 PA0 PA1 PB10 PB11   chambers 6,7 TIM1 CH1..4 PA8..PA11
  *            (inlet = odd channel, exhaust = the next one; in ACTUATOR_KIND MOTOR the pair is
@@ -18,6 +21,9 @@
  *            on this pin map (TIM5's PA0/PA1 carry TIM2's PWM of chambers 4, 5; TIM1..3, TIM8
  *            drive the valves): hal_encoder_read returns SL_ERR_IO and a MOTOR image latches
  *            SENSOR_RANGE on them
+ *   RNG      hal_boot_id: one 32-bit draw at init, folded to 8 bits (bounded wait; no PLL48CLK,
+ *            as without the crystal, or a part/emulator without it: the cycle counter and ADC
+ *            noise instead)
  *   USART2   PA2 TX / PA3 RX, 8N1, SL_UART_BAUD: the framed serial link; RX interrupt into a
  *            512-byte ring, TX from a 1 KB ring drained by the TXE interrupt
  *   bxCAN1   PB8 RX / PB9 TX, SL_CAN_BITRATE, classic 11-bit frames, all ids into FIFO 0
@@ -259,6 +265,15 @@ static const pwm_timer_t k_timers[SL_MAX_CHAMBERS / 2u] = {
 static float g_period_s;
 static float g_arr1[SL_MAX_CHAMBERS / 2u]; /* ARR + 1 of each timer */
 static float g_duty[SL_MAX_CHAMBERS][2];
+static uint8_t g_forced; /* bit c: chamber c's two channels are in forced output mode */
+
+/* A chamber's two channels share one CCMR register: chamber 2k CH1/CH2 in CCMR1, 2k+1 CH3/CH4 in
+ * CCMR2; the inlet channel in bits 7:0, the exhaust channel in bits 15:8. */
+static volatile uint32_t *ccmr_of(uint8_t chamber)
+{
+    const uint32_t b = k_timers[chamber / 2u].base;
+    return (chamber & 1u) ? &TIM_CCMR2(b) : &TIM_CCMR1(b);
+}
 
 static void pwm_init(void)
 {
@@ -284,8 +299,8 @@ static void pwm_init(void)
  * emulator's PWM model restarts at a period change). */
 static void pwm_set_period(float period_s)
 {
-    if (!(period_s >= 0.001f)) period_s = 0.001f; /* PWM_PERIOD_S range: 1 ms .. 1 s */
-    if (period_s > 1.0f) period_s = 1.0f;
+    if (!(period_s >= 0.001f)) period_s = 0.001f; /* PWM_PERIOD_S range: 1 ms .. 0.1 s */
+    if (period_s > SL_PWM_PERIOD_MAX_S) period_s = SL_PWM_PERIOD_MAX_S;
     const uint32_t period_us = (uint32_t)(period_s * 1.0e6f + 0.5f);
     for (uint8_t t = 0; t < SL_MAX_CHAMBERS / 2u; ++t) {
         const uint32_t b = k_timers[t].base;
@@ -321,11 +336,38 @@ void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     const uint32_t ch = (chamber & 1u) ? 3u : 1u;
     const float in = clamp01(inlet_duty);
     const float ex = clamp01(exhaust_duty);
+    const uint8_t bit = (uint8_t)(1u << chamber);
+    if ((g_forced & bit) && in == g_duty[chamber][0] && ex == g_duty[chamber][1]) {
+        return; /* the forced levels again: the channels stay forced */
+    }
     /* PWM mode 1: high while CNT < CCR; CCR = ARR + 1 is always high */
     TIM_CCR(k_timers[t].base, ch) = (uint32_t)(in * g_arr1[t] + 0.5f);
     TIM_CCR(k_timers[t].base, ch + 1u) = (uint32_t)(ex * g_arr1[t] + 0.5f);
+    if (g_forced & bit) {
+        /* back to PWM mode 1: OCxREF follows CNT < CCR from the next compare change, on the
+         * preloaded CCR of the next period (RM0090, TIMx "PWM mode") */
+        *ccmr_of(chamber) = TIM_CCMR_PWM1_PRELOAD | (TIM_CCMR_PWM1_PRELOAD << 8);
+        g_forced = (uint8_t)(g_forced & ~bit);
+    }
     g_duty[chamber][0] = in;
     g_duty[chamber][1] = ex;
+}
+
+void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
+{
+    if (chamber >= SL_MAX_CHAMBERS) {
+        return;
+    }
+    /* the pins first (one write, both channels, at once), then the compare values of the same
+     * levels (CCR = 0 / ARR + 1, latched at the next update) for a later return to PWM mode */
+    *ccmr_of(chamber) = TIM_CCMR_FORCE_LOW | ((exhaust_open ? TIM_CCMR_FORCE_HIGH : TIM_CCMR_FORCE_LOW) << 8);
+    const uint8_t t = (uint8_t)(chamber / 2u);
+    const uint32_t ch = (chamber & 1u) ? 3u : 1u;
+    TIM_CCR(k_timers[t].base, ch) = 0u;
+    TIM_CCR(k_timers[t].base, ch + 1u) = exhaust_open ? (uint32_t)(g_arr1[t] + 0.5f) : 0u;
+    g_forced = (uint8_t)(g_forced | (1u << chamber));
+    g_duty[chamber][0] = 0.0f;
+    g_duty[chamber][1] = exhaust_open ? 1.0f : 0.0f;
 }
 
 /* The timers do not report per-tick on-times: the commanded duty's share of one tick (exact on
@@ -555,6 +597,44 @@ sl_err_t hal_link_send(const sl_msg_t *msg)
     return serial_send(msg);
 }
 
+/* ------------------------------------------------------------------ boot id */
+
+static uint8_t g_boot_id;
+
+static uint8_t fold8(uint32_t x)
+{
+    return (uint8_t)(x ^ (x >> 8) ^ (x >> 16) ^ (x >> 24));
+}
+
+/* One RNG draw (RM0090, RNG functional description: RNGEN, wait DRDY, DR valid only while SECS and CECS are clear; the
+ * first word after enabling is discarded). Without PLL48CLK (no crystal: HSI only) or a working
+ * RNG the wait is bounded and the id comes from the cycle counter after the clock start-up and
+ * ADC noise: still a draw, less uniform. Never 0. */
+static void boot_id_init(void)
+{
+    uint32_t x = 0u;
+    bool ok = false;
+    RCC_AHB2ENR |= RCC_AHB2ENR_RNGEN;
+    (void)RCC_AHB2ENR;
+    RNG_CR = RNG_CR_RNGEN;
+    for (uint8_t k = 0; k < 2u; ++k) {
+        ok = wait_set(&RNG_SR, RNG_SR_DRDY, RNG_SR_DRDY) && !(RNG_SR & (RNG_SR_SECS | RNG_SR_CECS));
+        if (!ok) break;
+        x = RNG_DR;
+    }
+    RNG_CR = 0u;
+    RCC_AHB2ENR &= ~RCC_AHB2ENR_RNGEN;
+    if (!ok) {
+        uint16_t a = 0u;
+        (void)hal_adc_read(0u, &a);
+        x = DWT_CYCCNT ^ ((uint32_t)a << 16) ^ SYST_CVR;
+    }
+    g_boot_id = fold8(x);
+    if (g_boot_id == 0u) g_boot_id = 1u; /* 0 means "not booted" */
+}
+
+uint8_t hal_boot_id(void) { return g_boot_id != 0u ? g_boot_id : 1u; }
+
 /* ------------------------------------------------------------------ init */
 
 void hal_stm32_init(void)
@@ -573,6 +653,7 @@ void hal_stm32_init(void)
     pwm_init();
     encoder_init();
     uart_init();
+    boot_id_init();
 #if SL_STM32_CAN
     can_init();
 #endif

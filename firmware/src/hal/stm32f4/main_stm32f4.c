@@ -67,6 +67,7 @@ static void run_bench(void)
     for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
         hal_stm32_bench_set_adc(0, sl_bench_counts(0, k, 410u, 200u));
         hal_stm32_bench_set_adc(1, sl_bench_counts(1, k, 410u, 200u));
+        sl_bench_host_heartbeat();
         fw_tick();
     }
     const uint64_t t1 = hal_stm32_systick_count();

@@ -37,6 +37,7 @@
 #define RCC_PLLCFGR REG32(RCC_BASE + 0x04u)
 #define RCC_CFGR REG32(RCC_BASE + 0x08u)
 #define RCC_AHB1ENR REG32(RCC_BASE + 0x30u)
+#define RCC_AHB2ENR REG32(RCC_BASE + 0x34u)
 #define RCC_APB1ENR REG32(RCC_BASE + 0x40u)
 #define RCC_APB2ENR REG32(RCC_BASE + 0x44u)
 #define RCC_CR_HSEON (1u << 16)
@@ -52,6 +53,7 @@
 #define RCC_AHB1ENR_GPIOA (1u << 0)
 #define RCC_AHB1ENR_GPIOB (1u << 1)
 #define RCC_AHB1ENR_GPIOC (1u << 2)
+#define RCC_AHB2ENR_RNGEN (1u << 6)
 #define RCC_APB1ENR_TIM2 (1u << 0)
 #define RCC_APB1ENR_TIM3 (1u << 1)
 #define RCC_APB1ENR_TIM4 (1u << 2)
@@ -138,7 +140,20 @@
 #define TIM_CR1_ARPE (1u << 7)
 #define TIM_EGR_UG (1u << 0)
 #define TIM_CCMR_PWM1_PRELOAD 0x68u /* OCxM = 110 (PWM mode 1), OCxPE = 1: one 8-bit half */
+/* OCxM = 100 / 101: OCxREF forced low / high at once, whatever CNT and CCRx (RM0090, TIMx
+ * "Forced output mode"; OCxM is not preloaded, only CCRx is), OCxPE kept */
+#define TIM_CCMR_FORCE_LOW 0x48u
+#define TIM_CCMR_FORCE_HIGH 0x58u
 #define TIM_BDTR_MOE (1u << 15)
+
+/* ---- RNG 0x50060800 (RM0090 24.4), clocked by PLL48CLK ---- */
+#define RNG_CR REG32(0x50060800u + 0x00u)
+#define RNG_SR REG32(0x50060800u + 0x04u)
+#define RNG_DR REG32(0x50060800u + 0x08u)
+#define RNG_CR_RNGEN (1u << 2)
+#define RNG_SR_DRDY (1u << 0)
+#define RNG_SR_CECS (1u << 1) /* clock error: PLL48CLK missing or too slow */
+#define RNG_SR_SECS (1u << 2) /* seed error: the analogue source is stuck */
 
 /* ---- bxCAN1 0x40006400 (RM0090 32.9) ---- */
 #define CAN1_BASE 0x40006400u
