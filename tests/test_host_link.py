@@ -126,3 +126,32 @@ def test_firmware_defaults_are_the_planar_arm_toml():
                 assert fw.get_param(name) == pytest.approx(value, rel=1e-6), name
         finally:
             bus.shutdown()
+
+
+def test_decode_raw_returns_none_for_every_wrong_length_and_mux_outside_the_table():
+    # Before: cantools' DecodeError escaped decode_raw for both, although its docstring promised
+    # a tuple or None, and any such frame reaching FirmwareLink.handle_raw aborted the run.
+    c = Codec()
+    n_wrong = 0
+    for m in c.db.messages:
+        for n in range(0, 13):
+            if n != m.length:
+                assert c.decode_raw(m.frame_id, bytes([0xFF]) * n) is None, (m.name, n)
+                n_wrong += 1
+    assert n_wrong == 12 * len(c.db.messages)
+    # PRESSURE_TELEMETRY.GROUP is 0..3: 0xFF is outside the table
+    pt = c.message("PRESSURE_TELEMETRY")
+    assert c.decode_raw(pt.frame_id, b"\xff" + bytes(pt.length - 1)) is None
+    assert c.decode_raw(pt.frame_id, bytes(pt.length))[0] == "PRESSURE_TELEMETRY"
+    assert c.decode_raw(0x7FF, b"") is None  # an id not in the DBC
+    assert c.decode_actuator(b"\x00") is None
+
+
+def test_handle_raw_counts_and_ignores_bad_frames():
+    fw = FirmwareLink(bus=None)
+    pt = fw.codec.message("PRESSURE_TELEMETRY")
+    fw.handle_raw(pt.frame_id, b"\x00\x01")           # wrong length
+    fw.handle_raw(pt.frame_id, b"\xff" + bytes(pt.length - 1))  # GROUP outside the table
+    fw.handle_raw(0x7FF, b"\x00")                    # not in the DBC
+    assert (fw.tm.bad_frames, fw.tm.unknown_frames) == (2, 1)
+    assert fw.tm.pressure_pa == {}  # nothing taken from them

@@ -216,9 +216,11 @@ BAD_ROWS = read_tsv("bad_frames.tsv")
 def test_good_frames(row):
     seq, msg_id, payload = int(row["seq"]), int(row["id"]), bytes.fromhex(row["payload"])
     wire = bytes.fromhex(row["wire"])
-    assert wire.endswith(b"\x00") and b"\x00" not in wire[:-1]
+    # sent as 0x00 COBS(raw) 0x00 (SERIAL.md 1.3): a delimiter before and after the block
+    assert wire[0] == 0 and wire.endswith(b"\x00") and b"\x00" not in wire[1:-1]
+    assert len(wire) <= framing.WIRE_MAX
     assert framing.encode_frame(msg_id, payload, seq) == wire
-    assert framing.decode_frame(wire[:-1]) == (seq, msg_id, payload)
+    assert framing.decode_frame(wire[1:-1]) == (seq, msg_id, payload)
 
 
 @pytest.mark.parametrize("row", BAD_ROWS, ids=lambda r: f"{r['reason']}-{r['description']}")
@@ -254,9 +256,9 @@ def test_encode_frame_rejects_bad_arguments():
 def test_decode_frame_with_custom_lengths():
     wire = framing.encode_frame(0x7FF, b"\x01\x02", 9)
     with pytest.raises(FrameError) as e:
-        framing.decode_frame(wire[:-1])
+        framing.decode_frame(wire[1:-1])
     assert e.value.reason == "unknown_id"
-    assert framing.decode_frame(wire[:-1], lengths={0x7FF: 2}) == (9, 0x7FF, b"\x01\x02")
+    assert framing.decode_frame(wire[1:-1], lengths={0x7FF: 2}) == (9, 0x7FF, b"\x01\x02")
 
 
 # ------------------------------------------------------------------------------------------
@@ -321,6 +323,27 @@ def test_stream_garbage_before_first_delimiter_then_resync():
     assert s.feed(good[5:] + good) == [expect]
     assert sum(s.rejected.values()) == 1
     assert s.accepted == 1
+
+
+@pytest.mark.parametrize("noise_len", [1, 3, 15, 16, 17, 200])
+def test_stream_noise_right_before_a_frame_costs_only_itself(noise_len):
+    # noise with no 0x00 in it, then a frame as encode_frame sends it: its leading delimiter
+    # ends the noise (one rejection, one resync) and the frame decodes. Without the leading
+    # delimiter the noise merges into the frame's block and the frame is lost.
+    noise = bytes(0x80 + (i * 37) % 127 for i in range(noise_len))
+    s = FrameStream()
+    assert s.feed(noise + framing.encode_frame(0x11, b"\x2b", 7)) == [(7, 0x11, b"\x2b")]
+    assert sum(s.rejected.values()) == 1
+    assert s.resync == 1
+
+
+def test_stream_resync_counts_only_what_was_not_a_frame():
+    # a well-formed frame of an unknown id is refused but is no resync; noise is
+    s = FrameStream()
+    s.feed(framing.encode_frame(0x7FF, b"\x01", 1) + b"\x05\x11\x00" + b"\x07" * 40 + b"\x00")
+    assert s.rejected["unknown_id"] == 1
+    assert s.rejected["cobs_error"] == 1 and s.rejected["oversized"] == 1
+    assert s.resync == 2
 
 
 def test_stream_overflow_is_oversized_then_resync():

@@ -212,7 +212,8 @@ TEST(SerialFrame, GoodVectorsEncodeAndDecode)
     for (auto &r : t.rows) {
         SCOPED_TRACE(r["message"] + " seq " + r["seq"]);
         const Bytes payload = unhex(r["payload"]), wire = unhex(r["wire"]);
-        ASSERT_GE(wire.size(), 2u);
+        ASSERT_GE(wire.size(), 3u);
+        ASSERT_EQ(wire.front(), 0u);  // the leading delimiter (SERIAL.md 1.3)
         ASSERT_EQ(wire.back(), 0u);
         sl_msg_t msg;
         std::memset(&msg, 0, sizeof(msg));
@@ -231,7 +232,7 @@ TEST(SerialFrame, GoodVectorsEncodeAndDecode)
         sl_msg_t got;
         std::memset(&got, 0xEE, sizeof(got));
         uint8_t got_seq = 0;
-        ASSERT_EQ(sl_frame_decode(wire.data(), wire.size() - 1u, &got, &got_seq), SL_OK);
+        ASSERT_EQ(sl_frame_decode(wire.data() + 1, wire.size() - 2u, &got, &got_seq), SL_OK);
         EXPECT_EQ(got_seq, seq);
         EXPECT_EQ(got.id, msg.id);
         EXPECT_EQ(got.len, msg.len);
@@ -283,10 +284,14 @@ TEST(SerialFrame, EncodeArgumentChecks)
     EXPECT_EQ(sl_frame_encode(&msg, 0, nullptr, sizeof(out), &n), SL_ERR_NULL);
     EXPECT_EQ(sl_frame_encode(&msg, 0, out, sizeof(out), nullptr), SL_ERR_NULL);
     EXPECT_EQ(sl_frame_encode(&msg, 0, out, 0, &n), SL_ERR_SIZE);
-    // worst case (8 zero bytes, seq 0) fits SL_FRAME_WIRE_MAX
+    EXPECT_EQ(sl_frame_encode(&msg, 0, out, 1, &n), SL_ERR_SIZE);
+    // worst case (8 zero bytes, seq 0) fits SL_FRAME_WIRE_MAX: 0x00, a 16-byte block, 0x00
     ASSERT_EQ(sl_frame_encode(&msg, 0, out, sizeof(out), &n), SL_OK);
-    EXPECT_LE(n, static_cast<size_t>(SL_FRAME_WIRE_MAX));
-    EXPECT_LE(n - 1u, static_cast<size_t>(SL_FRAME_BLOCK_MAX));
+    EXPECT_EQ(n, static_cast<size_t>(SL_FRAME_WIRE_MAX));
+    EXPECT_EQ(n - 2u, static_cast<size_t>(SL_FRAME_BLOCK_MAX));
+    EXPECT_EQ(out[0], 0u);
+    EXPECT_EQ(out[n - 1u], 0u);
+    EXPECT_EQ(std::memchr(out + 1, 0, n - 2u), nullptr);
 }
 
 TEST(SerialFrame, DecodeEdgeCases)
@@ -301,7 +306,7 @@ TEST(SerialFrame, DecodeEdgeCases)
     Tsv t = load("frames.tsv");
     ASSERT_GT(t.rows.size(), 0u);
     const Bytes wire = unhex(t.rows[0]["wire"]);
-    EXPECT_EQ(sl_frame_decode(wire.data(), wire.size() - 1u, &msg, nullptr), SL_OK);
+    EXPECT_EQ(sl_frame_decode(wire.data() + 1, wire.size() - 2u, &msg, nullptr), SL_OK);
     // a long block with a COBS error is a COBS error (checked before any length)
     Bytes longbad(40, 0x07);  // codes at 0, 7, ..., 35: the last runs past 40
     EXPECT_EQ(sl_frame_decode(longbad.data(), longbad.size(), &msg, &seq), SL_ERR_COBS);
@@ -407,7 +412,8 @@ TEST(SerialStream, JoinAtEveryByteOffset)
         if (i < good.rows.size()) {
             auto &r = good.rows[i];
             const Bytes w = unhex(r["wire"]);
-            segs.push_back({data.size(), data.size() + w.size() - 1u, r["seq"] + ":" + r["id"] + ":" + r["payload"]});
+            // after its leading delimiter
+            segs.push_back({data.size() + 1u, data.size() + w.size() - 1u, r["seq"] + ":" + r["id"] + ":" + r["payload"]});
             data.insert(data.end(), w.begin(), w.end());
         }
         if (i < bad.rows.size()) {
@@ -457,6 +463,39 @@ TEST(SerialStream, GarbageBeforeFirstDelimiterThenResync)
     int total = 0;
     for (auto &kv : g.rejected) total += kv.second;
     EXPECT_EQ(total, 1);
+}
+
+TEST(SerialStream, GarbageRightBeforeAFrameCostsOnlyItself)
+{
+    // Noise with no 0x00 in it, then a frame as sl_frame_encode sends it: the frame's leading
+    // delimiter ends the noise (rejected once, a resync), the frame decodes. Without the
+    // leading delimiter the noise merges into the frame's block and the frame is lost.
+    Tsv t = load("frames.tsv");
+    ASSERT_GT(t.rows.size(), 0u);
+    for (size_t noise_len : {1u, 3u, 15u, 16u, 17u, 200u}) {
+        SCOPED_TRACE(noise_len);
+        sl_msg_t m;
+        std::memset(&m, 0, sizeof(m));
+        const Bytes payload = unhex(t.rows[0]["payload"]);
+        m.id = static_cast<uint16_t>(std::stoul(t.rows[0]["id"]));
+        m.len = static_cast<uint8_t>(payload.size());
+        std::memcpy(m.data, payload.data(), payload.size());
+        uint8_t out[SL_FRAME_WIRE_MAX];
+        size_t n = 0;
+        ASSERT_EQ(sl_frame_encode(&m, 7, out, sizeof(out), &n), SL_OK);
+        Bytes data;
+        for (size_t i = 0; i < noise_len; ++i) data.push_back(static_cast<uint8_t>(0x80u + (i * 37u) % 127u));
+        data.insert(data.end(), out, out + n);
+        sl_frame_stream_t s;
+        sl_frame_stream_init(&s);
+        Got g;
+        push_all(&s, data, &g);
+        ASSERT_EQ(g.frames.size(), 1u);
+        EXPECT_EQ(g.frames[0], "7:" + t.rows[0]["id"] + ":" + t.rows[0]["payload"]);
+        int total = 0;
+        for (auto &kv : g.rejected) total += kv.second;
+        EXPECT_EQ(total, 1);
+    }
 }
 
 TEST(SerialStream, OverflowIsOversizedAtDelimiterThenResync)

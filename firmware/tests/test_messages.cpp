@@ -132,7 +132,7 @@ const std::vector<MsgDesc> &table()
     static const std::vector<MsgDesc> t = {
     MSG(fw_heartbeat, FW_HEARTBEAT,
         SIG(fw_heartbeat, state), SIG(fw_heartbeat, n_chambers), SIG(fw_heartbeat, seq),
-        SIG(fw_heartbeat, fault_bits), SIG(fw_heartbeat, uptime_ms)),
+        SIG(fw_heartbeat, fault_bits), SIG(fw_heartbeat, boot_id), SIG(fw_heartbeat, uptime_ms)),
     MSG(host_heartbeat, HOST_HEARTBEAT,
         SIG(host_heartbeat, seq)),
     MSG(mode_cmd, MODE_CMD,
@@ -201,7 +201,8 @@ const std::vector<MsgDesc> &table()
         SIG(fault, code), SIG(fault, chamber), SIG(fault, fault_bits), SIG(fault, value),
         SIG(fault, count)),
     MSG(link_status, LINK_STATUS,
-        SIG(link_status, rx_ok), SIG(link_status, rx_dropped), SIG(link_status, tx_dropped)),
+        SIG(link_status, rx_ok), SIG(link_status, rx_dropped), SIG(link_status, resync),
+        SIG(link_status, tx_dropped)),
     MSG(param_set, PARAM_SET,
         SIG(param_set, id), SIG(param_set, value)),
     MSG(param_get, PARAM_GET,

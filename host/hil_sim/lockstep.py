@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 
-from host.errors import SoftLoopError
+from host.errors import FirmwareRebooted, LinkError, SoftLoopError
 from host.link.bus import open_bus, parse_link
 from host.link.codec import Codec
 from host.link.emulator import Emulator
@@ -108,7 +108,20 @@ class LockstepSession:
         self.set_setpoints(self.space.to_channels([float(v) for v in u]))
 
     def advance(self, seconds: float) -> None:
-        """Run the lockstep clock ``seconds`` (a whole number of ticks, at least one)."""
+        """Run the lockstep clock ``seconds`` (a whole number of ticks, at least one).
+
+        Raises :class:`~host.errors.FirmwareRebooted` if the firmware rebooted meanwhile (after
+        a best-effort MODE_CMD VENT; no set-point is sent to it any more)."""
+        try:
+            self._advance(seconds)
+        except FirmwareRebooted:
+            try:
+                self.fw.set_mode("vent")
+            except (LinkError, OSError):
+                pass
+            raise
+
+    def _advance(self, seconds: float) -> None:
         fw, sim = self.fw, self.sim
         ticks = max(1, int(round(seconds / self.dt)))
         inv_us = 1e-6
@@ -118,6 +131,7 @@ class LockstepSession:
             fw.now_s = k * self.dt
             if k % HEARTBEAT_PERIOD_TICKS == 0:
                 fw.heartbeat()
+                fw.keep_mode()
             if k % SETPOINT_PERIOD_TICKS == 0:
                 self._send(self.setpoints)
             if k % self.mocap_every == 0:

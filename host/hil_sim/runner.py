@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from host.errors import LinkError, SoftLoopError
+import can
+
+from host.errors import FirmwareRebooted, LinkError, SoftLoopError
 from host.fileio import atomic_file, save_figure
 from host.link.bus import open_bus, parse_link
 from host.link.codec import Codec
@@ -237,6 +239,14 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
         else:
             sim = make_sim(cfg, seed=rc.seed, camera=rc.images)
         return _loop(rc, cfg, sim, fw, bus, codec, spec.transport, log_every)
+    except FirmwareRebooted:
+        # the board is back on its default parameters: no set-point reaches it any more
+        # (FirmwareLink refuses them); only a vent is sent, best effort, then the run stops
+        try:
+            fw.set_mode("vent")
+        except (LinkError, OSError, can.CanError):
+            pass
+        raise
     finally:
         if bus is not None:
             bus.shutdown()
@@ -302,7 +312,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
 
     fw.heartbeat()
-    fw.set_mode("pressure")
+    fw.set_mode("pressure")  # confirmed by fw.keep_mode() after each heartbeat (lost on a noisy link)
     sp = program(0.0)
     send_sp = fw.set_positions if motor else fw.set_setpoints
     send_sp(sp)
@@ -347,6 +357,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
                     raise SoftLoopError(f"unknown run event {action!r}")
             if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
                 fw.heartbeat()
+                fw.keep_mode()
             if k % SETPOINT_PERIOD_TICKS == 0:
                 if driver is not None and driver.active:
                     sp = driver.setpoints(fw, n)  # the firmware's own (PREDICT_INPUT), for the log
@@ -437,6 +448,13 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         "fw_rx_ok": tm.rx_ok,
         "host_rx_rejected": host_rejected,
         "lockstep_retransmits": fw.retransmits,
+        "param_retries": fw.param_retries,
+        "mode_resends": fw.mode_resends,
+        "fw_resync": tm.resync,
+        "host_resync": getattr(bus, "resync", 0),
+        "bad_frames": tm.bad_frames,
+        "adc_saturated": codec.adc_saturated,
+        "measurements_skipped": fw.measurements_skipped,
         "real_time_factor": rc.duration_s / wall if wall > 0 else float("inf"),
         "wall_s": wall,
         "final_state": tm.state,

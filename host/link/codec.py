@@ -7,6 +7,7 @@ the cantools database and offers python-can :class:`can.Message` objects.
 from __future__ import annotations
 
 import can
+from cantools.database.errors import DecodeError
 
 from host.link.dbc import load_db
 
@@ -41,6 +42,14 @@ class Codec:
         sig = self._position_sp.get_signal_by_name("POSITION_0")
         #: physical range of one POSITION_SETPOINT position, m
         self.position_range = (float(sig.minimum), float(sig.maximum))
+        sig = self._sensor.get_signal_by_name("ADC_0")
+        #: raw range of one HIL_SENSOR ADC count (12 bits)
+        self.adc_range = (int(sig.minimum), int(sig.maximum))
+        #: ADC counts sent saturated (non-finite or outside :attr:`adc_range`)
+        self.adc_saturated = 0
+        sig = self._by_name["MEASUREMENT"].get_signal_by_name("Y_0")
+        #: physical range of one MEASUREMENT element, m
+        self.measurement_range = (float(sig.minimum), float(sig.maximum))
 
     def message(self, name: str):
         """The cantools message object of ``name``."""
@@ -53,32 +62,60 @@ class Codec:
         return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False)
 
     def decode(self, msg: can.Message):
-        """Return ``(name, signals)`` or ``None`` for an id the DBC does not know."""
-        m = self._by_id.get(msg.arbitration_id)
-        if m is None or msg.is_extended_id:
+        """Return ``(name, signals)``, or ``None`` for an id the DBC does not know, an extended
+        id, or a payload that is not a valid instance of the message (see :meth:`decode_raw`)."""
+        if msg.is_extended_id:
             return None
-        return m.name, m.decode(bytes(msg.data), decode_choices=False)
+        return self.decode_raw(msg.arbitration_id, msg.data)
+
+    def knows(self, msg_id: int) -> bool:
+        """True if ``msg_id`` is a message of the DBC."""
+        return msg_id in self._by_id
 
     def decode_raw(self, msg_id: int, data: bytes):
-        """Like :meth:`decode`, for an id and a payload."""
+        """``(name, signals)`` for an id and a payload, or ``None`` -- never an exception -- when
+        the id is not in the DBC, the payload's length is not the DBC's length for it (as the
+        firmware's dispatch checks), or a multiplexer value is outside the message's table."""
         m = self._by_id.get(msg_id)
         if m is None:
             return None
-        return m.name, m.decode(bytes(data), decode_choices=False)
+        data = bytes(data)
+        if len(data) != m.length:
+            return None
+        try:
+            return m.name, m.decode(data, decode_choices=False)
+        except (DecodeError, ValueError, KeyError):
+            return None  # a multiplexer value outside the table
 
-    # --- HIL hot path: raw integer signals (scale 1), values clipped by the simulator ---
+    # --- HIL hot path: raw integer signals (scale 1) ---
 
     def hil_sensor_payloads(self, tick: int, counts) -> list[bytes]:
-        """HIL_SENSOR payloads for one tick: three ADC readings per group, LAST on the final one."""
+        """HIL_SENSOR payloads for one tick: three ADC readings per group, LAST on the final one.
+
+        A count is what an ADC would read, so it saturates as a real one does: a value beyond the
+        12-bit signal reads its rail (0 or 4095), and a non-finite one (NaN: the simulated sensor
+        has no value) reads 0. Both lie outside the firmware's ADC_MIN_COUNTS..ADC_MAX_COUNTS band,
+        so the firmware latches SENSOR_RANGE and vents, as with a broken sensor wire. Each such
+        count is counted in :attr:`adc_saturated`; nothing raises.
+        """
         n = len(counts)
         groups = (n + 2) // 3
         out = []
         encode = self._sensor.encode
+        lo, hi = self.adc_range
         for g in range(groups):
             sig = {"TICK": tick & 0xFFFF, "GROUP": g, "LAST": int(g == groups - 1)}
             for j in range(3):
                 c = 3 * g + j
-                sig[f"ADC_{c}"] = int(counts[c]) if c < n else 0
+                v = 0
+                if c < n:
+                    x = counts[c]
+                    if lo <= x <= hi:  # False for NaN
+                        v = int(x)
+                    else:
+                        v = hi if x > hi else lo  # NaN compares False: the bottom rail
+                        self.adc_saturated += 1
+                sig[f"ADC_{c}"] = v
             out.append(encode(sig, scaling=False, strict=False))
         return out
 
@@ -149,9 +186,16 @@ class Codec:
             out.append(sig)
         return out
 
-    def decode_actuator(self, data: bytes) -> dict:
-        """Raw signals of a HIL_ACTUATOR payload."""
-        return self._actuator.decode(bytes(data), decode_choices=False, scaling=False)
+    def decode_actuator(self, data: bytes):
+        """Raw signals of a HIL_ACTUATOR payload, or None (never an exception) for a payload of
+        the wrong length or a GROUP outside the table."""
+        data = bytes(data)
+        if len(data) != self._actuator.length:
+            return None
+        try:
+            return self._actuator.decode(data, decode_choices=False, scaling=False)
+        except (DecodeError, ValueError, KeyError):
+            return None
 
     @property
     def actuator_id(self) -> int:

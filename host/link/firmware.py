@@ -13,9 +13,13 @@ from dataclasses import dataclass, field
 
 import can
 
-from host.errors import LinkError, LockstepTimeout
+from host.errors import FirmwareRebooted, LinkError, LockstepTimeout
 from host.link.codec import Codec
 
+#: MODE_CMD resent at most this often by FirmwareLink.keep_mode
+MODE_RESEND_LIMIT = 5
+#: the FW_HEARTBEAT.STATE an active MODE_CMD leads to
+_MODE_STATE = {"pressure": "PRESSURE", "position": "PRESSURE", "predictive": "PREDICTIVE"}
 STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT", "PREDICTIVE")
 #: MODE_CMD values. "pressure" is the set-point mode of either actuator kind (pressure PID for
 #: chambers, position PID for motors); "position" is its alias for ACTUATOR_KIND MOTOR.
@@ -50,10 +54,20 @@ class Telemetry:
     faults: list = field(default_factory=list)
     rx_ok: int = 0
     rx_dropped: int = 0
+    #: LINK_STATUS.RESYNC: times the firmware's receiver discarded bytes to find a frame boundary
+    resync: int = 0
     tx_dropped: int = 0
     link_status_count: int = 0
     model: dict = field(default_factory=dict)
+    #: frames with an id the DBC does not know (or an extended id)
     unknown_frames: int = 0
+    #: frames of a known id that do not decode (wrong length, multiplexer outside the table):
+    #: counted and ignored
+    bad_frames: int = 0
+    #: FW_HEARTBEAT.BOOT_ID of the firmware heard (0: none heard yet, or a firmware without one)
+    boot_id: int = 0
+    #: reboots seen: {"old_boot_id", "new_boot_id", "old_uptime_ms", "new_uptime_ms", "t_s"}
+    reboots: list = field(default_factory=list)
     #: predictive steps: one dict per SOLVER_STATUS (step, status, error, iterations, fail_streak,
     #: held, t_s) and the inputs each step gave (PREDICT_INPUT), by step
     solver: list = field(default_factory=list)
@@ -77,12 +91,31 @@ class FirmwareLink:
         self._param_replies: dict[int, tuple[int, float]] = {}
         self._ids = self.codec.id
         self.retransmits = 0
+        #: PARAM_SET / PARAM_GET sent again after a try got no answer
+        self.param_retries = 0
+        #: MEASUREMENT pairs not sent because an element was not finite or out of range
+        self.measurements_skipped = 0
+        #: the active mode last commanded (None: none) and the heartbeats seen when it was sent;
+        #: MODE_CMD sent again by :meth:`keep_mode` because a later heartbeat still said IDLE
+        self._want_mode: str | None = None
+        self._mode_hb = 0
+        self.mode_resends = 0
+        #: set once a reboot is seen: from then on only MODE_CMD VENT / IDLE may be sent
+        self.rebooted: FirmwareRebooted | None = None
         #: the caller's clock (simulated seconds in a HIL run), stamped on received faults
         self.now_s = 0.0
 
     # ------------------------------------------------------------------ sending
     def send(self, name: str, **signals) -> None:
+        if self.rebooted is not None and not (name == "MODE_CMD" and signals.get("MODE") in (0, 1)):
+            # never command (or parameterise) a board that rebooted under the run
+            raise self.rebooted
         self.bus.send(self.codec.encode(name, **signals))
+
+    def accept_reboot(self) -> None:
+        """Let the caller command the firmware again after a :class:`FirmwareRebooted` (it must
+        upload the parameters again first)."""
+        self.rebooted = None
 
     def heartbeat(self) -> None:
         self.send("HOST_HEARTBEAT", SEQ=self._hb_seq)
@@ -92,6 +125,31 @@ class FirmwareLink:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
         self.send("MODE_CMD", MODE=MODES[mode])
+        self._want_mode = mode if mode in _MODE_STATE else None
+        self._mode_hb = self.tm.heartbeats
+
+    def keep_mode(self) -> bool:
+        """Send the last active MODE_CMD again if it was lost on the wire; True if it was sent.
+
+        A MODE_CMD lost to line noise would leave the firmware where it was (IDLE: a run becomes
+        a quiet idle hold). Called after each host heartbeat: while the state the command asks
+        for has not been seen, no fault is latched and the second FW_HEARTBEAT since the command
+        (the later one left the firmware after the command arrived; 10 Hz) still shows IDLE or
+        PRESSURE, the command is sent again, at most MODE_RESEND_LIMIT times. Once the state was
+        seen the command took effect, and whatever the firmware does next is its own decision.
+        """
+        tm, want = self.tm, self._want_mode
+        if want is None:
+            return False
+        if tm.state == _MODE_STATE[want]:
+            self._want_mode = None  # took effect
+            return False
+        if (tm.state not in ("IDLE", "PRESSURE") or tm.fault_bits or tm.heartbeats < self._mode_hb + 2
+                or self.mode_resends >= MODE_RESEND_LIMIT):
+            return False
+        self.mode_resends += 1
+        self.set_mode(want)
+        return True
 
     def set_setpoints(self, pa) -> None:
         """Pressure set-points in Pa (gauge), one per chamber."""
@@ -114,11 +172,22 @@ class FirmwareLink:
             self.send("POSITION_SETPOINT", **sig)
 
     def send_measurement(self, y) -> None:
-        """Measurement vector y (m), two elements per MEASUREMENT frame."""
+        """Measurement vector y (m), two elements per MEASUREMENT frame.
+
+        A pair with an element that is not finite or outside MEASUREMENT's range (+-8 m) is not
+        sent (counted in :attr:`measurements_skipped`): the firmware then has no fresh
+        measurement for that step and holds its input (SOLVER_STATUS NO_MEASUREMENT), as when a
+        mocap sample is lost. Clamping it would hand the controller a false measurement;
+        stopping the run would turn one bad mocap sample into a lost run.
+        """
         n = len(y)
+        lo, hi = self.codec.measurement_range
         for i in range((n + 1) // 2):
             a = float(y[2 * i])
             b = float(y[2 * i + 1]) if 2 * i + 1 < n else 0.0
+            if not (lo <= a <= hi and lo <= b <= hi):  # False for NaN
+                self.measurements_skipped += 1
+                continue
             self.send("MEASUREMENT", INDEX=i, **{f"Y_{2 * i}": round(a, 6), f"Y_{2 * i + 1}": round(b, 6)})
 
     def send_reference(self, step: int, y_ref) -> None:
@@ -130,34 +199,57 @@ class FirmwareLink:
             b = float(y_ref[2 * i + 1]) if 2 * i + 1 < n else 0.0
             self.send("REFERENCE", STEP=int(step) & 0xFFFF, PAIR=i, Y_A=round(a, 6), Y_B=round(b, 6))
 
-    def set_param(self, name: str, value: float, timeout: float = 2.0) -> float:
-        """Write a firmware parameter and wait for its PARAM_VALUE; returns the value it holds."""
+    def set_param(self, name: str, value: float, timeout: float = 0.5, retries: int = 3) -> float:
+        """Write a firmware parameter and wait for its PARAM_VALUE; returns the value it holds.
+
+        A PARAM_SET that gets no answer within ``timeout`` wall seconds (lost to line noise) is
+        sent again, up to ``retries`` times (counted in :attr:`param_retries`; writing the same
+        value twice is harmless). Raises LinkError if the firmware refuses the value (the
+        message names it and the reason) or never answers.
+        """
         if name not in self.codec.param_ids:
             raise LinkError(f"unknown firmware parameter {name!r}")
         pid = self.codec.param_ids[name]
-        self._param_replies.pop(pid, None)
-        self.send("PARAM_SET", ID=pid, VALUE=float(value))
-        status, held = self._wait_param(pid, timeout)
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise LinkError(f"parameter {name} must be a number, got {value!r}") from None
+        status, held = self._param_exchange("PARAM_SET", pid, timeout, retries, ID=pid, VALUE=value)
         if status != 0:
             raise LinkError(f"firmware refused {name}={value}: {PARAM_STATUS[status] if status < len(PARAM_STATUS) else status}")
         return held
 
-    def get_param(self, name: str, timeout: float = 2.0) -> float:
+    def get_param(self, name: str, timeout: float = 0.5, retries: int = 3) -> float:
+        """Read a firmware parameter (PARAM_GET, retried as :meth:`set_param`)."""
+        if name not in self.codec.param_ids:
+            raise LinkError(f"unknown firmware parameter {name!r}")
         pid = self.codec.param_ids[name]
-        self._param_replies.pop(pid, None)
-        self.send("PARAM_GET", ID=pid)
-        status, held = self._wait_param(pid, timeout)
+        status, held = self._param_exchange("PARAM_GET", pid, timeout, retries, ID=pid)
         if status != 0:
             raise LinkError(f"firmware could not read {name}: status {status}")
         return held
+
+    def _param_exchange(self, msg: str, pid: int, timeout: float, retries: int, **signals):
+        reopen = getattr(self.bus, "reopen", None)  # slcan: noise may have closed the channel
+        for attempt in range(retries + 1):
+            if attempt:
+                self.param_retries += 1
+                if reopen is not None:
+                    reopen()
+            self._param_replies.pop(pid, None)
+            self.send(msg, **signals)
+            got = self._wait_param(pid, timeout)
+            if got is not None:
+                return got
+        raise LinkError(f"no PARAM_VALUE answer for parameter id {pid} within {timeout} s, {retries + 1} tries: "
+                        "is the firmware running on this link?")
 
     def _wait_param(self, pid: int, timeout: float):
         deadline = time.monotonic() + timeout
         while pid not in self._param_replies:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise LinkError(f"no PARAM_VALUE answer for parameter id {pid} within {timeout} s: "
-                                "is the firmware running on this link?")
+                return None
             msg = self.bus.recv(timeout=remaining)
             if msg is not None:
                 self.handle(msg)
@@ -174,8 +266,11 @@ class FirmwareLink:
     def handle_raw(self, msg_id: int, data: bytes) -> None:
         """Update the telemetry from one received message given as id and payload."""
         dec = self.codec.decode_raw(msg_id, data)
-        if dec is None:
-            self.tm.unknown_frames += 1
+        if dec is None:  # never raises: a bad frame is counted and ignored
+            if self.codec.knows(msg_id):
+                self.tm.bad_frames += 1
+            else:
+                self.tm.unknown_frames += 1
             return
         name, s = dec
         tm = self.tm
@@ -195,6 +290,7 @@ class FirmwareLink:
                     tm.position_m[c] = float(s[f"POSITION_{c}"])
                     tm.motor_duty_pct[c] = float(s[f"DUTY_{c}"])
         elif name == "FW_HEARTBEAT":
+            prev = (tm.boot_id, tm.uptime_ms, tm.heartbeats > 0)
             seq = int(s["SEQ"])
             if tm.heartbeat_seq >= 0 and seq != (tm.heartbeat_seq + 1) & 0xFF:
                 tm.heartbeat_gaps += 1
@@ -205,6 +301,7 @@ class FirmwareLink:
             tm.fault_bits = int(s["FAULT_BITS"])
             tm.uptime_ms = int(s["UPTIME_MS"])
             tm.n_chambers = int(s["N_CHAMBERS"])
+            self._check_reboot(prev, int(s.get("BOOT_ID", 0)), tm.uptime_ms)
         elif name == "FAULT":
             code = int(s["CODE"])
             tm.faults.append({"code": code, "name": FAULT_NAMES.get(code, str(code)),
@@ -215,6 +312,7 @@ class FirmwareLink:
             tm.link_status_count += 1
             tm.rx_ok = int(s["RX_OK"])
             tm.rx_dropped = int(s["RX_DROPPED"])
+            tm.resync = int(s.get("RESYNC", 0))
             tm.tx_dropped = int(s["TX_DROPPED"])
         elif name == "PARAM_VALUE":
             self._param_replies[int(s["ID"])] = (int(s["STATUS"]), float(s["VALUE"]))
@@ -227,6 +325,29 @@ class FirmwareLink:
                               "fail_streak": int(s["FAIL_STREAK"]), "held": bool(s["HELD"]), "t_s": self.now_s})
         elif name == "PREDICT_INPUT":
             tm.predict_u.setdefault(int(s["STEP"]), {})[int(s["INDEX"])] = float(s["VALUE"])
+
+    def _check_reboot(self, prev: tuple, boot_id: int, uptime_ms: int) -> None:
+        """``prev`` = (boot id, uptime, any heartbeat heard) before this heartbeat. A BOOT_ID that
+        changes from a nonzero one, or UPTIME_MS going back (not a 2^32 ms wrap), is a reboot:
+        recorded in :attr:`Telemetry.reboots`, and raised as :class:`FirmwareRebooted` (then
+        every later command but MODE_CMD VENT / IDLE raises it too). The heartbeat's state and
+        uptime are in :attr:`tm` already."""
+        tm = self.tm
+        old_id, old_up, seen = prev
+        changed = old_id != 0 and boot_id != old_id
+        back = seen and uptime_ms < old_up and old_up - uptime_ms < (1 << 31)
+        if boot_id:
+            tm.boot_id = boot_id
+        if not (changed or back):
+            return
+        tm.reboots.append({"old_boot_id": old_id, "new_boot_id": boot_id, "old_uptime_ms": old_up,
+                           "new_uptime_ms": uptime_ms, "t_s": self.now_s})
+        self.rebooted = FirmwareRebooted(
+            f"the firmware rebooted at t = {self.now_s:.3f} s (boot id {old_id} -> {boot_id}, uptime "
+            f"{old_up} ms -> {uptime_ms} ms): it is back in IDLE on its default parameters, so the "
+            "run was stopped and nothing more was commanded but a vent; start the run again",
+            (old_id, old_up), (boot_id, uptime_ms))
+        raise self.rebooted
 
     def require_model(self, meta_or_hash, timeout: float = 3.0) -> dict:
         """Wait for MODEL_INFO and check that the firmware runs the expected model.
@@ -345,9 +466,14 @@ class FirmwareLink:
         act_id = self.codec.actuator_id
         decode = self.codec.decode_actuator
         bus = self.bus
+        if self.rebooted is not None:
+            raise self.rebooted
         # a bus with the raw fast path (the framed serial link) skips python-can Message objects
         fast = hasattr(bus, "recv_frame")
+        reopen = getattr(bus, "reopen", None)  # slcan: re-send O after noise (idempotent)
         for attempt in range(retries + 1):
+            if attempt and reopen is not None:
+                reopen()
             for fid, d in frames:  # HIL_ENCODER first: the HIL_SENSOR LAST frame runs the tick
                 if fast:
                     bus.send_frame(fid, d)
@@ -363,18 +489,25 @@ class FirmwareLink:
                 remaining = max(0.0, deadline - time.monotonic())
                 if fast:
                     got = bus.recv_frame(remaining)
-                    if got is None:
-                        break
+                    if got is None:  # nothing yet (or only noise): wait out the deadline
+                        if remaining <= 0.0:
+                            break
+                        continue
                     msg_id, data = got
                 else:
                     msg = bus.recv(timeout=remaining)
                     if msg is None:
-                        break
+                        if remaining <= 0.0:
+                            break
+                        continue
                     msg_id, data = msg.arbitration_id, msg.data
                 if msg_id != act_id:
                     self.handle_raw(msg_id, data)
                     continue
                 s = decode(data)
+                if s is None:
+                    self.tm.bad_frames += 1
+                    continue
                 if s["TICK"] != want:
                     continue  # a stale answer to an earlier, repeated tick
                 g = s["GROUP"]

@@ -4,7 +4,10 @@ A frame carries one CAN-style message (11-bit id, 0..8 payload bytes)::
 
     raw  = [version, seq, id_hi, id_lo, length, payload(length), crc_hi, crc_lo]
     crc  = CRC-16/CCITT-FALSE over version..payload, big-endian
-    wire = COBS(raw) + b"\\x00"
+    wire = b"\\x00" + COBS(raw) + b"\\x00"
+
+The leading delimiter ends whatever the receiver holds (noise, a frame cut short) before the
+frame starts, so garbage on the line costs only itself, never the next frame.
 
 :func:`decode_frame` rejects a block (a frame without its delimiter) with a
 :class:`FrameError` whose ``reason`` is the first failing check, in this order (the firmware's
@@ -20,8 +23,10 @@ A frame carries one CAN-style message (11-bit id, 0..8 payload bytes)::
 6. ``bad_length``  -- length differs from the DBC's length for that id
 
 :class:`FrameStream` splits a byte stream on 0x00 (one ``bytes.split`` per call, no per-byte
-Python loop). Empty frames are skipped; a block longer than :data:`BLOCK_MAX` is rejected
-``oversized`` without decoding, exactly as the firmware's fixed-size stream buffer does.
+Python loop). Empty frames are skipped silently; a block longer than :data:`BLOCK_MAX` is
+rejected ``oversized`` without decoding, exactly as the firmware's fixed-size stream buffer does.
+A rejection for one of :data:`RESYNC_REASONS` (the bytes were not a frame) is also counted as a
+resynchronisation (``FrameStream.resync``; the firmware's LINK_STATUS.RESYNC).
 """
 
 from __future__ import annotations
@@ -45,6 +50,8 @@ RAW_MIN = HEADER_LEN + CRC_LEN  # 7
 RAW_MAX = HEADER_LEN + MAX_PAYLOAD + CRC_LEN  # 15
 #: Largest COBS block of a valid frame (without delimiter): RAW_MAX + RAW_MAX // 254 + 1.
 BLOCK_MAX = RAW_MAX + RAW_MAX // 254 + 1  # 16
+#: Largest wire form: leading 0x00, the block, trailing 0x00.
+WIRE_MAX = BLOCK_MAX + 2  # 18
 #: Largest 11-bit standard id.
 ID_MAX = 0x7FF
 
@@ -58,6 +65,10 @@ REASONS = (
     "unknown_id",
     "bad_length",
 )
+#: Rejections that mean the bytes were not a frame (noise, a frame cut short, an over-long run):
+#: the receiver discarded them to find the next frame boundary (a resynchronisation). The other
+#: reasons are well-formed frames it refuses.
+RESYNC_REASONS = ("cobs_error", "truncated", "oversized", "bad_crc")
 
 
 class FrameError(ValueError):
@@ -151,7 +162,7 @@ def _dbc_lengths() -> dict[int, int]:
 
 
 def encode_frame(msg_id: int, data: bytes, seq: int) -> bytes:
-    """Encode one message as a wire frame, including the trailing 0x00 delimiter.
+    """Encode one message as a wire frame: ``0x00 + COBS(raw) + 0x00`` (both delimiters).
 
     Parameters
     ----------
@@ -178,7 +189,7 @@ def encode_frame(msg_id: int, data: bytes, seq: int) -> bytes:
         raise FrameError("oversized", f"payload of {n} bytes; a frame carries at most {MAX_PAYLOAD}")
     body = bytes((FRAME_VERSION, seq, msg_id >> 8, msg_id & 0xFF, n)) + bytes(data)
     crc = crc_hqx(body, 0xFFFF)
-    return cobs_encode(body + bytes((crc >> 8, crc & 0xFF))) + b"\x00"
+    return b"\x00" + cobs_encode(body + bytes((crc >> 8, crc & 0xFF))) + b"\x00"
 
 
 def decode_frame(block: bytes, lengths: Mapping[int, int] | None = None) -> tuple[int, int, bytes]:
@@ -236,7 +247,8 @@ class FrameStream:
     Rejected frames are counted in ``rejected`` (a dict with every reason of :data:`REASONS`
     as a key) and dropped; the stream resynchronises at the next delimiter. Empty frames (two
     delimiters in a row) are skipped. A frame that grows past :data:`BLOCK_MAX` bytes before its
-    delimiter is rejected ``oversized`` at its delimiter, and its bytes are not kept.
+    delimiter is rejected ``oversized`` at its delimiter, and its bytes are not kept. ``resync``
+    counts the rejections for one of :data:`RESYNC_REASONS`. ``feed`` never raises on any bytes.
 
     Parameters
     ----------
@@ -250,6 +262,11 @@ class FrameStream:
         self._overflow = False
         self.accepted = 0
         self.rejected: dict[str, int] = {r: 0 for r in REASONS}
+
+    @property
+    def resync(self) -> int:
+        """Times the stream discarded bytes that were not a frame to find the next boundary."""
+        return sum(self.rejected[r] for r in RESYNC_REASONS)
 
     def reset(self) -> None:
         """Drop any partial frame (counters are kept)."""

@@ -1,8 +1,9 @@
 """The framed serial link as a python-can Bus: one message model, two transports.
 
 Frames are COBS + CRC-16 (``protocol/SERIAL.md``, :mod:`host.link.framing`); the port is
-opened and configured with pyserial (raw, no flow control). Malformed frames are counted in
-``rejected`` (per reason) and dropped, never delivered.
+opened and configured with pyserial (raw, no flow control). Every frame is sent as
+``0x00 COBS(raw) 0x00``; malformed frames are counted in ``rejected`` (per reason) and dropped,
+never delivered, and the noise among them in ``resync``.
 """
 
 from __future__ import annotations
@@ -71,6 +72,11 @@ class FramedSerialBus(can.BusABC):
     def rejected(self) -> dict[str, int]:
         """Malformed frames dropped so far, by reason."""
         return self._stream.rejected
+
+    @property
+    def resync(self) -> int:
+        """Times the receiver discarded bytes that were not a frame to find the next boundary."""
+        return self._stream.resync
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.send_raw(encode_frame(msg.arbitration_id, bytes(msg.data), self._seq))

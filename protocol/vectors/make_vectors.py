@@ -92,9 +92,15 @@ def raw_frame(version: int, seq: int, msg_id: int, length: int, payload: bytes, 
 
 
 def wire(raw: bytes) -> bytes:
+    """A COBS block and its trailing delimiter: what a receiver decodes (bad_frames.tsv)."""
     enc = cobs_encode_ref(raw)
     assert cobs_decode_ref(enc) == raw
     return enc + b"\x00"
+
+
+def tx_wire(raw: bytes) -> bytes:
+    """What a transmitter sends (frames.tsv): a leading delimiter, the block, the trailing one."""
+    return b"\x00" + wire(raw)
 
 
 # ------------------------------------------------------------------------------------------
@@ -312,7 +318,7 @@ def make_frames(db) -> str:
     for i, msg in enumerate(sorted(db.messages, key=lambda m: m.frame_id)):
         seq = (i * 37 + 1) & 0xFF
         p = payloads[msg.name]
-        rows.append([msg.name, str(seq), str(msg.frame_id), p.hex(), wire(raw_frame(FRAME_VERSION, seq, msg.frame_id, len(p), p)).hex()])
+        rows.append([msg.name, str(seq), str(msg.frame_id), p.hex(), tx_wire(raw_frame(FRAME_VERSION, seq, msg.frame_id, len(p), p)).hex()])
     by_len = {}
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
         by_len.setdefault(msg.length, msg)
@@ -324,7 +330,7 @@ def make_frames(db) -> str:
         (m_short, 128, bytes(m_short.length), "shortest message"),
     ]
     for msg, seq, p, _note in extra:
-        rows.append([msg.name, str(seq), str(msg.frame_id), p.hex(), wire(raw_frame(FRAME_VERSION, seq, msg.frame_id, len(p), p)).hex()])
+        rows.append([msg.name, str(seq), str(msg.frame_id), p.hex(), tx_wire(raw_frame(FRAME_VERSION, seq, msg.frame_id, len(p), p)).hex()])
     return tsv(["message", "seq", "id", "payload", "wire"], rows)
 
 

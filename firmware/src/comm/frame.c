@@ -43,15 +43,17 @@ sl_err_t sl_frame_encode(const sl_msg_t *msg, uint8_t seq, uint8_t *out, size_t 
     raw[n] = (uint8_t)(crc >> 8);
     raw[n + 1u] = (uint8_t)(crc & 0xFFu);
     n += 2u;
-    if (cap < 1u) {
+    if (cap < 2u) {
         return SL_ERR_SIZE;
     }
-    err = sl_cobs_encode(raw, n, out, cap - 1u, &enc_len); /* leave room for the delimiter */
+    /* leading delimiter: ends whatever the receiver holds (noise, a frame cut short) */
+    out[0] = 0u;
+    err = sl_cobs_encode(raw, n, out + 1u, cap - 2u, &enc_len); /* room for both delimiters */
     if (err != SL_OK) {
         return err;
     }
-    out[enc_len] = 0u;
-    *out_len = enc_len + 1u;
+    out[enc_len + 1u] = 0u;
+    *out_len = enc_len + 2u;
     return SL_OK;
 }
 

@@ -116,43 +116,57 @@ size_t sl_slcan_format(const sl_msg_t *msg, char *out, size_t cap)
 
 static void slcan_reply(sl_link_t *l, const char *s) { (void)tx_append(l, s, strlen(s)); }
 
+static int all_hex(const char *s, size_t n)
+{
+    for (size_t i = 0; i < n; ++i) {
+        if (hexval(s[i]) < 0) return 0;
+    }
+    return 1;
+}
+
 void sl_slcan_handle_line(sl_link_t *l, const char *line, size_t n)
 {
     if (n == 0) {
-        return;
+        return; /* an empty line: the leading CR of a line, or python-can's after Sn */
     }
+    /* Commands are matched whole (a noise line that merely starts with 'C' must not close the
+     * channel); anything that is no command is noise: an error, counted as a resync. */
     switch (line[0]) {
     case 'O': /* open */
     case 'L': /* listen only: treated as open */
+        if (n != 1) goto noise;
         l->slcan_open = 1;
         slcan_reply(l, "\r");
-        break;
+        return;
     case 'C':
+        if (n != 1) goto noise;
         l->slcan_open = 0;
         slcan_reply(l, "\r");
-        break;
+        return;
     case 'S': /* bit rate: any of S0..S8 */
-        if (n == 2 && line[1] >= '0' && line[1] <= '8') slcan_reply(l, "\r");
-        else slcan_reply(l, "\a");
-        break;
+        if (n != 2) goto noise;
+        slcan_reply(l, line[1] >= '0' && line[1] <= '8' ? "\r" : "\a");
+        return;
     case 's': /* BTR registers: accepted, the emulated bus has no bit timing */
+        if (n != 5 || !all_hex(line + 1, 4)) goto noise;
+        slcan_reply(l, "\r");
+        return;
     case 'Z': /* timestamps: not supported, acknowledged off */
+        if (n != 2 || (line[1] != '0' && line[1] != '1')) goto noise;
+        slcan_reply(l, "\r");
+        return;
     case 'M':
     case 'm':
+        if (n != 9 || !all_hex(line + 1, 8)) goto noise;
         slcan_reply(l, "\r");
-        break;
+        return;
     case 'V':
-        slcan_reply(l, "V1013\r");
-        break;
     case 'v':
-        slcan_reply(l, "vSL01\r");
-        break;
     case 'N':
-        slcan_reply(l, "NSL01\r");
-        break;
     case 'F':
-        slcan_reply(l, "F00\r");
-        break;
+        if (n != 1) goto noise;
+        slcan_reply(l, line[0] == 'V' ? "V1013\r" : line[0] == 'v' ? "vSL01\r" : line[0] == 'N' ? "NSL01\r" : "F00\r");
+        return;
     case 't': {
         sl_msg_t m;
         const sl_err_t err = sl_slcan_parse(line, n, &m);
@@ -162,13 +176,19 @@ void sl_slcan_handle_line(sl_link_t *l, const char *line, size_t n)
         } else {
             fw_on_message(&m);
         }
-        break;
+        return;
     }
-    default: /* extended, remote and FD frames are not part of the protocol */
+    case 'T': case 'r': case 'R': case 'd': case 'D': case 'b': case 'B':
+        /* extended, remote and FD frames are not part of the protocol: refused, not noise */
         fw_on_link_error(SL_ERR_UNKNOWN_ID);
         slcan_reply(l, "\a");
+        return;
+    default:
         break;
     }
+noise:
+    fw_on_link_error(SL_ERR_RANGE);
+    slcan_reply(l, "\a");
 }
 
 static void slcan_rx(sl_link_t *l, const uint8_t *buf, size_t n)
@@ -342,8 +362,9 @@ sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
     case SL_LINK_SLCAN_PTY: {
         if (!l->slcan_open) return SL_OK; /* channel closed: the adapter forwards nothing */
         char line[32];
-        const size_t n = sl_slcan_format(msg, line, sizeof line);
-        return n ? tx_append(l, line, n) : SL_ERR_SIZE;
+        line[0] = '\r'; /* leading CR: ends whatever line the host holds (noise) before the frame */
+        const size_t n = sl_slcan_format(msg, line + 1, sizeof line - 1u);
+        return n ? tx_append(l, line, n + 1u) : SL_ERR_SIZE;
     }
     case SL_LINK_SERIAL_PTY:
     case SL_LINK_SERIAL_SOCKET: {
