@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -17,13 +18,41 @@ from host.errors import SoftLoopError
 DEFAULT_OUT = Path("out")
 
 
+def _number(kind=float, low=None, low_open=True, high=None):
+    """An argparse type: a finite ``kind`` (float or int) above ``low`` (or at it, where not
+    ``low_open``) and at most ``high``; argparse turns the ValueError into a usage error naming
+    the option (exit 2)."""
+    def conv(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{'an integer' if kind is int else 'a number'} is needed, "
+                                             f"got {text!r}") from None
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"a finite number is needed, got {text!r}")
+        if low is not None and (v <= low if low_open else v < low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if low_open else '>='} {low:g}, got {text!r}")
+        if high is not None and v > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text!r}")
+        return v
+    conv.__name__ = kind.__name__  # argparse names the type in "invalid <name> value" messages
+    return conv
+
+
+POS_FLOAT = _number(float, 0.0)  # finite, > 0 (durations, periods, rates)
+NONNEG_FLOAT = _number(float, 0.0, low_open=False)  # finite, >= 0 (weights)
+POS_INT = _number(int, 0)  # >= 1
+NONNEG_INT = _number(int, 0, low_open=False)  # >= 0
+FRACTION = _number(float, 0.0, high=1.0)  # (0, 1]
+
+
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="planar_arm", help="robot name or TOML path (default: planar_arm)")
     p.add_argument("--link", default="slcan",
                    help="slcan | serial | serial-socket | socketcan:IFACE start fw_emu on that link "
                         "(default slcan; slcan and serial are ptys, serial-socket a Unix socket); "
                         "can:slcan:PATH | can:socketcan:IFACE | serial:PATH use an existing device")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=POS_FLOAT, default=None, metavar="S",
                    help="simulated seconds (default 10; with --controller: pre-roll + warm-up + one reference period)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed (default 0)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -36,25 +65,51 @@ DEFAULT_MODEL = DEFAULT_OUT / "models" / "deepc.npz"
 DEFAULT_HEADER = DEFAULT_OUT / "models" / "deepc.h"
 
 
-def cmd_run_predictive(args) -> int:
-    from host.hil_sim.predictive import run_tracking
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def load_model(path):
+    """:func:`host.learn.model.load_artifact`, with a damaged file (truncated, a bad member, meta
+    that is not a JSON object, an object array) refused as a ModelError naming it."""
+    import zipfile
+    import zlib
+
+    from host.learn.errors import ModelError
     from host.learn.model import load_artifact
 
-    if args.duration is not None and args.duration <= 0:
-        raise SoftLoopError("--duration must be > 0")
-    if args.period <= 0:
-        raise SoftLoopError("--period must be > 0")
+    path = Path(path)
+    if path.is_dir():
+        raise ModelError(f"{path} is a folder, not a model artifact (.npz, softloop train)")
+    try:
+        art = load_artifact(path)
+    except SoftLoopError:
+        raise
+    except (OSError, EOFError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile, zlib.error) as e:
+        raise ModelError(f"{path}: not a readable model artifact ({type(e).__name__}: {_one_line(e)}); write it "
+                         "again with softloop train") from None
+    if not isinstance(art.get("meta"), dict):
+        raise ModelError(f"{path}: its 'meta' is not a JSON object: not a SoftLoop model artifact")
+    return art
+
+
+def cmd_run_predictive(args) -> int:
+    from host.fileio import check_writable
+    from host.hil_sim.predictive import require_hash, run_tracking
+
     for what, path, how in (("model artifact", args.model, "softloop train deepc --dataset DATA --out"),
                             ("model header", args.header, "softloop codegen MODEL --out")):
         if not Path(path).is_file():
             raise SoftLoopError(f"no {what} at {path}: make it with `{how} {path}` "
                                 "(then `softloop flash --target emu --header HEADER`)")
-    art = load_artifact(args.model)
+    art = load_model(args.model)
     kind = art["meta"].get("kind")
     want = args.controller.replace("-", "_")
     if kind != want:
         raise SoftLoopError(f"--controller {args.controller} but {args.model} is a {kind} model")
+    require_hash(art["meta"], args.model)
     out = args.out or DEFAULT_OUT / f"run-{args.robot}-{args.controller}"
+    check_writable(out)  # before the runs, not after them
     m = run_tracking(args.robot, args.link, args.header, art["meta"], duration_s=args.duration,
                      period_s=args.period, seed=args.seed, baseline=not args.no_baseline,
                      progress=not args.no_progress and sys.stderr.isatty(), out=out)
@@ -80,16 +135,18 @@ def cmd_run_predictive(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from host import fileio
+    from host.hil_sim import runner
     from host.hil_sim.program import CsvProgram
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, plot_run, run_hil, write_json, write_log_csv
+    from host.hil_sim.runner import RunConfig, plot_run, write_json, write_log_csv
 
     if getattr(args, "controller", "pressure") != "pressure":
         return cmd_run_predictive(args)
     if args.duration is None:
         args.duration = 10.0
-    if args.duration <= 0:
-        raise SoftLoopError("--duration must be > 0")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise SoftLoopError(f"--duration must be a positive number of seconds, got {args.duration}")
     cfg = load_robot(args.robot)
     kind = "position" if getattr(cfg.robot, "actuator", "pneumatic") == "motor" else "pressure"
     mode = getattr(args, "mode", None)
@@ -100,29 +157,36 @@ def cmd_run(args) -> int:
     if args.setpoints:
         if kind == "position":
             raise SoftLoopError("--setpoints takes chamber pressures; it is not available for a motor robot")
-        program, label = CsvProgram(args.setpoints, len(cfg.chambers)), str(args.setpoints)
+        program = CsvProgram(args.setpoints, len(cfg.chambers), [c.setpoint_max_pa for c in cfg.chambers])
+        label = str(args.setpoints)
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty())
     out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
     from host.hil_sim.runner import SimulationUnstableError
 
+    fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
     try:
-        res = run_hil(rc)
+        res = runner.run_hil(rc)
     except SimulationUnstableError as exc:
         part = getattr(exc, "result", None)
         if part is not None:
-            write_log_csv(part.log, out / "log.csv")
-            write_json(dict(part.metrics), out / "metrics.json")
+            files = fileio.write_results(out, {"log.csv": lambda p: write_log_csv(part.log, p),
+                                               "metrics.json": lambda p: write_json(dict(part.metrics), p)},
+                                         "partial results")
             raise SoftLoopError(f"the simulation went unstable and was stopped: {exc}; the log up to then is in "
-                                f"{out / 'log.csv'}") from None
+                                f"{files['log.csv']}") from None
         raise
     n = len(cfg.chambers)
-    write_log_csv(res.log, out / "log.csv")
-    png = out / ("position.png" if kind == "position" else "pressure.png")
-    plot_run(res.log, n, png, f"{cfg.robot.name}: HIL {kind} run over {args.link}")
+    png = "position.png" if kind == "position" else "pressure.png"
     m = dict(res.metrics)
-    m["files"] = {"log": str(out / "log.csv"), "plot": str(png), "metrics": str(out / "metrics.json")}
-    write_json(m, out / "metrics.json")
+
+    def metrics(path):
+        m["files"] = {"log": str(path.parent / "log.csv"), "plot": str(path.parent / png), "metrics": str(path)}
+        write_json(m, path)
+
+    fileio.write_results(out, {"log.csv": lambda p: write_log_csv(res.log, p),
+                               png: lambda p: plot_run(res.log, n, p, f"{cfg.robot.name}: HIL {kind} run over {args.link}"),
+                               "metrics.json": metrics}, "run's log, plot and metrics")
     if args.json:
         print(json.dumps(m))
     else:
@@ -304,14 +368,25 @@ def cmd_robots(args) -> int:
 
 
 def cmd_collect(args) -> int:
+    from host.fileio import check_target, write_results
     from host.learn.collect import collect
     from host.learn.datasets import save_dataset
+    from host.learn.errors import DataError
 
+    out = args.out
+    if out is not None:  # refused before the trials run, not after them
+        if out.suffix != ".npz":
+            raise DataError(f"dataset files end in .npz (got --out {out})")
+        check_target(out)
+    else:
+        from host.fileio import check_writable
+
+        check_writable(DEFAULT_OUT / "datasets")
     ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
                  sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
                  progress=not args.no_progress, images=args.images, full_state=not args.no_state)
-    out = args.out or DEFAULT_OUT / "datasets" / f"{ds.robot}_babble.npz"
-    path = save_dataset(ds, out)
+    out = out or DEFAULT_OUT / "datasets" / f"{ds.robot}_babble.npz"
+    path = write_results(out.parent, {out.name: lambda p: save_dataset(ds, p)}, "dataset")[out.name]
     n = sum(len(tr) for tr in ds.trials)
     info = {"dataset": str(path), "robot": ds.robot, "trials": len(ds.trials), "train": len(ds.train),
             "val": len(ds.val), "samples": n, "dt": ds.dt, "inputs": ds.input_names,
@@ -342,14 +417,20 @@ def cmd_evaluate(args) -> int:
     from host.learn.evaluate import evaluate
     from host.learn.model import save_artifact
 
-    ds = load_dataset(args.dataset)
-    methods = list(METHODS) if args.method == "all" else [args.method]
     horizons = None
     if args.horizons:
         try:
             horizons = [int(h) for h in args.horizons.split(",")]
         except ValueError:
             raise SoftLoopError(f"--horizons takes comma-separated step counts, got {args.horizons!r}") from None
+        if min(horizons) < 1:
+            raise SoftLoopError(f"--horizons takes step counts >= 1, got {args.horizons!r}")
+    if args.save_model:
+        from host.fileio import check_target
+
+        check_target(args.save_model)
+    ds = load_dataset(args.dataset)
+    methods = list(METHODS) if args.method == "all" else [args.method]
     opts = _parse_options(args.option)
     results = []
     for m in methods:
@@ -464,7 +545,20 @@ def cmd_experiment(args) -> int:
     from host.learn.sweep import plot_sweep, rom_sweep, sweep_table
     from host.hil_sim.runner import write_json
 
+    from host.fileio import check_writable
+
     out = args.out or DEFAULT_OUT / f"rom-sweep-{args.robot}"
+    try:
+        ranks = [int(r) for r in args.ranks.split(",")]
+        fractions = [float(f) for f in args.fractions.split(",")]
+    except ValueError:
+        raise SoftLoopError(f"--ranks takes comma-separated integers and --fractions comma-separated numbers, "
+                            f"got --ranks {args.ranks!r} --fractions {args.fractions!r}") from None
+    if min(ranks) < 1:
+        raise SoftLoopError(f"--ranks must be >= 1, got {args.ranks!r}")
+    if not all(0 < f <= 1 for f in fractions):  # also refuses nan
+        raise SoftLoopError(f"--fractions must lie in (0, 1], got {args.fractions!r}")
+    check_writable(out)
     if args.dataset:
         ds = load_dataset(args.dataset)
     else:
@@ -473,8 +567,6 @@ def cmd_experiment(args) -> int:
         ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=1,
                      progress=not args.no_progress)
         save_dataset(ds, out / "dataset.npz")
-    ranks = [int(r) for r in args.ranks.split(",")]
-    fractions = [float(f) for f in args.fractions.split(",")]
     bar = None
     if not args.no_progress and sys.stderr.isatty():
         from tqdm import tqdm
@@ -529,8 +621,11 @@ def cmd_train_visuo(args) -> int:
     if args.time_limit is not None:
         kw["time_limit_s"] = args.time_limit
     cfg = cfg.replace(**kw)
-    ds = load_dataset(args.dataset)
     out = args.out or DEFAULT_OUT / "visuo"
+    from host.fileio import check_writable
+
+    check_writable(out)  # before the training, not after it
+    ds = load_dataset(args.dataset)
     res = train_visuo(ds, cfg, out_dir=out, resume=args.resume, progress=not args.no_progress)
     info = {"model": str(res.paths["model"]), "checkpoint": str(res.paths["checkpoint"]),
             "history": str(res.paths["history"]), "frames_png": str(res.paths["frames"]),
@@ -558,6 +653,8 @@ def _floats(text, name):
         vals = [float(v) for v in str(text).split(",")]
     except ValueError:
         raise SoftLoopError(f"--{name} takes a number or comma-separated numbers (one per channel), got {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise SoftLoopError(f"--{name} takes finite numbers, got {text!r}")
     return vals[0] if len(vals) == 1 else vals
 
 
@@ -572,6 +669,11 @@ def cmd_train(args) -> int:
         return cmd_train_visuo(args)
     if args.out is None:
         raise SoftLoopError(f"train {args.method} needs --out FILE (the model artifact to write)")
+    from host.fileio import check_target, write_results
+
+    if args.out.suffix != ".npz":
+        raise SoftLoopError(f"model artifacts end in .npz (got --out {args.out})")
+    check_target(args.out)
     if args.method == "rom-mpc":
         from host.codegen.rom_artifact import cmd_train_rom
 
@@ -586,7 +688,7 @@ def cmd_train(args) -> int:
                            u_min=_floats(args.u_min, "u-min"), u_max=_floats(args.u_max, "u-max"),
                            du_max=_floats(args.du_max, "du-max"), outputs=outputs, n=args.n,
                            truncate=args.truncate, incremental=args.offset_free)
-    path = save_artifact(art, args.out)
+    path = write_results(args.out.parent, {args.out.name: lambda p: save_artifact(art, p)}, "model")[args.out.name]
     meta = art["meta"]
     info = {"model": str(path), "kind": "deepc", "dataset": str(args.dataset), "hash": meta["hash"],
             "nu": meta["nu"], "ny": meta["ny"], "t_ini": meta["t_ini"], "horizon": meta["horizon"],
@@ -609,9 +711,8 @@ def cmd_train(args) -> int:
 
 def cmd_codegen(args) -> int:
     from host.codegen.header import write_header
-    from host.learn.model import load_artifact
 
-    art = load_artifact(args.model)
+    art = load_model(args.model)
     name = args.name or args.out.stem
     summary = write_header(art, args.out, source=args.model.name, name=name)
     summary["model"] = str(args.model)
@@ -664,7 +765,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--reference", choices=["sine"], default="sine",
                    help="sine: the DeePC paper's Z = 25 sin(0.02 pi t) + 280 mm, X from the Z-X coupling "
                         "measured in the training data, scaled to the arm's workspace (default)")
-    r.add_argument("--period", type=float, default=100.0, metavar="S",
+    r.add_argument("--period", type=POS_FLOAT, default=100.0, metavar="S",
                    help="period of the sine reference (default 100 s, the paper's 0.02 pi rad/s)")
     r.add_argument("--model", type=Path, default=DEFAULT_MODEL, metavar="FILE",
                    help=f"model artifact (softloop train; default {DEFAULT_MODEL})")
@@ -681,10 +782,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "the firmware's DeePC step at the paper's size against OSQP embedded (instructions on the "
                         "Cortex-M4 in QEMU and on the host in callgrind)")
     b.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
-    b.add_argument("--duration", type=float, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
+    b.add_argument("--duration", type=POS_FLOAT, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
     b.add_argument("--link", default=None,
                    help="only this link (default: serial-socket, then the serial and slcan ptys)")
-    b.add_argument("--repeats", type=int, default=3, help="runs per link; the median is reported (default 3)")
+    b.add_argument("--repeats", type=POS_INT, default=3, help="runs per link; the median is reported (default 3)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     from host.bench import add_bench_solver_args
@@ -704,15 +805,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "motors in the input space); writes a dataset (.npz) with u, y, the full state "
                                    "and, with --images, camera frames.")
     c.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
-    c.add_argument("--duration", type=float, default=30.0, metavar="S", help="simulated seconds per trial (default 30)")
-    c.add_argument("--trials", type=int, default=4, help="trials (default 4)")
-    c.add_argument("--val-trials", type=int, default=1, help="of which the last N are validation (default 1)")
-    c.add_argument("--sample-hz", type=float, default=None,
+    c.add_argument("--duration", type=POS_FLOAT, default=30.0, metavar="S", help="simulated seconds per trial (default 30)")
+    c.add_argument("--trials", type=POS_INT, default=4, help="trials (default 4)")
+    c.add_argument("--val-trials", type=POS_INT, default=1, help="of which the last N are validation (default 1)")
+    c.add_argument("--sample-hz", type=POS_FLOAT, default=None,
                    help="dataset sample rate (default 100 Hz; with --images the camera's rate)")
     c.add_argument("--images", action="store_true",
                    help="also record a camera frame per sample (robots with a camera: six_input_arm, tendon_arm)")
     c.add_argument("--no-state", action="store_true", help="leave the simulator's full state x out of the dataset")
-    c.add_argument("--max-fraction", type=float, default=1.0,
+    c.add_argument("--max-fraction", type=FRACTION, default=1.0,
                    help="babble up to this fraction of each chamber's set-point limit (default 1)")
     c.add_argument("--link", default="serial-socket", help="emulator link (default serial-socket)")
     c.add_argument("--seed", type=int, default=0)
@@ -730,7 +831,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--method", required=True, choices=["era", "dmdc", "opinf", "lopinf", "edmd", "all"],
                    help="estimator, or all (a table for each)")
     e.add_argument("--horizons", default=None, help="comma-separated horizons in steps (default 1,5,10 and 1 s)")
-    e.add_argument("--stride", type=int, default=1, help="use every Nth start point (default 1)")
+    e.add_argument("--stride", type=POS_INT, default=1, help="use every Nth start point (default 1)")
     e.add_argument("--option", action="append", metavar="KEY=VALUE", help="estimator option, e.g. r=6 (repeatable)")
     e.add_argument("--save-model", type=Path, default=None, metavar="FILE", help="also write the model artifact (.npz)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -748,26 +849,26 @@ def build_parser() -> argparse.ArgumentParser:
                         "image model (LSTM + Gaussian latent + transposed-CNN decoder, torch) from a dataset with "
                         "images (softloop collect --robot six_input_arm --images)")
     t.add_argument("--dataset", required=True, type=Path, help="a .npz dataset (softloop collect) or the soft arm's .mat")
-    t.add_argument("--t-ini", type=int, default=30, help="past samples T_ini (default 30)")
-    t.add_argument("--horizon", type=int, default=45, help="prediction horizon N in samples (default 45)")
-    t.add_argument("--r", type=int, default=None,
+    t.add_argument("--t-ini", type=NONNEG_INT, default=30, help="past samples T_ini (default 30)")
+    t.add_argument("--horizon", type=POS_INT, default=45, help="prediction horizon N in samples (default 45)")
+    t.add_argument("--r", type=NONNEG_INT, default=None,
                    help="SVD reduction to r columns; 0: none (default: 200 when the data matrix allows it, else none)")
-    t.add_argument("--truncate", type=int, default=None, metavar="TR",
+    t.add_argument("--truncate", type=POS_INT, default=None, metavar="TR",
                    help="keep only the first TR Hankel columns instead of an SVD reduction (the DeePC paper's "
                         "comparison; implies --r 0)")
     t.add_argument("--offset-free", action="store_true",
                    help="deepc: the offset-free DeePC, the same problem on the input and output increments (no "
                         "steady offset where the plant's static map is curved; R then weighs the input steps); "
                         "the firmware needs one more past sample (T_ini + 1)")
-    t.add_argument("--lambda-y", type=float, default=1000.0, help="slack weight lambda_y (default 1000)")
-    t.add_argument("--lambda-g", type=float, default=300.0, help="g regularisation lambda_g (default 300)")
+    t.add_argument("--lambda-y", type=NONNEG_FLOAT, default=1000.0, help="slack weight lambda_y (default 1000)")
+    t.add_argument("--lambda-g", type=NONNEG_FLOAT, default=300.0, help="g regularisation lambda_g (default 300)")
     t.add_argument("--q", default="0.1", help="output weight Q: one value or one per output (default 0.1)")
     t.add_argument("--r-weight", default="1e-5", help="input weight R: one value or one per input (default 1e-5)")
     t.add_argument("--u-min", default=None, help="input lower bound(s) (default: the training inputs' minimum)")
     t.add_argument("--u-max", default=None, help="input upper bound(s) (default: the training inputs' maximum)")
     t.add_argument("--du-max", default=None, help="rate limit |u(k) - u(k-1)| per step (default: none)")
     t.add_argument("--outputs", default=None, help="comma-separated output names or indices (default: all)")
-    t.add_argument("--n", type=int, default=None,
+    t.add_argument("--n", type=POS_INT, default=None,
                    help="state dimension for the persistency check of order T_ini + N + n (default: order T_ini + N)")
     t.add_argument("--out", default=None, type=Path, metavar="FILE",
                    help="model artifact to write (.npz; required for deepc and rom-mpc); visuo: the output folder "
@@ -776,12 +877,12 @@ def build_parser() -> argparse.ArgumentParser:
     v = t.add_argument_group("visuo")
     v.add_argument("--image-size", type=int, choices=[128, 64], default=None,
                    help="visuo: frame size the model predicts (default 128, the paper's; 64 for fast runs)")
-    v.add_argument("--epochs", type=int, default=None, help="visuo: epochs (default: the documented default's)")
+    v.add_argument("--epochs", type=POS_INT, default=None, help="visuo: epochs (default: the documented default's)")
     v.add_argument("--tiny", action="store_true", help="visuo: the tiny configuration the tests use (seconds)")
     v.add_argument("--resume", action="store_true", help="visuo: continue from the output folder's checkpoint")
     v.add_argument("--device", default="cpu", help="visuo: cpu (default) or cuda (where an accelerator is present)")
     v.add_argument("--seed", type=int, default=0, help="visuo: seed (same seed, same weights on the CPU)")
-    v.add_argument("--time-limit", type=float, default=None, metavar="S",
+    v.add_argument("--time-limit", type=POS_FLOAT, default=None, metavar="S",
                    help="visuo: stop after the epoch that passes S wall seconds (not reproducible across machines)")
     v.add_argument("--no-progress", action="store_true", help="visuo: no progress bar")
     from host.codegen.rom_artifact import add_train_rom_args
@@ -851,11 +952,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the experiment")
     x.add_argument("--robot", default="planar_arm", help="robot to collect data from (default planar_arm)")
     x.add_argument("--dataset", type=Path, default=None, help="use this dataset instead of collecting one")
-    x.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds per collected trial (default 30)")
-    x.add_argument("--trials", type=int, default=4, help="collected trials, the last one for validation (default 4)")
+    x.add_argument("--duration", type=POS_FLOAT, default=30.0, metavar="S", help="seconds per collected trial (default 30)")
+    x.add_argument("--trials", type=POS_INT, default=4, help="collected trials, the last one for validation (default 4)")
     x.add_argument("--ranks", default="2,4,6,8,10,12", help="ROM dimensions (default 2,4,6,8,10,12)")
     x.add_argument("--fractions", default="0.1,0.25,0.5,1.0", help="fractions of the training data (default 0.1,0.25,0.5,1)")
-    x.add_argument("--fraction-rank", type=int, default=6, help="r used in the training-data sweep (default 6)")
+    x.add_argument("--fraction-rank", type=POS_INT, default=6, help="r used in the training-data sweep (default 6)")
     x.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default out/rom-sweep-ROBOT; out/NAME for the others, e.g. out/deepc-table)")
     x.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -866,15 +967,15 @@ def build_parser() -> argparse.ArgumentParser:
     nx.add_argument("--feedback", choices=["split", "camera", "mocap"], default=None,
                     help="node: tip feedback (default split: camera for Tables II and IV, mocap for III and III-b; "
                          "--quick: mocap)")
-    nx.add_argument("--period", type=float, default=None, metavar="S",
+    nx.add_argument("--period", type=POS_FLOAT, default=None, metavar="S",
                     help="node: trajectory period in s (default 30; --quick 6)")
     vx = x.add_argument_group("visuo-*")
     vx.add_argument("--model", type=Path, default=None,
                     help="visuo: the trained model (default out/visuo/model.pt, softloop train visuo)")
     vx.add_argument("--knots", type=int, default=4, help="visuo: knots per input of the piecewise-linear inputs (default 4)")
-    vx.add_argument("--horizon-s", type=float, default=3.0, help="visuo: control horizon after the 100 settle steps (default 3 s)")
-    vx.add_argument("--maxiter", type=int, default=20, help="visuo: dual annealing iterations (default 20)")
-    vx.add_argument("--maxfun", type=int, default=600, help="visuo: model evaluations per target at most (default 600)")
+    vx.add_argument("--horizon-s", type=POS_FLOAT, default=3.0, help="visuo: control horizon after the 100 settle steps (default 3 s)")
+    vx.add_argument("--maxiter", type=POS_INT, default=20, help="visuo: dual annealing iterations (default 20)")
+    vx.add_argument("--maxfun", type=POS_INT, default=600, help="visuo: model evaluations per target at most (default 600)")
     vx.add_argument("--seed", type=int, default=0, help="visuo: optimiser seed; node, hybrid, deepc-table: run seed")
     vx.add_argument("--seeds", default=None, metavar="S1,S2,...",
                     help="deepc-table: run the whole comparison once per seed (out/deepc-table/seed_N) and "
@@ -894,7 +995,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "plots, logs and metrics are.")
     d.add_argument("--out", type=Path, default=DEFAULT_OUT / "demo", metavar="DIR", help="output folder (default out/demo)")
     d.add_argument("--link", default="slcan", help="slcan, serial or serial-socket (default slcan)")
-    d.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds (default 10)")
+    d.add_argument("--duration", type=POS_FLOAT, default=10.0, metavar="S", help="simulated seconds (default 10)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--no-deepc", action="store_true", help="only the pressure run (skip the DeePC part)")
     d.set_defaults(fn=cmd_demo)
@@ -904,12 +1005,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     from host.hil_sim.robot_config import RobotConfigError
 
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(argv)  # a usage error exits 2 (argparse)
     try:
         return args.fn(args)
-    except (SoftLoopError, RobotConfigError) as e:
-        print(f"softloop: error: {e}", file=sys.stderr)
-        return 2
+    except (SoftLoopError, RobotConfigError) as e:  # a refused input or a failed run: exit 1
+        print(f"softloop: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except OSError as e:  # an I/O error no writer or reader above turned into a message
+        where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f)
+        print(f"softloop: error: {where + ': ' if where else ''}{e.strerror or e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("softloop: interrupted", file=sys.stderr)
         return 130

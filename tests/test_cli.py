@@ -152,11 +152,11 @@ def test_evaluate_json_on_the_real_arm():
 
 def test_evaluate_refuses_unknown_options_and_bad_datasets(tmp_path):
     p = run(["evaluate", "--dataset", str(ARM_MAT), "--method", "dmdc", "--option", "rank=3"])
-    assert p.returncode == 2 and "dmdc has no option rank" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "dmdc has no option rank" in p.stderr and "Traceback" not in p.stderr
     bad = tmp_path / "x.npz"
     bad.write_bytes(b"not a zip")
     p = run(["evaluate", "--dataset", str(bad), "--method", "era"])
-    assert p.returncode == 2 and "not a readable .npz dataset" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "not a readable .npz dataset" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_collect_then_rom_sweep(tmp_path):

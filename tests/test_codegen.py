@@ -398,16 +398,16 @@ def test_train_errors_name_the_numbers(tmp_path):
     ds_path = save_dataset(ds, tmp_path / "ds.npz")
     # the paper's defaults (T_ini 30, N 45) need more than 100 samples (26 Hankel columns for 75 rows)
     p = _cli(["train", "deepc", "--dataset", str(ds_path), "--out", str(tmp_path / "m.npz")])
-    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "Traceback" not in p.stderr
     assert "too little data for persistency of excitation of order 75" in p.stderr
     assert "would have 26 columns but needs at least 75" in p.stderr and "trial lengths [100]" in p.stderr
     assert not (tmp_path / "m.npz").exists()
     p = _cli(["train", "deepc", "--dataset", str(ds_path), "--t-ini", "4", "--horizon", "10", "--r", "100",
               "--out", str(tmp_path / "m.npz")])
-    assert p.returncode == 2 and "SVD reduction r=100 is out of range: the data matrix is 42 x 87" in p.stderr
+    assert p.returncode == 1 and "SVD reduction r=100 is out of range: the data matrix is 42 x 87" in p.stderr
     p = _cli(["train", "deepc", "--dataset", str(ds_path), "--t-ini", "4", "--horizon", "10", "--outputs", "tip_y",
               "--out", str(tmp_path / "m.npz")])
-    assert p.returncode == 2 and "unknown output 'tip_y'" in p.stderr and "tip_x" in p.stderr
+    assert p.returncode == 1 and "unknown output 'tip_y'" in p.stderr and "tip_x" in p.stderr
     ds.trials[0].u[:] = 5e4
     save_dataset(ds, tmp_path / "const.npz")
     from host.codegen.deepc_artifact import train_deepc
@@ -421,7 +421,7 @@ def test_codegen_cli_refusal_is_a_message_not_a_traceback(artifact, tmp_path):
     save_artifact(art, tmp_path / "bad.npz")
     out = tmp_path / "bad.h"
     p = _cli(["codegen", str(tmp_path / "bad.npz"), "--out", str(out)])
-    assert p.returncode == 2 and "Hessian H is not positive definite" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "Hessian H is not positive definite" in p.stderr and "Traceback" not in p.stderr
     assert not out.exists()
 
 

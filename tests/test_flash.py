@@ -127,7 +127,7 @@ def test_require_model_fails_on_an_image_without_a_model():
 def test_corrupted_sizes_are_refused_naming_the_mismatch(capsys, tmp_path):
     bad = corrupted(tmp_path, "#define SL_MODEL_HORIZON 10u", "#define SL_MODEL_HORIZON 11u")
     rc, out, err = run_flash(capsys, "--target", "emu", "--header", str(bad), "--build-dir", str(tmp_path / "b"))
-    assert rc == 2 and out == ""
+    assert rc == 1 and out == ""
     assert "SL_QP_N = 10 but SL_MODEL_HORIZON * SL_MODEL_NU = 11 * 1 = 11" in err
     assert "sl_model_F_ref" in err and "220" in err
     assert not (tmp_path / "b").exists()  # refused before configuring
@@ -179,7 +179,7 @@ def test_firmware_build_stops_on_a_mismatched_header(tmp_path, emu_build):
 
 def test_model_image_never_goes_into_the_default_build_dirs(capsys):
     rc, _, err = run_flash(capsys, "--target", "emu", "--header", str(HEADER), "--build-dir", str(ROOT / "build" / "host"))
-    assert rc == 2 and "build/host, the image without a model" in err
+    assert rc == 1 and "build/host, the image without a model" in err
 
 
 # ------------------------------------------------------------------------------ boards
@@ -211,6 +211,6 @@ def test_program_commands():
 @pytest.mark.skipif(shutil.which("avr-gcc") is None, reason="avr-gcc not installed")
 def test_atmega2560_refuses_a_deepc_model_explaining_why(capsys):
     rc, out, err = run_flash(capsys, "--target", "atmega2560", "--header", str(HEADER))
-    assert rc == 2 and out == ""
+    assert rc == 1 and out == ""
     assert ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM); "
             "use stm32f405 or a ROM-MPC model") in err

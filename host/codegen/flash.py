@@ -158,9 +158,12 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise FlashError(f"cannot read model header {path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise FlashError(f"model header {path} is not a text file ({e.reason} at byte {e.start}): write it with "
+                         "`softloop codegen MODEL --out HEADER`") from None
     macros = _macros(text)
     need = ["SL_MODEL_HASH", "SL_MODEL_KIND", *(m for m, _ in _DIM_MACROS), "SL_MODEL_NZ_INI"]
     if _int_value(macros, "SL_MODEL_KIND") == KIND_CODES["rom_mpc"]:

@@ -30,6 +30,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from pathlib import Path
+
 import numpy as np
 
 from host.codegen.deepc_artifact import select_outputs
@@ -264,7 +266,10 @@ def cmd_train_rom(args) -> int:
                        observer_poles=None if poles is None else np.atleast_1d(_floats(poles, "observer-poles")),
                        kalman_Q=getattr(args, "kalman_q", None), kalman_R=getattr(args, "kalman_r", None),
                        cost_scale="auto" if cs in (None, "auto") else _floats(cs, "cost-scale"))
-    path = save_artifact(art, args.out)
+    from host.fileio import write_results
+
+    out = Path(args.out)
+    path = write_results(out.parent, {out.name: lambda p: save_artifact(art, p)}, "model")[out.name]
     meta = art["meta"]
     info = {"model": str(path), "kind": "rom_mpc", "dataset": str(args.dataset), "hash": meta["hash"],
             **{k: meta[k] for k in ("nu", "nu_phys", "ny", "nx", "horizon", "qp_n", "qp_m")},

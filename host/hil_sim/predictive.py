@@ -29,6 +29,20 @@ from host.fileio import save_figure
 T_SWITCH_S = 2.0  # pressure-PID pre-roll at the reference's start before PREDICTIVE
 
 
+def require_hash(model_meta: dict, source="the model artifact") -> int:
+    """The artifact's content hash (``meta["hash"]``, hexadecimal) as an int. An artifact without
+    one, or with one that is not hexadecimal, cannot be checked against a header and an image,
+    so it is refused (:class:`SoftLoopError` naming ``source``)."""
+    h = model_meta.get("hash") if isinstance(model_meta, dict) else None
+    if h is None:
+        raise SoftLoopError(f"{source} has no hash, so it cannot be checked against the header and the firmware "
+                            "image: write it again with softloop train (which records the hash)")
+    try:
+        return int(str(h), 16)
+    except ValueError:
+        raise SoftLoopError(f"{source}: its hash {h!r} is not hexadecimal: write it again with softloop train") from None
+
+
 class PredictiveDriver:
     """The PREDICTIVE schedule of one run (called by :func:`host.hil_sim.runner._loop`)."""
 
@@ -116,7 +130,7 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
 
     header_path: the model header the image was flashed with; model_meta: the artifact's meta
     (its ``workspace`` gives the reference and the feed-forward; its ``hash`` must equal the
-    header's and the firmware's).
+    header's and the firmware's; an artifact without a hash is refused).
     """
     from host.codegen.flash import default_build_dir, read_header
     from host.control.reference import SineReference
@@ -125,7 +139,7 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
 
     hdr = read_header(header_path)
     summ = hdr.summary()
-    if model_meta.get("hash") is not None and int(str(model_meta["hash"]), 16) != int(summ["hash"], 16):
+    if require_hash(model_meta) != int(summ["hash"], 16):
         raise SoftLoopError(f"the model artifact (hash {model_meta['hash']}) is not the one header {header_path} "
                             f"was generated from (hash {summ['hash']}): run softloop codegen again")
     ws = model_meta.get("workspace")
@@ -209,16 +223,21 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
             m["error_ratio_vs_baseline"] = m["mean_tracking_error_mm"] / m["baseline"]["mean_tracking_error_mm"]
         logs["baseline"] = rb.log
     if out is not None:
-        out = Path(out)
+        from host.fileio import write_results
         from host.hil_sim.runner import write_json, write_log_csv
 
-        for k, lg in logs.items():
-            write_log_csv(lg, out / f"log_{k}.csv")
-        plot_tracking(logs, ref, t0, t_from, (xi, zi), out / "tracking.png",
-                      f"{robot}: {m['controller']} (firmware) vs open-loop baseline, sine reference")
-        m["files"] = {**{f"log_{k}": str(out / f"log_{k}.csv") for k in logs},
-                      "plot": str(out / "tracking.png"), "metrics": str(out / "metrics.json")}
-        write_json(m, out / "metrics.json")
+        def metrics(path):
+            d = path.parent
+            m["files"] = {**{f"log_{k}": str(d / f"log_{k}.csv") for k in logs},
+                          "plot": str(d / "tracking.png"), "metrics": str(path)}
+            write_json(m, path)
+
+        writers = {f"log_{k}.csv": (lambda p, lg=lg: write_log_csv(lg, p)) for k, lg in logs.items()}
+        writers["tracking.png"] = lambda p: plot_tracking(
+            logs, ref, t0, t_from, (xi, zi), p, f"{robot}: {m['controller']} (firmware) vs open-loop baseline, "
+            "sine reference")
+        writers["metrics.json"] = metrics
+        write_results(Path(out), writers, "runs' logs, plot and metrics")
     return m
 
 
@@ -230,7 +249,6 @@ def plot_tracking(logs: dict, ref, t0: float, t_from: float, idx, path: Path, ti
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     xi, zi = idx
     fig, axes = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
     t = logs["predictive"]["t"]

@@ -37,25 +37,39 @@ class StepSine:
 
 class CsvProgram:
     """Set-points from a CSV: header ``t_s,chamber_0_kpa[,chamber_1_kpa...]``; each row holds
-    until the next (zero-order hold); before the first row, 0. Chambers without a column get 0."""
+    until the next (zero-order hold); before the first row, 0. Chambers without a column get 0.
 
-    def __init__(self, path: str | Path, n_chambers: int):
+    ``limits_pa`` (one per chamber, the robot's ``setpoint_max_pa``): every value must lie in
+    0 .. that limit; a value outside it, a non-number, a missing cell or a time that does not
+    increase is refused with the file's line number (:class:`SoftLoopError`)."""
+
+    def __init__(self, path: str | Path, n_chambers: int, limits_pa=None):
         path = Path(path)
         if not path.is_file():
-            raise SoftLoopError(f"set-point file {path} does not exist")
-        with path.open(newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows or rows[0][0].strip() != "t_s":
-            raise SoftLoopError(f"{path}: the first line must be a header 't_s,chamber_0_kpa,...'")
+            raise SoftLoopError(f"set-point file {path} " + ("is a folder, not a CSV file" if path.is_dir()
+                                                             else "does not exist"))
+        try:
+            with path.open(newline="", encoding="utf-8") as f:
+                rows = list(csv.reader(f))
+        except UnicodeDecodeError as e:
+            raise SoftLoopError(f"{path}: not a text CSV file ({e.reason} at byte {e.start})") from None
+        except (OSError, csv.Error) as e:
+            raise SoftLoopError(f"{path}: cannot read the set-points ({e})") from None
+        if not rows or not rows[0] or rows[0][0].strip() != "t_s":
+            raise SoftLoopError(f"{path}:1: the first line must be a header 't_s,chamber_0_kpa,...'")
         header = [h.strip() for h in rows[0]]
         cols = []
         for h in header[1:]:
-            if not (h.startswith("chamber_") and h.endswith("_kpa")):
-                raise SoftLoopError(f"{path}: column '{h}' is not chamber_N_kpa")
-            c = int(h[len("chamber_"):-len("_kpa")])
+            num = h[len("chamber_"):-len("_kpa")] if h.startswith("chamber_") and h.endswith("_kpa") else ""
+            if not num.isdigit():
+                raise SoftLoopError(f"{path}:1: column '{h}' is not chamber_N_kpa (N a chamber number)")
+            c = int(num)
             if not 0 <= c < n_chambers:
-                raise SoftLoopError(f"{path}: column '{h}': this robot has chambers 0..{n_chambers - 1}")
+                raise SoftLoopError(f"{path}:1: column '{h}': this robot has chambers 0..{n_chambers - 1}")
+            if c in cols:
+                raise SoftLoopError(f"{path}:1: column '{h}' appears twice")
             cols.append(c)
+        limits = list(limits_pa) if limits_pa is not None else None
         self.times: list[float] = []
         self.values: list[list[float]] = []
         for i, row in enumerate(rows[1:], start=2):
@@ -69,11 +83,17 @@ class CsvProgram:
             except ValueError:
                 raise SoftLoopError(f"{path}:{i}: not a number in {row}") from None
             if not all(math.isfinite(v) for v in [t, *vals]):
-                raise SoftLoopError(f"{path}:{i}: non-finite value")
+                raise SoftLoopError(f"{path}:{i}: non-finite value in {row}")
+            if t < 0:
+                raise SoftLoopError(f"{path}:{i}: time {t} s is negative (a run starts at t_s = 0)")
             if self.times and t <= self.times[-1]:
                 raise SoftLoopError(f"{path}:{i}: times must increase (t={t} after {self.times[-1]})")
             sp = [0.0] * n_chambers
-            for c, v in zip(cols, vals):
+            for c, v, h in zip(cols, vals, header[1:]):
+                if v < 0 or (limits is not None and v * 1e3 > limits[c]):
+                    top = f"{limits[c] / 1e3:g}" if limits is not None else "its maximum"
+                    raise SoftLoopError(f"{path}:{i}: {h} = {v:g} kPa is outside 0 .. {top} kPa, the "
+                                        f"set-point range of chamber {c}")
                 sp[c] = v * 1e3
             self.times.append(t)
             self.values.append(sp)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -195,24 +197,52 @@ def _load_npz(path: Path) -> Dataset:
         z = np.load(path, allow_pickle=False)
     except Exception as e:  # noqa: BLE001 - any unreadable file
         raise DataError(f"{path}: not a readable .npz dataset ({e})") from None
-    with z:
-        if "meta" not in z:
-            raise DataError(f"{path}: no 'meta' entry: not a SoftLoop dataset")
+    try:
+        with z:
+            return _from_npz(path, z)
+    except DataError as e:
+        msg = str(e)
+        raise DataError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+    except (OSError, EOFError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile,
+            zlib.error) as e:
+        # a damaged member (bad CRC, truncated), meta that is not JSON or not of the format's
+        # types, an object array (allow_pickle=False)
+        raise DataError(f"{path}: not a readable SoftLoop dataset ({type(e).__name__}: {e}); write it again "
+                        "with softloop collect or save_dataset") from None
+
+
+def _from_npz(path: Path, z) -> Dataset:
+    if "meta" not in z:
+        raise DataError(f"{path}: no 'meta' entry: not a SoftLoop dataset")
+    try:
         meta = json.loads(str(z["meta"]))
-        if meta.get("format") != "softloop-dataset":
-            raise DataError(f"{path}: 'meta' does not describe a softloop-dataset")
-        trials = []
-        for i, tm in enumerate(meta["trials"]):
-            for f in ("t", "u", "y"):
-                if f"{f}_{i}" not in z:
-                    raise DataError(f"{path}: trial {i} has no field '{f}' ({f}_{i})")
-            x = z[f"x_{i}"] if tm.get("has_state") else None
-            if tm.get("has_images") and f"images_{i}" not in z:
-                raise DataError(f"{path}: trial {i} says it has images but holds no images_{i}")
-            images = z[f"images_{i}"] if tm.get("has_images") else None
-            trials.append(Trial(t=z[f"t_{i}"], u=z[f"u_{i}"], y=z[f"y_{i}"], x=x, name=tm.get("name", ""),
-                                split=tm.get("split", "train"), images=images))
-    return Dataset(trials=trials, dt=float(meta["dt"]), robot=meta.get("robot", ""),
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: its 'meta' entry is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != "softloop-dataset":
+        raise DataError(f"{path}: 'meta' does not describe a softloop-dataset")
+    if not isinstance(meta.get("trials"), list):
+        raise DataError(f"{path}: 'meta' has no list of trials")
+    trials = []
+    for i, tm in enumerate(meta["trials"]):
+        if not isinstance(tm, dict):
+            raise DataError(f"{path}: trial {i} in 'meta' is not an object")
+        for f in ("t", "u", "y"):
+            if f"{f}_{i}" not in z:
+                raise DataError(f"{path}: trial {i} has no field '{f}' ({f}_{i})")
+        x = z[f"x_{i}"] if tm.get("has_state") else None
+        if tm.get("has_images") and f"images_{i}" not in z:
+            raise DataError(f"{path}: trial {i} says it has images but holds no images_{i}")
+        images = z[f"images_{i}"] if tm.get("has_images") else None
+        arrs = {"t": z[f"t_{i}"], "u": z[f"u_{i}"], "y": z[f"y_{i}"], "x": x}
+        for k, a in arrs.items():
+            if a is not None and a.dtype.kind not in "fiu":
+                raise DataError(f"{path}: trial {i} field '{k}' holds {a.dtype}, not numbers")
+        trials.append(Trial(**arrs, name=tm.get("name", ""), split=tm.get("split", "train"), images=images))
+    try:
+        dt = float(meta["dt"])
+    except (KeyError, TypeError, ValueError):
+        raise DataError(f"{path}: 'dt' in 'meta' must be the sample time in seconds, got {meta.get('dt')!r}") from None
+    return Dataset(trials=trials, dt=dt, robot=meta.get("robot", ""),
                    input_names=meta.get("input_names", []), output_names=meta.get("output_names", []),
                    state_names=meta.get("state_names", []), units=meta.get("units", {}),
                    source=str(path), notes=meta.get("notes", "")).validate()
@@ -264,11 +294,15 @@ def load_bruder_mat(path: str | Path) -> Dataset:
             trials.append(Trial(t=t, u=u, y=y, x=None, name=f"{split}{i}", split=split))
     dts = np.concatenate([np.diff(tr.t) for tr in trials if len(tr.t) > 1])
     dt = float(np.median(dts))
-    return Dataset(trials=trials, dt=dt, robot="bruder2021_soft_arm",
-                   input_names=["u1", "u2", "u3"], output_names=["tip_x", "tip_y"],
-                   units={"t": "s", "u": "pressure command (as recorded, 0-7)", "y": "cm"},
-                   source=str(path),
-                   notes="Bruder et al. 2021 pneumatic soft arm; no full state (x equals y)").validate()
+    ds = Dataset(trials=trials, dt=dt, robot="bruder2021_soft_arm",
+                 input_names=["u1", "u2", "u3"], output_names=["tip_x", "tip_y"],
+                 units={"t": "s", "u": "pressure command (as recorded, 0-7)", "y": "cm"},
+                 source=str(path),
+                 notes="Bruder et al. 2021 pneumatic soft arm; no full state (x equals y)")
+    try:
+        return ds.validate()
+    except DataError as e:
+        raise DataError(f"{path}: {e}") from None
 
 
 def load_dataset(path: str | Path) -> Dataset:
