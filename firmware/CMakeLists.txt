@@ -18,6 +18,34 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
 endif()
 
+# --- sanitizer and fuzz builds (host only; each in its own build dir: make test-sanitize uses
+# build/asan, make fuzz build/fuzz). SL_SANITIZE: everything, the unit tests included, with ASan +
+# UBSan, the first report aborts (-fno-sanitize-recover=all). SL_FUZZ: the same with clang, plus
+# the libFuzzer harnesses of fuzz/ (fuzz/CMakeLists.txt; make fuzz configures it with
+# -DSL_BUILD_TESTS=OFF).
+option(SL_SANITIZE "Build with -fsanitize=address,undefined -fno-sanitize-recover=all" OFF)
+option(SL_FUZZ "Build the libFuzzer harnesses in fuzz/ with clang, ASan and UBSan" OFF)
+if(SL_SANITIZE OR SL_FUZZ)
+  if(SL_TARGET)
+    message(FATAL_ERROR "SL_SANITIZE / SL_FUZZ are host builds; not with SL_TARGET=${SL_TARGET}")
+  endif()
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined -fno-sanitize-recover=all)
+endif()
+if(SL_SANITIZE)
+  # -Og and line tables only (after the build type's -O2 -g, so they win): instrumented at -O2 -g
+  # the Eigen-heavy tests compile several times slower (test_qp.cpp alone: 188 s of CPU, GCC 12);
+  # the whole build takes 2m44 of CPU at -Og -g1 (4m35 at -O1 -g1) and ctest runs in 13 s (59 s
+  # at -O0, where the Eigen oracles crawl). Reports still name file:line.
+  add_compile_options(-Og -g1)
+endif()
+if(SL_FUZZ)
+  if(NOT CMAKE_C_COMPILER_ID STREQUAL "Clang" OR NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "SL_FUZZ needs clang (libFuzzer): -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link) # coverage for libFuzzer in every library
+endif()
+
 get_filename_component(SL_REPO_ROOT "${CMAKE_CURRENT_SOURCE_DIR}/.." ABSOLUTE)
 set(SL_PYTHON "${SL_REPO_ROOT}/.venv/bin/python" CACHE FILEPATH "Python with cantools (the project's .venv)")
 set(SL_DBC "${SL_REPO_ROOT}/protocol/softloop.dbc")
@@ -146,4 +174,9 @@ if(SL_BUILD_TESTS AND NOT SL_MODEL_HEADER)
     gtest_discover_tests(fw_model_tests WORKING_DIRECTORY "${SL_REPO_ROOT}" DISCOVERY_TIMEOUT 30
                          TEST_PREFIX "model.")
   endif()
+endif()
+
+# --- libFuzzer harnesses (SL_FUZZ=ON; make fuzz, and the fuzz smoke in make test) ---
+if(SL_FUZZ)
+  add_subdirectory(fuzz)
 endif()

@@ -10,6 +10,7 @@ APT_PACKAGES=(
   gcc-avr avr-libc binutils-avr
   gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
   valgrind simavr qemu-system-arm
+  clang libclang-rt-dev
   python3 python3-venv python3-dev
 )
 
