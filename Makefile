@@ -47,7 +47,7 @@ check-generated: bootstrap
 models: bootstrap
 	$(PY) -m host.codegen.default --out firmware/src/models/default_deepc.h
 
-test: test-firmware check-generated test-python test-sanitize test-valgrind test-fuzz
+test: test-firmware check-generated test-sanitize test-valgrind test-fuzz test-python
 
 # The unit tests again, everything built with -fsanitize=address,undefined -fno-sanitize-recover=all.
 test-sanitize: bootstrap

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from host.learn.datasets import Dataset, Trial
-from host.learn.deepc import (DeePC, IncrementalDeePC, check_persistency, deepc_data, estimate_order, hankel,
-                              incremental_data, svd_reduce)
+from host.learn.deepc import (OSQP_SETTINGS, DeePC, IncrementalDeePC, check_persistency, deepc_data,
+                              estimate_order, hankel, incremental_data, svd_reduce)
 from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
 from host.learn.lti import DiscreteLTI
 
@@ -177,6 +178,157 @@ def _active(u, u_min, u_max, du, u_prev, tol=1e-7):
     return box, rate
 
 
+# The reference: the paper's uncondensed QP solved EXACTLY, independent of OSQP and of the
+# condensation. OSQP cannot serve as the reference at the tolerances compared here: it stops on
+# residuals eps_abs + eps_rel * scale, and on the uncondensed problem (cond(K) ~ 1e9 for clean data)
+# it ends 'solved inaccurate' after max_iter at eps 1e-7, costs off by ~1e-7 relative.
+
+def _deepc_qp(ctl, ui, yi, yr, u_prev, y_bounds=True):
+    """The paper's DeePC QP in x = [g, u] (y = Y_f g, sigma_y = Y_p g - y_ini substituted):
+    min 1/2 x'Px + q'x  s.t.  E x = b,  lo <= C x <= hi."""
+    d, c, N, m = ctl.data, ctl.c, ctl.N, ctl.m
+    Nm = N * m
+    K = d.Yf.T @ ctl.Q @ d.Yf + ctl.lambda_y * d.Yp.T @ d.Yp + ctl.lambda_g * np.eye(c)
+    h = d.Yf.T @ ctl.Q @ yr + ctl.lambda_y * d.Yp.T @ yi
+    P = np.block([[2 * K, np.zeros((c, Nm))], [np.zeros((Nm, c)), 2 * ctl.R]])
+    q = np.concatenate([-2 * h, np.zeros(Nm)])
+    E = np.block([[d.Up, np.zeros((len(ui), Nm))], [d.Uf, -np.eye(Nm)]])
+    b = np.concatenate([ui, np.zeros(Nm)])
+    Z = np.zeros((Nm, c))
+    C, lo, hi = [np.hstack([Z, np.eye(Nm)])], [ctl.u_min], [ctl.u_max]
+    if ctl.du_max is not None:
+        l_r, h_r = -ctl.du_max.copy(), ctl.du_max.copy()
+        if u_prev is None:
+            l_r[:m], h_r[:m] = -np.inf, np.inf
+        else:
+            l_r[:m] += np.ravel(u_prev)
+            h_r[:m] += np.ravel(u_prev)
+        C.append(np.hstack([Z, np.eye(Nm) - np.eye(Nm, k=-m)]))
+        lo.append(l_r)
+        hi.append(h_r)
+    if y_bounds and ctl.has_y_bounds:
+        C.append(np.hstack([d.Yf, np.zeros((len(ctl.y_min), Nm))]))
+        lo.append(ctl.y_min)
+        hi.append(ctl.y_max)
+    return P, q, E, b, np.vstack(C), np.concatenate(lo), np.concatenate(hi)
+
+
+def _eqp(P, q, E, b, C, lo, hi, W):
+    """KKT solve with the rows in the working set W (+1 at hi, -1 at lo) as equalities."""
+    act = np.flatnonzero(W)
+    A = np.vstack([E, C[act]])
+    kkt = np.block([[P, A.T], [A, np.zeros((len(A), len(A)))]])
+    rhs = np.concatenate([-q, b, np.where(W[act] > 0, hi[act], lo[act])])
+    sol = np.linalg.solve(kkt, rhs)
+    n = len(q)
+    return sol[:n], sol[n + len(E):], act, float(np.abs(kkt @ sol - rhs).max() / (1 + np.abs(rhs).max()))
+
+
+def _kkt_point(P, q, E, b, C, lo, hi, W, tol):
+    """(x, lam, act, residual) if the KKT solve on W is primal feasible with multipliers of the right
+    sign (then x is THE optimum: P > 0, the problem is strictly convex), else None."""
+    x, lam, act, res = _eqp(P, q, E, b, C, lo, hi, W)
+    Cx = C @ x
+    sign_tol = tol * (1 + np.abs(lam).max(initial=0.0))
+    if np.any(Cx > hi + tol) or np.any(Cx < lo - tol) or np.any(lam * W[act] < -sign_tol):
+        return None
+    return x, lam, act, res
+
+
+#: feasibility / multiplier-sign tolerance of the certificate: rounding level. The constraint values
+#: are O(1) and the KKT solve is backward stable (relative residual ~1e-14, checked by the callers)
+CERT_TOL = 1e-10
+
+
+def exact_deepc(ctl, u_ini, y_ini, y_ref, u_prev=None, guesses=(), y_bounds=True, tol=CERT_TOL):
+    """The paper's (uncondensed) DeePC QP solved exactly in float64 by OSQP-free linear algebra: the KKT
+    system with the active rows as equalities. The active set is read off approximate solutions
+    (``guesses``, each x = [g, u]), reduced to linearly independent rows and corrected (drop a row
+    whose multiplier has the wrong sign, add the most violated one) until the KKT point is certified:
+    primal feasible to ``tol``, every multiplier of the right sign. P is positive definite, so a
+    certified KKT point is THE optimum, exact up to the rounding of one linear solve (residual
+    returned), whatever the guess was."""
+    ui, yi, yr = (np.asarray(v, float).reshape(-1) for v in (u_ini, y_ini, y_ref))
+    P, q, E, b, C, lo, hi = _deepc_qp(ctl, ui, yi, yr, u_prev, y_bounds)
+    out = None
+    for guess in guesses:
+        Cx = C @ guess
+        W = np.zeros(len(lo), int)
+        with np.errstate(invalid="ignore"):
+            W[Cx >= hi - 1e-6 * (1 + np.abs(hi))] = 1
+            W[Cx <= lo + 1e-6 * (1 + np.abs(lo))] = -1
+        # a degenerate optimum (a box and a rate row active at the same u_k) makes the rows dependent:
+        # keep an independent subset
+        for _ in range(20):
+            kept, A_k = [], E
+            for i in np.flatnonzero(W):
+                A_t = np.vstack([A_k, C[i]])
+                if np.linalg.matrix_rank(A_t) == len(A_t):
+                    kept.append(i)
+                    A_k = A_t
+            W[np.setdiff1d(np.flatnonzero(W), kept)] = 0
+            out = _kkt_point(P, q, E, b, C, lo, hi, W, tol)
+            if out is not None:
+                break
+            x, lam, act, _ = _eqp(P, q, E, b, C, lo, hi, W)
+            wrong = lam * W[act]
+            Cx = C @ x
+            with np.errstate(invalid="ignore"):
+                viol = np.nan_to_num(np.maximum(lo - Cx, Cx - hi), nan=-np.inf)
+            if wrong.size and wrong.min() < -tol * (1 + np.abs(lam).max()):
+                W[act[int(np.argmin(wrong))]] = 0
+            else:
+                j = int(np.argmax(viol))
+                W[j] = 1 if Cx[j] > hi[j] else -1
+        if out is not None:
+            break
+    assert out is not None, "no certified optimum from the guesses' active sets"
+    x, lam, act, res = out
+    c = ctl.c
+    g, u = x[:c], x[c:]
+    return u.reshape(ctl.N, ctl.m), {"g": g, "u": u, "y": (ctl.data.Yf @ g).reshape(ctl.N, ctl.p),
+                                     "cost": ctl.cost(g, u, yi, yr), "kkt_residual": res,
+                                     "active": act, "lam": lam,
+                                     "grad_u": -(C[act].T @ lam)[c:]}
+
+
+#: the OSQP settings of the condensed solve (host.learn.deepc.OSQP_SETTINGS): its termination test
+EPS_ABS, EPS_REL = OSQP_SETTINGS["eps_abs"], OSQP_SETTINGS["eps_rel"]
+
+
+def _condensed_tolerances(ctl, v, ref):
+    """Error bounds of the condensed OSQP solution against the exact optimum ``ref``, from what OSQP
+    guarantees at status 'solved' (v: condensed_qp()'s vectors, ref: exact_deepc()'s info).
+
+    OSQP stops when the dual residual ||H u + q + A'y||_inf <= eps_d = eps_abs + eps_rel max(||H u||,
+    ||A'y||, ||q||) and the primal one ||A u - z||_inf <= eps_p = eps_abs + eps_rel max(||A u||, ||z||),
+    z within the bounds. At the optimum A'y* = -grad J(u*), so the scales are known from the exact
+    solution. The condensed gradient H u + q differs from the paper's reduced gradient by the rounding
+    of the condensation, delta = ||H u* + q - grad J(u*)||_inf (measured at the exact optimum). With
+    the active set identified (what OSQP's polish step works on; the measured errors, <= 1e-10 against
+    bounds ~4e-9, say it was), the reduced cost is strongly convex with modulus lambda_min(H) there,
+    so a stationarity error e moves the solution by at most ||e||_2 / lambda_min(H) <= sqrt(N m) e_inf
+    / lambda_min(H), and the primal residual moves it by at most eps_p along the active rows:
+        |u - u*|_inf <= tol_u = sqrt(N m) (eps_d + delta) / lambda_min(H) + eps_p.
+    The cost is quadratic in u with Hessian H, so exactly J(u) - J(u*) = grad J*' du + du'H du / 2:
+        |J(u) - J(u*)| <= tol_J = ||grad J*||_2 sqrt(N m) tol_u + lambda_max(H) N m tol_u^2 / 2
+    plus the rounding of evaluating the cost (a sum of ~c + N (m + p) squares in float64: ~n eps |J|
+    ~ 1e-13 |J|; 1e-12 (1 + |J|) allows a factor 10)."""
+    C = ctl.condense()
+    H, A = C["H"], C["A_con"]
+    u = ref["u"]
+    grad = ref["grad_u"]
+    n = H.shape[0]
+    eps_d = EPS_ABS + EPS_REL * max(np.abs(H @ u).max(), np.abs(grad).max(), np.abs(v["q"]).max())
+    z = A @ u
+    eps_p = EPS_ABS + EPS_REL * np.abs(z).max()
+    delta = float(np.abs(H @ u + v["q"] - grad).max())
+    lo, hi = C["eig_H"]
+    tol_u = np.sqrt(n) * (eps_d + delta) / lo + eps_p
+    tol_J = np.linalg.norm(grad) * np.sqrt(n) * tol_u + 0.5 * hi * n * tol_u ** 2 + 1e-12 * (1 + abs(ref["cost"]))
+    return tol_u, tol_J, eps_p
+
+
 @pytest.mark.parametrize("which", ["clean", "noisy"])
 @pytest.mark.parametrize("r", [None, 30])
 def test_condensed_equals_uncondensed(lti, data_clean, data_noisy, which, r):
@@ -187,37 +339,48 @@ def test_condensed_equals_uncondensed(lti, data_clean, data_noisy, which, r):
     lam_g = 1e-2 if which == "clean" else 1.0
     ctl = DeePC(data, T_INI, N_HOR, Q=np.diag([1.0, 0.5]), R=0.1, lambda_y=1e3, lambda_g=lam_g, u_min=u_lo,
                 u_max=u_hi, du_max=du, r=r)
-    assert ctl.c == (30 if r else data.columns) and ctl.c < data.columns or r is None
+    assert ctl.c == (30 if r else data.columns)
+    assert r is None or data.columns > 30                 # r = 30 is a real reduction of the columns
     C = ctl.condense()
     H = C["H"]
     assert H.shape == (N_HOR, N_HOR) and np.allclose(H, H.T) and np.linalg.eigvalsh(H).min() > 0
     rng = np.random.default_rng(100)
-    draws, worst, n_box, n_rate, n_any = 60, 0.0, 0, 0, 0
+    draws, worst, worst_osqp, n_box, n_rate, n_any, tightest = 60, 0.0, 0.0, 0, 0, 0, np.inf
     slack = {False: [], True: []}
-    for k in range(draws):
-        x0 = rng.standard_normal(N_STATE)
-        u_ini = rng.uniform(u_lo, u_hi, (T_INI, 1))
-        _, y_ini = lti.simulate(x0, u_ini)
-        perturbed = k % 2 == 1
-        if perturbed:
-            y_ini = y_ini + 0.2 * rng.standard_normal(y_ini.shape)
-        y_ref = rng.uniform(0.2, 1.5) * rng.standard_normal((N_HOR, P_OUT))
-        u_prev = None if k % 5 == 4 else u_ini[-1]
-        u1, i1 = ctl.solve_uncondensed(u_ini, y_ini, y_ref, u_prev=u_prev)
-        u2, i2 = ctl.solve_condensed(u_ini, y_ini, y_ref, u_prev=u_prev)
-        assert i1["status"] in ("solved", "solved inaccurate") and i2["status"] == "solved"
-        assert u1.shape == u2.shape == (N_HOR, M_IN)
-        worst = max(worst, float(np.abs(u1 - u2).max()))
-        assert i2["cost"] == pytest.approx(i1["cost"], rel=1e-7, abs=1e-9)
-        box, rate = _active(u1, u_lo, u_hi, du, None if u_prev is None else float(u_prev[0]))
-        n_box += box
-        n_rate += rate
-        n_any += box or rate
-        slack[perturbed].append(float(np.linalg.norm(i1["sigma_y"])))
-    print(f"\n[{which}, r={r}] max |u_condensed - u_uncondensed| over {draws} draws = {worst:.2e}; "
-          f"active: box {n_box}, rate {n_rate}, any {n_any}; median |sigma_y| consistent "
-          f"{np.median(slack[False]):.1e}, perturbed {np.median(slack[True]):.1e}")
-    assert worst <= 1e-6, f"max |u_condensed - u_uncondensed| = {worst:.2e}"
+    with threadpool_limits(1):       # many small dense solves: BLAS threads only add contention
+        for k in range(draws):
+            x0 = rng.standard_normal(N_STATE)
+            u_ini = rng.uniform(u_lo, u_hi, (T_INI, 1))
+            _, y_ini = lti.simulate(x0, u_ini)
+            perturbed = k % 2 == 1
+            if perturbed:
+                y_ini = y_ini + 0.2 * rng.standard_normal(y_ini.shape)
+            y_ref = rng.uniform(0.2, 1.5) * rng.standard_normal((N_HOR, P_OUT))
+            u_prev = None if k % 5 == 4 else u_ini[-1]
+            # the paper's QP with OSQP (its active set seeds the exact solve) and exactly
+            u1, i1 = ctl.solve_uncondensed(u_ini, y_ini, y_ref, u_prev=u_prev)
+            assert i1["status"] in ("solved", "solved inaccurate")
+            u2, i2 = ctl.solve_condensed(u_ini, y_ini, y_ref, u_prev=u_prev)
+            # any guess gives the same certified optimum; the condensed one is only a second seed
+            ue, ie = exact_deepc(ctl, u_ini, y_ini, y_ref, u_prev,
+                                 guesses=[np.concatenate([i["g"], v.ravel()]) for i, v in ((i1, u1), (i2, u2))])
+            assert ie["kkt_residual"] <= 1e-12
+            assert i2["status"] == "solved"
+            assert u1.shape == u2.shape == ue.shape == (N_HOR, M_IN)
+            tol_u, tol_J, _ = _condensed_tolerances(ctl, ctl.condensed_qp(u_ini, y_ini, y_ref, u_prev=u_prev), ie)
+            err = float(np.abs(ue - u2).max())
+            worst, worst_osqp = max(worst, err), max(worst_osqp, float(np.abs(ue - u1).max()))
+            tightest = min(tightest, tol_u)
+            assert err <= tol_u, f"draw {k}: |u_condensed - u_exact| = {err:.2e} > {tol_u:.2e}"
+            assert abs(i2["cost"] - ie["cost"]) <= tol_J, (k, i2["cost"], ie["cost"], tol_J)
+            box, rate = _active(ue, u_lo, u_hi, du, None if u_prev is None else float(u_prev[0]))
+            n_box += box
+            n_rate += rate
+            n_any += box or rate
+            slack[perturbed].append(float(np.linalg.norm(i2["sigma_y"])))
+    print(f"\n[{which}, r={r}] max |u_condensed - u_exact| over {draws} draws = {worst:.2e} (bound >= {tightest:.1e}) "
+          f"(OSQP uncondensed: {worst_osqp:.2e}); active: box {n_box}, rate {n_rate}, any {n_any}; median "
+          f"|sigma_y| consistent {np.median(slack[False]):.1e}, perturbed {np.median(slack[True]):.1e}")
     assert n_any / draws >= 0.2 and n_box >= 1 and n_rate >= 1, (n_box, n_rate, n_any)
     # the perturbed y_ini make the slack active: it takes (a part of) the perturbation
     assert np.median(slack[True]) >= 3 * np.median(slack[False]) and np.median(slack[True]) > 1e-3
@@ -261,22 +424,37 @@ def test_output_bounds_condensed_is_a_feasible_restriction(lti, data_noisy):
     _, y_ini = lti.simulate(x0, u_ini)
     y_ref = np.tile([1.5, -1.0], (N_HOR, 1))
     free = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2)
-    _, i0 = free.solve_uncondensed(u_ini, y_ini, y_ref)
+
+    def exact(c):      # the paper's QP exactly (seeded by both OSQP solves), and the condensed OSQP one
+        u1, i1 = c.solve_uncondensed(u_ini, y_ini, y_ref)
+        u2, i2 = c.solve_condensed(u_ini, y_ini, y_ref)
+        assert i2["status"] == "solved"
+        ue, ie = exact_deepc(c, u_ini, y_ini, y_ref, guesses=[np.concatenate([i["g"], v.ravel()])
+                                                              for i, v in ((i1, u1), (i2, u2))])
+        assert ie["kkt_residual"] <= 1e-12
+        return ue, ie, u2, i2, _condensed_tolerances(c, c.condensed_qp(u_ini, y_ini, y_ref), ie)
+
+    _, e0, *_ = exact(free)
     # cuts the free optimum; a deeper cut (0.2) leaves the uncondensed problem feasible (g moves in
     # directions of the noisy data that u does not see) but the condensed one infeasible
-    y_hi = float(np.max(i0["y"][:, 0])) - 0.05
+    y_hi = float(np.max(e0["y"][:, 0])) - 0.05
     ctl = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2,
                 y_min=[-10, -10], y_max=[y_hi, 10])
-    u1, i1 = ctl.solve_uncondensed(u_ini, y_ini, y_ref)
-    u2, i2 = ctl.solve_condensed(u_ini, y_ini, y_ref)
-    assert np.max(i1["y"][:, 0]) == pytest.approx(y_hi, abs=1e-6)           # active in the paper's QP
-    assert np.max(i2["y"][:, 0]) <= y_hi + 1e-7                              # condensed y within bounds
-    assert i2["cost"] >= i1["cost"] - 1e-8
+    _, e1, u2, i2, (_, _, eps_p) = exact(ctl)
+    n_u = N_HOR * M_IN * (2 if ctl.du_max is not None else 1)       # the u rows before the y rows
+    assert np.any(e1["active"] >= n_u)                              # an output bound is active ...
+    assert np.max(e1["y"][:, 0]) == pytest.approx(y_hi, abs=CERT_TOL)   # ... the cut one, in the paper's QP
+    # OSQP's primal residual: the condensed output rows M u are within their bounds to eps_p (see
+    # _condensed_tolerances), and y = M u + y_0 is recomputed in float64 (1e-12 allows ~1e4 eps |y|)
+    assert np.max(i2["y"][:, 0]) <= y_hi + eps_p + 1e-12
+    # a feasible restriction costs at least the optimum. For a point that satisfies the equalities and
+    # violates the inequalities by at most eps_p, the Lagrangian gives J >= J* - ||lambda*||_1 eps_p
+    assert i2["cost"] >= e1["cost"] - np.abs(e1["lam"]).sum() * eps_p - 1e-12 * (1 + e1["cost"])
     loose = DeePC(data_noisy, T_INI, N_HOR, Q=1.0, R=0.1, lambda_y=1e3, lambda_g=1e-2, u_min=-2, u_max=2,
                   y_min=-100, y_max=100)
-    ua, _ = loose.solve_uncondensed(u_ini, y_ini, y_ref)
-    ub, _ = loose.solve_condensed(u_ini, y_ini, y_ref)
-    assert np.abs(ua - ub).max() <= 1e-6
+    ue, el, ub, _, (tol_u, _, _) = exact(loose)
+    assert not np.any(el["active"] >= n_u)                          # no output bound active ...
+    assert np.abs(ue - ub).max() <= tol_u                            # ... and the two coincide
 
 
 # ------------------------------------------------------------------------------ (e) tracking

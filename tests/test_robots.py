@@ -140,7 +140,12 @@ def test_static_tip_deflection_of_a_passive_chain_matches_euler_bernoulli(tmp_pa
     EI = EI.pop()
     with _sim(cfg, camera=False) as s:
         s.set_gravity(False)
-        L = s.cfg.length_m - s._stub_len * 0   # the base clamp is at the origin
+        # the cantilever's length: the base is the clamp, and the whole chain from it (the rigid stub
+        # to the first node included) bends, so L is the robot's length -- the unloaded tip lies L
+        # from the base along the body axis
+        L = s.cfg.length_m
+        tip0 = np.asarray(s.tip_position(), float) - np.asarray(cfg.base.position_m, float)
+        assert np.linalg.norm(tip0) == pytest.approx(L, rel=1e-6)
         F = 0.02 * EI / L ** 2                 # small: tip slope ~ 0.01 rad
         s.apply_tip_force(F, 0.0, 0.0)
         z = [0.0] * s.n_channels

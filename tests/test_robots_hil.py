@@ -65,7 +65,7 @@ def test_each_robot_runs_its_default_program_through_the_firmware(robot, link):
 def test_run_cli_checks_the_mode_and_writes_its_files(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "host.cli", "run", "--robot", "tendon_arm", "--mode", "pressure",
                           "--duration", "0.5"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "use --mode position" in bad.stderr
+    assert bad.returncode == 1 and "use --mode position" in bad.stderr
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "host.cli", "run", "--robot", "tendon_arm", "--mode", "position",
                         "--duration", "1.5", "--link", "serial", "--json", "--out", str(out), "--no-progress"],
@@ -86,7 +86,7 @@ def test_unstable_run_stops_with_a_clear_message_and_keeps_its_log(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "host.cli", "run", "--robot", str(f), "--duration", "3",
                         "--out", str(out), "--no-progress"], capture_output=True, text=True)
-    assert r.returncode == 2
+    assert r.returncode == 1
     assert "went unstable" in r.stderr and "log.csv" in r.stderr
     assert re.search("sanity limit|velocity limit", r.stderr)
     rows = list(csv.DictReader((out / "log.csv").open()))
@@ -144,8 +144,18 @@ def test_bench_hil_reports_each_robots_real_time_factor_and_camera_rate(robot):
                        capture_output=True, text=True, check=True)
     d = json.loads(r.stdout)
     assert d["robot"] == robot and d["tick_hz"] == 1000
-    assert d["real_time_factor"] > 0 and d["real_time_factor_by_link"]["serial-socket"]["frames_dropped"] == 0
+    link = d["real_time_factor_by_link"]["serial-socket"]
+    assert d["link"] == "serial-socket" and link["frames_dropped"] == 0
+    # the numbers are what they say: one run, so its factor is the median and the headline, and
+    # us_per_tick is the wall time of one 1 kHz tick at that factor; the goal verdict follows them
+    assert len(link["runs"]) == 1 and link["real_time_factor"] == link["runs"][0] == d["real_time_factor"]
+    assert math.isfinite(d["real_time_factor"])
+    assert link["us_per_tick"] == pytest.approx(1e3 / d["real_time_factor"])
+    goal = d["goal_real_time_factor"]
+    assert d["meets_goal"] == (None if goal is None else d["real_time_factor"] >= goal)
     if robot == "swimmer":
         assert d["goal_real_time_factor"] == 2.0 and "camera_fps" not in d
     else:
-        assert d["camera"] == "128x128 grey" and d["camera_fps"] > 0 and d["goal_camera_fps_128"] == 100.0
+        assert d["camera"] == "128x128 grey" and d["goal_camera_fps_128"] == 100.0
+        assert math.isfinite(d["camera_fps"]) and math.isfinite(d["camera_fps_128_grey"])
+        assert d["camera_meets_goal"] == (d["camera_fps_128_grey"] >= d["goal_camera_fps_128"])

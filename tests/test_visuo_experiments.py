@@ -49,7 +49,7 @@ def test_train_visuo_refuses_a_dataset_without_images(tmp_path):
     ds = tmp_path / "noimg.npz"
     _cli("collect", "--robot", "six_input_arm", "--duration", "1", "--trials", "2", "--out", ds, "--no-progress")
     r = _cli("train", "visuo", "--dataset", ds, "--tiny", "--out", tmp_path / "m", check=False)
-    assert r.returncode == 2 and "image" in r.stderr.lower()
+    assert r.returncode == 1 and "image" in r.stderr.lower()
 
 
 def test_experiment_visuo_static_closes_the_loop_on_the_simulator(tiny_model, tmp_path):
@@ -60,12 +60,23 @@ def test_experiment_visuo_static_closes_the_loop_on_the_simulator(tiny_model, tm
     rows = json.loads(r.stdout)
     assert [rw["target"] for rw in rows] == ["held-out frame", "drawn shape (PNG)", "tip point",
                                              "held-out frame, input a1 disabled", "held-out frame, inputs <= 50 %"]
+    details = json.loads((out / "details.json").read_text())
     for rw in rows:
-        assert 0.0 <= rw["predicted_mse"] <= 1.0 and rw["optimise_s"] > 0 and rw["n_evaluations"] > 0
+        res, cmp = details[rw["target"]]["result"], details[rw["target"]]["comparison"]
+        # the row's MSE is the goals' cost of the optimised prediction; the total adds penalties (>= 0)
+        assert rw["predicted_mse"] == res["target_cost"] <= res["cost"]
+        assert rw["n_evaluations"] == res["n_evaluations"] and rw["optimise_s"] == res["optimise_s"]
+        # the trivial controller is the zero input (the arm at rest): a result is sent only if its
+        # cost beats the zero input's by optimise_inputs' improvement_tol (1e-6 absolute, 1 % relative)
+        tol = max(1e-6, 0.01 * abs(res["zero_cost"]))
+        assert res["no_better_than_zero"] == (not res["cost"] < res["zero_cost"] - tol)
         sent = "not sent" not in rw["note"]
-        assert (rw["achieved_mse"] is not None) == sent   # only a usable result goes to the robot
-        if sent:
-            assert 0.0 <= rw["achieved_mse"] <= 1.0
+        assert sent == res["usable"] == (not res["no_better_than_zero"] and res["collision_frames"] == 0)
+        assert (rw["achieved_mse"] is not None) == sent == (cmp is not None)   # only a usable result goes to the robot
+        if not sent:
+            assert "no better than the zero input" in rw["note"] or "obstacle" in rw["note"]
+        else:   # what the simulator's camera saw, scored as the prediction was (penalties aside)
+            assert rw["achieved_mse"] == pytest.approx(cmp["real_cost"] - sum(cmp["real_penalty"]))
     assert (out / "table.md").read_text().startswith("| target |")
     assert len(list(out.glob("[0-9]_*.png"))) == 5 and (out / "drawn_shape.png").exists()
     text = _cli("experiment", "visuo-static", "--model", model, "--dataset", ds, "--knots", "1", "--horizon-s",
@@ -76,6 +87,6 @@ def test_experiment_visuo_static_closes_the_loop_on_the_simulator(tiny_model, tm
 def test_experiment_visuo_refuses_zero_knots_and_a_missing_model(tiny_model, tmp_path):
     ds, model, _ = tiny_model
     r = _cli("experiment", "visuo-static", "--model", model, "--dataset", ds, "--knots", "0", check=False)
-    assert r.returncode == 2 and "--knots" in r.stderr
+    assert r.returncode == 1 and "--knots" in r.stderr
     r = _cli("experiment", "visuo-static", "--model", tmp_path / "none.pt", "--dataset", ds, check=False)
-    assert r.returncode == 2 and "softloop train visuo" in r.stderr
+    assert r.returncode == 1 and "softloop train visuo" in r.stderr

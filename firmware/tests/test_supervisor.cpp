@@ -637,10 +637,26 @@ TEST(Supervisor, CheckCountsOnlyNewlyLatchedFaults)
     EXPECT_EQ(sup.last_fault, SL_FAULT_HEARTBEAT_LOST);  // the last check in the order
     EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 0);         // all already latched
     EXPECT_EQ(sup.fault_count, 3u);
-    // A new fault while in FAULT is counted.
-    in.pressure_pa[0] = kNaN;
+    // A new fault while in FAULT is counted (chamber 1: its reading is inside the band).
+    in.pressure_pa[1] = kNaN;
     EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 1);
     EXPECT_EQ(sup.fault_count, 4u);
+}
+
+TEST(Supervisor, ReadingOutsideTheBandIsTheSensorsFaultNotAnOverpressure)
+{
+    // The pressure converted from a reading outside the sensor's band is meaningless: above the
+    // band it would exceed the cap, and the one FAULT frame used to name OVERPRESSURE.
+    sl_safety_config_t cfg = safety_cfg();
+    sl_supervisor_t sup = running();
+    sl_safety_inputs_t in = good_inputs();
+    in.adc[0] = 4000;
+    in.pressure_pa[0] = 99999.0f;   // what 4000 counts would convert to: above the cap
+    EXPECT_EQ(sl_sup_check(&sup, &cfg, &in), 1);
+    EXPECT_EQ(sup.fault_bits, SL_FAULT_BIT(SL_FAULT_SENSOR_RANGE));
+    EXPECT_EQ(sup.last_fault, SL_FAULT_SENSOR_RANGE);
+    EXPECT_EQ(sup.last_value, 4000);
+    EXPECT_EQ(sup.state, SL_STATE_FAULT);
 }
 
 TEST(Supervisor, CheckRunsInBoot)

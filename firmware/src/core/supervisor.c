@@ -207,9 +207,10 @@ int sl_sup_check(sl_supervisor_t *sup, const sl_safety_config_t *cfg, const sl_s
         const uint8_t ch = (uint8_t)i;
 
         if (counts < cfg->adc_min || counts > cfg->adc_max) {
+            /* A reading outside the sensor's band says nothing about the pressure: the fault is
+             * the sensor's (one FAULT frame naming it), not an overpressure computed from it. */
             fresh += sl_sup_raise(sup, SL_FAULT_SENSOR_RANGE, ch, (int32_t)counts) ? 1 : 0;
-        }
-        if (!isfinite(p)) {
+        } else if (!isfinite(p)) {
             int32_t kind = isnan(p) ? 0 : ((p > 0.0f) ? 1 : -1);
             fresh += sl_sup_raise(sup, SL_FAULT_NONFINITE, ch, kind) ? 1 : 0;
         } else if (!(p <= cfg->cap_pa[i])) {
