@@ -270,18 +270,14 @@ def test_nan_and_out_of_range_adc_saturate_and_the_firmware_faults(bad):
         assert fw.codec.adc_saturated == 1
         _run_ticks(fw, range(21, 130))  # through the next heartbeat
         # the user is told: SENSOR_RANGE latched (heartbeat FAULT_BITS) and a FAULT frame on
-        # chamber 0. NaN and -3 read the bottom rail, 0 counts (below ADC_MIN_COUNTS 204): the
-        # frame is SENSOR_RANGE, VALUE 0. 5000 reads the top rail, 4095 (above ADC_MAX_COUNTS
-        # 3891), which is also 776 kPa, above the 655 kPa cap: the same tick latches
-        # OVERPRESSURE, the frame reported last
+        # chamber 0 with the count read. NaN and -3 read the bottom rail, 0 counts (below
+        # ADC_MIN_COUNTS 204); 5000 reads the top rail, 4095 (above ADC_MAX_COUNTS 3891). 4095
+        # would convert to 776 kPa, above the 655 kPa cap, but a reading outside the band says
+        # nothing about the pressure: SENSOR_RANGE alone, no OVERPRESSURE
         bits = fw.tm.fault_bits
-        assert bits & (1 << (FAULT_NAMES["SENSOR_RANGE"] - 1))
-        if bad > 0:
-            assert bits & 1  # OVERPRESSURE
-            assert [(f["name"], f["chamber"]) for f in fw.tm.faults] == [("OVERPRESSURE", 0)]
-        else:
-            assert not bits & 1
-            assert [(f["name"], f["chamber"], f["value"]) for f in fw.tm.faults] == [("SENSOR_RANGE", 0, 0)]
+        assert bits == 1 << (FAULT_NAMES["SENSOR_RANGE"] - 1)
+        rail = 4095 if bad > 0 else 0
+        assert [(f["name"], f["chamber"], f["value"]) for f in fw.tm.faults] == [("SENSOR_RANGE", 0, rail)]
         assert fw.tm.state == "FAULT"
         inlet, exhaust = fw.lockstep_tick(130, [800, 800])
         assert inlet == [0, 0] and exhaust == [1000, 1000]  # vented

@@ -13,6 +13,7 @@ torch.set_num_threads(1)
 
 from host.learn.datasets import Dataset, Trial  # noqa: E402
 from host.learn.errors import DataError, ModelError  # noqa: E402
+from host.errors import OutputError  # noqa: E402
 from host.learn.visuo import (  # noqa: E402
     VisuoConfig,
     VisuoDeviceError,
@@ -193,7 +194,8 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", failing_save)
-    with pytest.raises(OSError, match="disk full"):
+    # the writer's OSError becomes the package's one-line OutputError, naming the file
+    with pytest.raises(OutputError, match=r"cannot write .*checkpoint\.pt: disk full"):
         _atomic_torch_save({"format": "x", "v": 2}, target)
     monkeypatch.setattr(torch, "save", real_save)
     assert os.listdir(tmp_path) == ["checkpoint.pt"]  # no temp file left behind
