@@ -170,6 +170,21 @@ while True:
 '''
 
 
+def kill_host_after(expect, script, *args):
+    """Run ``script`` as a host process; once it prints the line ``expect``, SIGKILL it (as a
+    crashed host dies: no goodbye on the link). Returns the reaped process."""
+    child = subprocess.Popen([sys.executable, "-c", script, *args], stdout=subprocess.PIPE, text=True,
+                             cwd=REPO_ROOT)
+    try:
+        line = child.stdout.readline()
+        assert line.strip() == expect, f"the host child did not get to {expect}: {line!r}"
+    finally:
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+        child.stdout.close()
+    return child
+
+
 @pytest.mark.parametrize("transport", ["serial-socket", "serial"])
 def test_killed_host_leaves_the_firmware_vented_and_faulted(transport):
     """A host process driving fw_emu (real-time clock, pressure mode, inlet 0 open) is SIGKILLed:
@@ -178,15 +193,7 @@ def test_killed_host_leaves_the_firmware_vented_and_faulted(transport):
     the pty reopened (fw_emu ignores the EIO of a pty without a reader and carries on)."""
     timeout_ms = 2500   # long enough for the observer to connect before it trips, even on a busy machine
     with Emulator(transport, lockstep=False) as emu:
-        child = subprocess.Popen([sys.executable, "-c", CHILD_HOST, emu.path, str(timeout_ms), transport],
-                                 stdout=subprocess.PIPE, text=True, cwd=REPO_ROOT)
-        try:
-            line = child.stdout.readline()
-            assert line.strip() == "PRESSURE", f"the host child did not reach PRESSURE: {line!r}"
-        finally:
-            os.kill(child.pid, signal.SIGKILL)
-            child.wait()
-            child.stdout.close()
+        child = kill_host_after("PRESSURE", CHILD_HOST, emu.path, str(timeout_ms), transport)
         assert child.returncode == -signal.SIGKILL
         bus = open_bus(transport, emu.path)
         try:
@@ -232,15 +239,7 @@ def test_killed_host_that_never_sent_a_heartbeat_left_nothing_pressurised():
     inlet open, as reported on a new connection."""
     timeout_ms = 300
     with Emulator("serial-socket", lockstep=False) as emu:
-        child = subprocess.Popen([sys.executable, "-c", CHILD_NO_HEARTBEAT, emu.path, str(timeout_ms)],
-                                 stdout=subprocess.PIPE, text=True, cwd=REPO_ROOT)
-        try:
-            line = child.stdout.readline()
-            assert line.strip() == "SENT", f"the host child did not get going: {line!r}"
-        finally:
-            os.kill(child.pid, signal.SIGKILL)
-            child.wait()
-            child.stdout.close()
+        kill_host_after("SENT", CHILD_NO_HEARTBEAT, emu.path, str(timeout_ms))
         bus = open_bus("serial-socket", emu.path)
         try:
             fw = FirmwareLink(bus)
