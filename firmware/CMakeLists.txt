@@ -103,9 +103,9 @@ if(SL_MODEL_HEADER)
   add_custom_command(
     OUTPUT "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp"
     COMMAND "${CMAKE_COMMAND}" -E env "PYTHONPATH=${SL_REPO_ROOT}"
-            "${SL_PYTHON}" -m host.codegen.flash check "${SL_MODEL_HEADER_ABS}"
+            "${SL_PYTHON}" -m host.target.flash check "${SL_MODEL_HEADER_ABS}"
     COMMAND "${CMAKE_COMMAND}" -E touch "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp"
-    DEPENDS "${SL_MODEL_HEADER_ABS}" "${SL_REPO_ROOT}/host/codegen/flash.py"
+    DEPENDS "${SL_MODEL_HEADER_ABS}" "${SL_REPO_ROOT}/host/target/flash.py"
     COMMENT "softloop flash check: model header ${SL_MODEL_HEADER_ABS}"
     VERBATIM)
   add_custom_target(sl_model_check DEPENDS "${CMAKE_CURRENT_BINARY_DIR}/model_check.stamp")

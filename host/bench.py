@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 
 from host.learn.datasets import SOFT_ARM_MAT
-from host.link.emulator import find_fw_emu
+from host.target.emulator import find_fw_emu
 
 
 def tick_instructions(n_ticks: int = 20000) -> dict:
@@ -54,7 +54,7 @@ def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, re
     from statistics import median
 
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, run_hil
+    from host.loop.runner import RunConfig, run_hil
 
     cfg = load_robot(robot)
     out: dict = {"robot": cfg.robot.name, "duration_s": duration_s, "tick_hz": 1000, "repeats": repeats}
@@ -84,7 +84,7 @@ def bench_camera(cfg, seed: int = 0, n_frames: int = 200) -> dict:
     import dataclasses
 
     from host.hil_sim.camera import Camera, camera_fps
-    from host.hil_sim.runner import make_sim
+    from host.loop.runner import make_sim
 
     sim = make_sim(cfg, seed=seed, camera=True)
     try:
@@ -131,7 +131,7 @@ def bench_learn(repeats: int = 3) -> dict:
 
     from host.learn import METHODS, fit
     from host.learn.datasets import load_dataset
-    from host.link.dbc import REPO_ROOT
+    from host.protocol.dbc import REPO_ROOT
 
     arm_path = SOFT_ARM_MAT
     sets = {"soft_arm_train": load_dataset(arm_path), "synthetic_300x10000": synthetic_dataset()}

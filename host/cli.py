@@ -95,7 +95,7 @@ def load_model(path):
 
 def cmd_run_predictive(args) -> int:
     from host.fileio import check_writable
-    from host.hil_sim.predictive import require_hash, run_tracking
+    from host.loop.predictive import require_hash, run_tracking
 
     for what, path, how in (("model artifact", args.model, "softloop train deepc --dataset DATA --out"),
                             ("model header", args.header, "softloop codegen MODEL --out")):
@@ -136,10 +136,10 @@ def cmd_run_predictive(args) -> int:
 
 def cmd_run(args) -> int:
     from host import fileio
-    from host.hil_sim import runner
-    from host.hil_sim.program import CsvProgram
+    from host.loop import runner
+    from host.loop.program import CsvProgram
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, plot_run, write_json, write_log_csv
+    from host.loop.runner import RunConfig, plot_run, write_json, write_log_csv
 
     if getattr(args, "controller", "pressure") != "pressure":
         return cmd_run_predictive(args)
@@ -162,7 +162,7 @@ def cmd_run(args) -> int:
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty())
     out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
-    from host.hil_sim.runner import SimulationUnstableError
+    from host.loop.runner import SimulationUnstableError
 
     fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
     try:
@@ -369,7 +369,7 @@ def cmd_robots(args) -> int:
 
 def cmd_collect(args) -> int:
     from host.fileio import check_target, write_results
-    from host.learn.collect import collect
+    from host.loop.collect import collect
     from host.learn.datasets import save_dataset
     from host.learn.errors import DataError
 
@@ -450,7 +450,7 @@ def cmd_evaluate(args) -> int:
 def _import_pybullet_quietly() -> None:
     """Import PyBullet (through the chain simulator) with its build banner kept off stdout, where
     it would precede a table or the JSON."""
-    from host.hil_sim.runner import quiet_c_output
+    from host.loop.runner import quiet_c_output
 
     with quiet_c_output():
         import host.hil_sim.chain  # noqa: F401
@@ -478,7 +478,7 @@ def cmd_experiment(args) -> int:
         return cmd_experiment_visuo(args)
     if args.name == "node":
         _import_pybullet_quietly()
-        from host.control.node_experiment import run_node_experiment
+        from host.experiments.node_experiment import run_node_experiment
 
         res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
                                   progress=not args.no_progress, loop=args.loop, feedback=args.feedback,
@@ -492,11 +492,11 @@ def cmd_experiment(args) -> int:
         return 0
     if args.name == "deepc-table":
         _import_pybullet_quietly()
-        from host.control.deepc_table import run_deepc_table
+        from host.experiments.deepc_table import run_deepc_table
 
         out = args.out or DEFAULT_OUT / "deepc-table"
         if args.seeds:
-            from host.control.deepc_table import run_deepc_table_seeds
+            from host.experiments.deepc_table import run_deepc_table_seeds
 
             if args.dataset is not None:
                 raise SoftLoopError("--seeds collects new babbling data for every seed: drop --dataset")
@@ -527,7 +527,7 @@ def cmd_experiment(args) -> int:
         return 0
     if args.name == "hybrid":
         _import_pybullet_quietly()
-        from host.control.hybrid import run_hybrid_experiment
+        from host.experiments.hybrid import run_hybrid_experiment
 
         res = run_hybrid_experiment(args.out or DEFAULT_OUT / "hybrid", seed=args.seed, quick=args.quick,
                                     progress=not args.no_progress)
@@ -540,10 +540,10 @@ def cmd_experiment(args) -> int:
         return 0
     if args.name != "rom-sweep":  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown experiment {args.name}")
-    from host.learn.collect import collect
+    from host.loop.collect import collect
     from host.learn.datasets import load_dataset, save_dataset
     from host.learn.sweep import plot_sweep, rom_sweep, sweep_table
-    from host.hil_sim.runner import write_json
+    from host.loop.runner import write_json
 
     from host.fileio import check_writable
 
@@ -589,7 +589,7 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_experiment_visuo(args) -> int:
-    from host.control.visuo_experiments import ExperimentOptions, run_visuo_experiment
+    from host.experiments.visuo_experiments import ExperimentOptions, run_visuo_experiment
 
     if args.knots < 1:
         raise SoftLoopError(f"--knots must be >= 1 (got {args.knots})")
@@ -730,7 +730,7 @@ def cmd_codegen(args) -> int:
 
 
 def cmd_flash(args) -> int:
-    from host.codegen.flash import flash, format_summary
+    from host.target.flash import flash, format_summary
 
     summary = flash(args.target, args.header, build_dir=args.build_dir,
                     log=None if args.json else (lambda s: print(s, flush=True)))

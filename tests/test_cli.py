@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from host.learn.datasets import SOFT_ARM_MAT
-from host.link.dbc import REPO_ROOT
-from host.link.emulator import find_fw_emu
+from host.protocol.dbc import REPO_ROOT
+from host.target.emulator import find_fw_emu
 
 SOFTLOOP = [sys.executable, "-m", "host.cli"]
 

@@ -468,7 +468,7 @@ def test_a_run_on_a_disk_that_fills_keeps_its_results(tmp_path, monkeypatch, cap
 def test_run_checks_its_output_folder_before_simulating(tmp_path, monkeypatch, capsys):
     """An output folder that cannot be written is refused before the simulator starts."""
     from host import cli
-    from host.hil_sim import runner
+    from host.loop import runner
 
     called = []
     monkeypatch.setattr(runner, "run_hil", lambda *a, **kw: called.append(1))
@@ -483,7 +483,7 @@ def test_a_model_without_a_hash_is_not_run_against_an_image(fixtures):
     nothing would tie it to the header and the image (the old check was skipped when it was
     missing)."""
     from host.errors import SoftLoopError
-    from host.hil_sim.predictive import run_tracking
+    from host.loop.predictive import run_tracking
     from host.learn.model import load_artifact
 
     meta = load_artifact(fixtures["model_nohash"])["meta"]

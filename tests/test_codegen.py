@@ -19,7 +19,7 @@ from host.codegen.header import (CONTRACT_ARRAYS, CodegenError, check_observer, 
 from host.learn.datasets import save_dataset
 from host.learn.errors import NotPersistentlyExcitingError
 from host.learn.model import load_artifact, save_artifact
-from host.link.dbc import REPO_ROOT
+from host.protocol.dbc import REPO_ROOT
 
 SOFTLOOP = [sys.executable, "-m", "host.cli"]
 DEFAULT_H = REPO_ROOT / "firmware/src/models/default_deepc.h"
@@ -442,7 +442,7 @@ def inc_artifact():
 
 
 def test_offset_free_header_has_its_flag_f_prev_and_its_own_hash(inc_artifact, artifact, tmp_path):
-    from host.codegen.flash import read_header
+    from host.target.flash import read_header
     from host.codegen.header import INC_CONTRACT_ARRAYS
 
     meta, a = inc_artifact["meta"], inc_artifact["arrays"]
@@ -477,7 +477,7 @@ def test_offset_free_firmware_compiles_against_its_header(inc_artifact, tmp_path
 
 
 def test_offset_free_refusals(inc_artifact, artifact, tmp_path):
-    from host.codegen.flash import FlashError, read_header
+    from host.target.flash import FlashError, read_header
 
     bad = copy.deepcopy(inc_artifact)
     del bad["arrays"]["F_prev"]

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from host.codegen import default as default_model
-from host.codegen.flash import FlashError, read_header
+from host.target.flash import FlashError, read_header
 from host.codegen.header import (ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, CodegenError, fnv1a32, model_hash,
                                  parse_header_arrays, parse_header_macros, render_header, validate_artifact,
                                  write_header)
@@ -287,7 +287,7 @@ def test_flash_check_accepts_the_header_and_names_mismatches(rom_header, tmp_pat
     h, s = rom_header
     hdr = read_header(h)
     assert hdr.kind_name == "rom_mpc" and hdr.hash_hex == s["hash"] and hdr.dims["nu_phys"] == 3
-    p = subprocess.run([sys.executable, "-m", "host.codegen.flash", "check", str(h)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "host.target.flash", "check", str(h)], capture_output=True, text=True,
                        cwd=ROOT)
     assert p.returncode == 0 and "rom_mpc" in p.stdout and "NU_PHYS 3" in p.stdout
     text = h.read_text()
@@ -321,7 +321,7 @@ def test_flash_check_accepts_the_header_and_names_mismatches(rom_header, tmp_pat
             match = r"sl_model_L has 7 values, but SL_MODEL_NX \* SL_MODEL_NY = 8"
         with pytest.raises(FlashError, match=match):
             read_header(bad)
-        p = subprocess.run([sys.executable, "-m", "host.codegen.flash", "check", str(bad)], capture_output=True,
+        p = subprocess.run([sys.executable, "-m", "host.target.flash", "check", str(bad)], capture_output=True,
                            text=True, cwd=ROOT)
         assert p.returncode == 1 and "does not match" in p.stderr, what
 

@@ -1,6 +1,6 @@
 """The offset-free (incremental) DeePC test header of firmware/tests/test_deepc_inc_fw.cpp:
 firmware/tests/models/test_deepc_inc_small.h is what gen_test_deepc_inc_small.py generates now,
-and host.codegen.flash.read_header accepts it (incremental 1) and refuses copies with the flag
+and host.target.flash.read_header accepts it (incremental 1) and refuses copies with the flag
 or F_prev edited out."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host.codegen.flash import FlashError, read_header
+from host.target.flash import FlashError, read_header
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "firmware" / "tests" / "models"

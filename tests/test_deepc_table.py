@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from host.codegen.deepc_artifact import train_deepc
-from host.control.planar_baselines import KoopmanMPC, PCCModel, PCCModelBased, chord_theta, identify_pcc
+from host.experiments.planar_baselines import KoopmanMPC, PCCModel, PCCModelBased, chord_theta, identify_pcc
 from host.learn.datasets import Dataset, Trial
 from host.learn.deepc import deepc_data, truncate_columns
 from host.learn.edmd import fit_edmd
@@ -163,7 +163,7 @@ def test_kmpc_tracks_a_reachable_point_on_a_linear_plant():
 
 
 def test_deepc_table_refuses_a_dataset_it_cannot_use(tmp_path):
-    from host.control.deepc_table import run_deepc_table
+    from host.experiments.deepc_table import run_deepc_table
     from host.errors import SoftLoopError
     from host.learn.datasets import save_dataset
 
@@ -263,13 +263,13 @@ def _fake_result(seed, deepc, model, bumpless, offset_free=None):
     if offset_free is not None:
         rows.append({"family": "offset_free", "g_dim": 1619, "variant": "offset-free full-size 1619",
                      "mean_error_mm": offset_free, "mean_error_after_start_mm": offset_free})
-    from host.control.deepc_table import _goal
+    from host.experiments.deepc_table import _goal
 
     return {"rows": rows, "goal": _goal(rows, 1624)}
 
 
 def test_deepc_table_seeds_runs_every_seed_and_counts_the_goal(tmp_path, monkeypatch):
-    import host.control.deepc_table as dt
+    import host.experiments.deepc_table as dt
     from host.errors import SoftLoopError
 
     fake = {0: (1.3, 3.0, 1.7, 0.13), 1: (0.15, 1.5, 1.0, 0.9), 2: (1.2, 1.5, 1.2, 0.15)}

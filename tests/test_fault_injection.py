@@ -23,11 +23,11 @@ import pytest
 from host.cli import _print_run
 from host.hil_sim.planar_arm import PlanarArmSim
 from host.hil_sim.robot_config import load_robot
-from host.hil_sim.runner import HEARTBEAT_PERIOD_TICKS, RunConfig, quiet_c_output, run_hil
-from host.link.bus import open_bus
-from host.link.dbc import REPO_ROOT
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.loop.runner import HEARTBEAT_PERIOD_TICKS, RunConfig, quiet_c_output, run_hil
+from host.protocol.bus import open_bus
+from host.protocol.dbc import REPO_ROOT
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 CFG = load_robot("planar_arm")
 DT = 1e-3                                   # the 1 kHz tick
@@ -154,8 +154,8 @@ def test_host_silent_mid_run_vents_within_the_timeout_and_reports_it(capsys):
 
 CHILD_HOST = r'''
 import sys
-from host.link.bus import open_bus
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus
+from host.target.firmware import FirmwareLink
 fw = FirmwareLink(open_bus(sys.argv[3], sys.argv[1]))
 fw.set_param("HEARTBEAT_TIMEOUT_MS", float(sys.argv[2]))
 told = False
@@ -217,8 +217,8 @@ def test_killed_host_leaves_the_firmware_vented_and_faulted(transport):
 
 CHILD_NO_HEARTBEAT = r'''
 import sys
-from host.link.bus import open_bus
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus
+from host.target.firmware import FirmwareLink
 fw = FirmwareLink(open_bus("serial-socket", sys.argv[1]))
 fw.set_param("HEARTBEAT_TIMEOUT_MS", float(sys.argv[2]))
 beats = None

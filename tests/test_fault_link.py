@@ -17,11 +17,11 @@ import can
 import pytest
 
 from host.errors import FirmwareRebooted, LinkError
-from host.hil_sim.runner import RunConfig, run_hil
-from host.link.bus import open_bus
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.loop.runner import RunConfig, run_hil
+from host.protocol.bus import open_bus
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 PROXY = Path(__file__).with_name("fault_link_proxy.py")
 STEP_KPA = 30.0
@@ -116,7 +116,7 @@ class _DropFirst:
         if msg.arbitration_id == self._id and not self.dropped:
             self.dropped += 1
             if hasattr(self._bus, "send_raw"):
-                from host.link.framing import encode_frame
+                from host.protocol.framing import encode_frame
 
                 w = bytearray(encode_frame(msg.arbitration_id, bytes(msg.data), 0xEE))
                 w[3] ^= 0x40
@@ -330,7 +330,7 @@ def _emu_handles_sigusr1() -> bool:
 @pytest.mark.parametrize("transport", ["serial", "slcan"])
 def test_firmware_reboot_stops_the_run_with_a_clear_error(transport, monkeypatch):
     assert _emu_handles_sigusr1(), "fw_emu has no soft reboot on SIGUSR1"
-    import host.hil_sim.runner as runner
+    import host.loop.runner as runner
 
     sent: list = []  # (id, rebooted already seen)
     seen = {}

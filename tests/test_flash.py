@@ -1,4 +1,4 @@
-"""softloop flash: model images for the emulator and the boards (host/codegen/flash.py).
+"""softloop flash: model images for the emulator and the boards (host/target/flash.py).
 
 - ``flash --target emu`` with the default DeePC header builds fw_emu in build/emu-<hash>/ (never
   build/host), and that fw_emu reports MODEL_INFO KIND=DEEPC, NU=1, NY=2, HASH=0x3E986345 over
@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from host import cli
-from host.codegen import flash as flash_mod
+from host.target import flash as flash_mod
 from host.errors import LinkError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,10 +74,10 @@ def test_emu_cli_builds_its_own_dir_and_says_how_to_use_it(capsys, emu_build):
 
 
 def test_emu_reports_model_info_and_require_model(emu_build):
-    from host.link.bus import open_bus
-    from host.link.codec import Codec
-    from host.link.emulator import Emulator
-    from host.link.firmware import FirmwareLink
+    from host.protocol.bus import open_bus
+    from host.protocol.codec import Codec
+    from host.target.emulator import Emulator
+    from host.target.firmware import FirmwareLink
 
     codec = Codec()
     # real-time clock, and the host opens the pty after boot: MODEL_INFO must repeat to be seen
@@ -106,9 +106,9 @@ def test_emu_reports_model_info_and_require_model(emu_build):
 
 
 def test_require_model_fails_on_an_image_without_a_model():
-    from host.link.bus import open_bus
-    from host.link.emulator import Emulator
-    from host.link.firmware import FirmwareLink
+    from host.protocol.bus import open_bus
+    from host.target.emulator import Emulator
+    from host.target.firmware import FirmwareLink
 
     plain = ROOT / "build" / "host" / "fw_emu"
     if not plain.is_file():

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from host.hil_sim.robot_config import load_robot
-from host.hil_sim.runner import RunConfig, run_hil
-from host.link.bus import socketcan_available
+from host.loop.runner import RunConfig, run_hil
+from host.protocol.bus import socketcan_available
 
 LINKS = ["slcan", "serial", "serial-socket"]
 CFG = load_robot("planar_arm")

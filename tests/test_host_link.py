@@ -8,11 +8,11 @@ import math
 import pytest
 
 from host.errors import LinkError, SoftLoopError
-from host.hil_sim.program import CsvProgram, StepSine
-from host.link.bus import open_bus, parse_link
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.loop.program import CsvProgram, StepSine
+from host.protocol.bus import open_bus, parse_link
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 
 def test_parse_link_forms():
@@ -115,7 +115,7 @@ def test_params_and_lockstep_without_simulator(transport):
 def test_firmware_defaults_are_the_planar_arm_toml():
     """The image's compiled-in parameters equal planar_arm.toml's [board], caps and sensor."""
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import firmware_params
+    from host.loop.runner import firmware_params
 
     want = firmware_params(load_robot("planar_arm"))
     with Emulator("serial", lockstep=True) as emu:

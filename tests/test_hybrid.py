@@ -1,6 +1,6 @@
 """The PCC + GPR hybrid of seeds/003 on the simulated eight-chamber arm (issue 7 item 4):
 host/learn/pcc.py (kinematics, IMU complementary filter, stiffness and actuation
-identification) and host/control/hybrid.py (feedforward, GP correction, the experiment)."""
+identification) and host/experiments/hybrid.py (feedforward, GP correction, the experiment)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from host.control.hybrid import GPCorrection, HybridController, desired_q, run_hybrid_experiment
+from host.experiments.hybrid import GPCorrection, HybridController, desired_q, run_hybrid_experiment
 from host.learn.pcc import (ActuationMap, ComplementaryFilter, SimRig, forward_kinematics,
                             line_fit_slope, pcc_from_rotations, segment_transform,
                             stiffness_load_test, true_stiffness)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.io as sio
 
-from host.hil_sim.babble import Babble
+from host.loop.babble import Babble
 from host.learn.baselines import ARX, Persistence
 from host.learn.datasets import Dataset, Trial, load_dataset, save_dataset, SOFT_ARM_MAT
 from host.learn.errors import DataError, ModelError

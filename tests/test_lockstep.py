@@ -1,4 +1,4 @@
-"""host.hil_sim.lockstep: the lockstep HIL loop advanced by a host controller."""
+"""host.loop.lockstep: the lockstep HIL loop advanced by a host controller."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 
 from host.errors import SoftLoopError
-from host.hil_sim.lockstep import LockstepSession
+from host.loop.lockstep import LockstepSession
 
 
 def test_pressure_session_follows_setpoints_and_closes():

@@ -15,10 +15,10 @@ import math
 import pytest
 
 from host.errors import LinkError
-from host.link.bus import open_bus
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 M_EFF, B, F_MAX = 20.0, 2000.0, 10.0
 M_PER_COUNT = 1e-6

@@ -284,7 +284,7 @@ def test_firmware_loop_drives_the_tip_through_the_firmware_and_closes():
     pytest.importorskip("pybullet")
     from host.control.node_control import FirmwareLoop
     from host.errors import SoftLoopError
-    from host.link.emulator import find_fw_emu
+    from host.target.emulator import find_fw_emu
 
     try:
         find_fw_emu()
@@ -331,7 +331,7 @@ def test_firmware_loop_camera_feedback_sees_the_tip():
     pytest.importorskip("cv2")
     from host.control.node_control import FirmwareLoop
     from host.errors import SoftLoopError
-    from host.link.emulator import find_fw_emu
+    from host.target.emulator import find_fw_emu
 
     try:
         find_fw_emu()

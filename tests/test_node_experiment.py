@@ -1,4 +1,4 @@
-"""The Neural-ODE paper's experiment tables (host/control/node_experiment.py), quick mode
+"""The Neural-ODE paper's experiment tables (host/experiments/node_experiment.py), quick mode
 (the kinematic loop, mocap feedback): one thread, one quick run shared by the tests (< 40 s).
 The firmware loop itself is tested in tests/test_node.py."""
 
@@ -14,7 +14,7 @@ pytest.importorskip("torchdiffeq")
 pytest.importorskip("pybullet")
 torch.set_num_threads(1)
 
-from host.control.node_experiment import UNSEEN, run_node_experiment  # noqa: E402
+from host.experiments.node_experiment import UNSEEN, run_node_experiment  # noqa: E402
 from host.errors import SoftLoopError  # noqa: E402
 
 STATUSES = {"ok", "unreachable", "saturated"}

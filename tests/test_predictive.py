@@ -23,13 +23,13 @@ import osqp
 import pytest
 import scipy.sparse as sp
 
-from host.codegen import flash as flash_mod
+from host.target import flash as flash_mod
 from host.codegen.default import DEFAULT_HEADER, plant
 from host.errors import SoftLoopError
-from host.link.bus import open_bus
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = ROOT / DEFAULT_HEADER
@@ -177,7 +177,7 @@ def test_firmware_deepc_matches_the_host_double_step_through_the_emulator(emu_im
 
 def test_run_refuses_a_firmware_with_another_model(emu_image, tmp_path):
     """A header/artifact whose hash differs from the image's: refused before any control."""
-    from host.hil_sim.predictive import run_tracking
+    from host.loop.predictive import run_tracking
 
     meta = {"hash": "0x12345678", "dt": 0.05, "workspace": {"x_index": 0}}
     with pytest.raises(SoftLoopError, match="0x12345678.*0x3E986345"):
@@ -262,7 +262,7 @@ def test_deepc_in_the_firmware_tracks_the_sine_on_the_planar_arm(small_deepc, ca
 def test_run_refuses_a_header_the_image_was_not_built_with(small_deepc):
     """The model's header says one hash, the image another: refused with both hashes named."""
     from host.errors import LinkError
-    from host.hil_sim.predictive import run_tracking
+    from host.loop.predictive import run_tracking
     from host.learn.model import load_artifact
 
     d = small_deepc

@@ -1,4 +1,4 @@
-"""Protocol tests: the DBC, the byte vectors in protocol/vectors/, and host.link.framing."""
+"""Protocol tests: the DBC, the byte vectors in protocol/vectors/, and host.protocol.framing."""
 
 from __future__ import annotations
 
@@ -16,8 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from host.link import dbc, framing  # noqa: E402
-from host.link.framing import FrameError, FrameStream  # noqa: E402
+from host.protocol import dbc
+from host.protocol import framing  # noqa: E402
+from host.protocol.framing import FrameError, FrameStream  # noqa: E402
 
 VECTORS = ROOT / "protocol" / "vectors"
 

@@ -10,12 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from host.errors import FirmwareRebooted
-from host.link import framing
-from host.link.codec import Codec
-from host.link.dbc import load_db
-from host.link.firmware import FirmwareLink
-from host.link.framing import FrameStream, cobs_decode, cobs_encode, decode_frame, encode_frame
-from host.link.slcan_bus import BufferedSlcanBus
+from host.protocol import framing
+from host.protocol.codec import Codec
+from host.protocol.dbc import load_db
+from host.target.firmware import FirmwareLink
+from host.protocol.framing import FrameStream, cobs_decode, cobs_encode, decode_frame, encode_frame
+from host.protocol.slcan_bus import BufferedSlcanBus
 
 CI = settings(max_examples=200, deadline=None, derandomize=True, database=None)
 DB = load_db()

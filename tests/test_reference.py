@@ -94,7 +94,7 @@ def test_static_curve_refuses_sweeps_it_cannot_use():
 
 
 def test_static_sweep_through_the_firmware_measures_the_settled_curve():
-    from host.hil_sim.lockstep import LockstepSession
+    from host.loop.lockstep import LockstepSession
 
     sw = static_sweep("planar_arm", u_range=(0.0, 6e5), levels=5, settle_s=3.0, average_s=0.5)
     assert sw["direction"] == ["up"] * 5 + ["down"] * 4

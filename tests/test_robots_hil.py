@@ -18,7 +18,7 @@ from host.hil_sim.robot_config import ROBOTS_DIR, load_robot
 
 pytest.importorskip("pybullet")
 
-from host.hil_sim.runner import RunConfig, run_hil  # noqa: E402
+from host.loop.runner import RunConfig, run_hil  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "build" / "host" / "fw_emu"
@@ -99,7 +99,7 @@ def test_unstable_run_stops_with_a_clear_message_and_keeps_its_log(tmp_path):
 @pytest.mark.parametrize("robot", ["planar_arm", *CHAIN])
 def test_collect_babbles_every_robot_into_a_dataset(tmp_path, robot):
     from host.hil_sim.actuation import InputSpace
-    from host.learn.collect import collect
+    from host.loop.collect import collect
     from host.learn.datasets import load_dataset, save_dataset
 
     cfg = load_robot(robot)
@@ -121,7 +121,7 @@ def test_collect_babbles_every_robot_into_a_dataset(tmp_path, robot):
 
 
 def test_collect_with_images_records_one_camera_frame_per_sample(tmp_path):
-    from host.learn.collect import collect
+    from host.loop.collect import collect
     from host.learn.datasets import load_dataset, save_dataset
 
     ds = collect(robot="six_input_arm", duration_s=1.0, trials=2, val_trials=1, images=True, progress=False)

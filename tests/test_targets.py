@@ -230,7 +230,7 @@ def test_paper_size_deepc_image_fits_the_stm32f405(tmp_path, variant):
         pytest.skip("arm-none-eabi-gcc is not installed (Debian: gcc-arm-none-eabi)")
     from host.codegen import solver_bench
     from host.codegen.deepc_artifact import train_deepc
-    from host.codegen.flash import flash
+    from host.target.flash import flash
     from host.codegen.header import write_header
 
     ds = solver_bench.babbling_dataset()

@@ -54,7 +54,7 @@ std::string hex(const uint8_t *p, size_t n)
 }
 std::string hex(const Bytes &b) { return hex(b.data(), b.size()); }
 
-// rejection reason strings of bad_frames.tsv (shared with host/link/framing.py)
+// rejection reason strings of bad_frames.tsv (shared with host/protocol/framing.py)
 sl_err_t reason_code(const std::string &r)
 {
     static const std::map<std::string, sl_err_t> m = {

@@ -299,7 +299,7 @@ class KinematicLoop(_TipFeedback):
 
 class FirmwareLoop(_TipFeedback):
     """The simulated tendon arm through the firmware (HIL): a
-    :class:`host.hil_sim.lockstep.LockstepSession` (fw_emu in lockstep with the simulator).
+    :class:`host.loop.lockstep.LockstepSession` (fw_emu in lockstep with the simulator).
     ``apply(u)`` sends the rod set-points ``input_map . u`` (``set_inputs``) and runs the
     lockstep clock ``1/rate`` s, the firmware's motor position PID driving the DC motors
     (speed-limited: ~2.5 mm/s of rod, a 1 mm step settles in ~0.42 s); ``measure()`` is the
@@ -325,7 +325,7 @@ class FirmwareLoop(_TipFeedback):
                  seed: int = 0, link: str = "serial-socket", fw_binary: str | None = None,
                  settle_min_s: float = 1.0, settle_max_s: float = 8.0, settle_tol_m: float = 2e-6,
                  spin_s: float | None = 0.0, camera: bool | None = None):
-        from host.hil_sim.lockstep import LockstepSession
+        from host.loop.lockstep import LockstepSession
 
         _check_feedback(feedback)
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):

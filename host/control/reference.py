@@ -78,7 +78,7 @@ def static_sweep(robot: str = "planar_arm", u_range=None, levels: int = 24, sett
     "output_names", ...} as lists (JSON-able), one row per visited level.
     """
     from host.errors import SoftLoopError
-    from host.hil_sim.lockstep import LockstepSession
+    from host.loop.lockstep import LockstepSession
 
     if int(levels) < 4:
         raise DataError(f"a static sweep needs at least 4 levels, got {levels}")

@@ -6,7 +6,7 @@
 
 The oracles are independent of the code under test: message payloads come from cantools
 (the DBC loaded with strict=True), CRCs from crccheck's Crc16CcittFalse, and COBS from the
-straightforward byte-by-byte encoder below (not host.link.framing). Files are written
+straightforward byte-by-byte encoder below (not host.protocol.framing). Files are written
 atomically (temporary file, then os.replace). Every file is a TSV whose first line names the
 columns; byte strings are lowercase hex without separators; ids and sequence numbers are
 decimal. See protocol/SERIAL.md, section "Test vectors".

@@ -1,6 +1,6 @@
 /* Serial framing: see frame.h and protocol/SERIAL.md.
  *
- * Rejection order (the first failing check wins; host/link/framing.py uses the same):
+ * Rejection order (the first failing check wins; host/protocol/framing.py uses the same):
  *   1. SL_ERR_COBS       0x00 inside the block, or a code byte that runs past its end
  *   2. raw length        raw < 7: TRUNCATED; raw > 15 or length byte > 8: OVERSIZE;
  *                        raw != 7 + length byte: TRUNCATED if short, OVERSIZE if long

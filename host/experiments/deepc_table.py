@@ -29,7 +29,7 @@ same time origin, scored the same way (true tip against y_ref every 10 ms over o
      full matrix's range, the "r >= rank" case of the paper's remark);
 
 3. **KMPC** (EDMD + MPC, horizon 45) and the **PCC model-based controller with feedback
-   linearisation** (:mod:`host.control.planar_baselines`), on the host, pressure set-points to
+   linearisation** (:mod:`host.experiments.planar_baselines`), on the host, pressure set-points to
    the firmware. The model-based controller runs twice: eq. 16 as printed (its integral from 0,
    the goal's denominator) and with a bumpless start (the integral preset so that its first
    command is the pressure the arm is held at), which shows how much of its error is the first
@@ -172,14 +172,14 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     """Run the comparison; write ``deepc_table.md``, ``deepc_table.json``, ``compute_time.png``,
     ``tracking.png`` into ``out_dir``; return {"rows", "goal", "paths", ...}."""
     from host.codegen.deepc_artifact import train_deepc
-    from host.codegen.flash import flash
+    from host.target.flash import flash
     from host.codegen.header import write_header
-    from host.control.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
+    from host.experiments.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
                                                run_host_tracking)
     from host.control.reference import SineReference, static_sweep, with_static_curve, workspace_from_data
-    from host.hil_sim.predictive import T_SWITCH_S, run_tracking
+    from host.loop.predictive import T_SWITCH_S, run_tracking
     from host.hil_sim.robot_config import load_robot
-    from host.learn.collect import collect
+    from host.loop.collect import collect
     from host.learn.datasets import load_dataset, save_dataset
     from host.learn.edmd import fit_edmd
     from host.learn.model import save_artifact

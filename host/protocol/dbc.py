@@ -1,7 +1,7 @@
 """The DBC codec: protocol/softloop.dbc loaded once with cantools.
 
 ``protocol/softloop.dbc`` is the single source of truth for every CAN message; nothing in the
-host re-declares a message by hand. The repository root is two levels above ``host/link``.
+host re-declares a message by hand. The repository root is two levels above ``host/protocol``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import cantools
 
-#: Repository root (``host/link`` -> ``host`` -> root).
+#: Repository root (``host/protocol`` -> ``host`` -> root).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: The DBC every transport and codec uses.
 DBC_PATH = REPO_ROOT / "protocol" / "softloop.dbc"
@@ -23,7 +23,7 @@ def _load(path: str) -> cantools.database.can.Database:
     if not p.is_file():
         raise FileNotFoundError(
             f"SoftLoop DBC not found at {p}: the host package expects protocol/softloop.dbc "
-            "two levels above host/link (run from a full checkout of the repository)"
+            "two levels above host/protocol (run from a full checkout of the repository)"
         )
     return cantools.database.load_file(str(p), database_format="dbc", strict=True)
 

@@ -201,7 +201,7 @@ def decode_frame(block: bytes, lengths: Mapping[int, int] | None = None) -> tupl
         The COBS-encoded frame.
     lengths : mapping, optional
         ``{id: length}`` of the known messages; default the DBC's
-        (:func:`host.link.dbc.message_lengths`).
+        (:func:`host.protocol.dbc.message_lengths`).
 
     Returns
     -------

@@ -44,7 +44,7 @@ def require_hash(model_meta: dict, source="the model artifact") -> int:
 
 
 class PredictiveDriver:
-    """The PREDICTIVE schedule of one run (called by :func:`host.hil_sim.runner._loop`)."""
+    """The PREDICTIVE schedule of one run (called by :func:`host.loop.runner._loop`)."""
 
     def __init__(self, header: dict, reference, tick_dt: float, t_switch_s: float = T_SWITCH_S):
         self.header = header
@@ -132,10 +132,10 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
     (its ``workspace`` gives the reference and the feed-forward; its ``hash`` must equal the
     header's and the firmware's; an artifact without a hash is refused).
     """
-    from host.codegen.flash import default_build_dir, read_header
+    from host.target.flash import default_build_dir, read_header
     from host.control.reference import SineReference
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, run_hil
+    from host.loop.runner import RunConfig, run_hil
 
     hdr = read_header(header_path)
     summ = hdr.summary()
@@ -224,7 +224,7 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
         logs["baseline"] = rb.log
     if out is not None:
         from host.fileio import write_results
-        from host.hil_sim.runner import write_json, write_log_csv
+        from host.loop.runner import write_json, write_log_csv
 
         def metrics(path):
             d = path.parent

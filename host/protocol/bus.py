@@ -4,7 +4,7 @@ Link specs (``--link``):
 
 ``slcan``, ``serial``, ``serial-socket``, ``socketcan:IFACE``
     the emulator (fw_emu) is started on that transport (slcan and serial on a pty, serial-socket
-    on a Unix-domain socket, the fastest for lockstep); see :mod:`host.link.emulator`
+    on a Unix-domain socket, the fastest for lockstep); see :mod:`host.target.emulator`
 ``can:slcan:PATH``, ``can:socketcan:IFACE``, ``can:virtual:CHANNEL``, ``serial:PATH``
     an existing device: a board, a USB-CAN adapter, or a python-can virtual bus
 """
@@ -60,17 +60,17 @@ def socketcan_available(iface: str) -> bool:
 def open_bus(transport: str, target: str) -> can.BusABC:
     """Open a python-can Bus for ``transport`` on ``target``; LinkError if it cannot."""
     if transport == "serial":
-        from host.link.serial_bus import FramedSerialBus
+        from host.protocol.serial_bus import FramedSerialBus
 
         return FramedSerialBus(target)
     if transport == "serial-socket":
-        from host.link.serial_bus import FramedSerialBus
+        from host.protocol.serial_bus import FramedSerialBus
 
         return FramedSerialBus(f"unix:{target}")
     if transport == "slcan":
         if not os.path.exists(target):
             raise LinkError(f"slcan device {target} does not exist")
-        from host.link.slcan_bus import BufferedSlcanBus
+        from host.protocol.slcan_bus import BufferedSlcanBus
 
         try:
             return BufferedSlcanBus(target, bitrate=1_000_000)

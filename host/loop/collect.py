@@ -29,10 +29,10 @@ def collect(robot: str = "planar_arm", duration_s: float = 30.0, trials: int = 4
     """
     from host.errors import SoftLoopError
     from host.hil_sim.actuation import BabbleProgram, InputSpace
-    from host.hil_sim.babble import Babble
+    from host.loop.babble import Babble
     from host.hil_sim.chain_config import ChainRobotConfig
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, run_hil
+    from host.loop.runner import RunConfig, run_hil
 
     if trials < 2 or not 1 <= val_trials < trials:
         raise SoftLoopError(f"need at least one training and one validation trial (trials={trials}, val={val_trials})")

@@ -539,7 +539,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     return res
 
 
-if __name__ == "__main__":   # python -m host.control.node_experiment OUT_DIR [--quick]
+if __name__ == "__main__":   # python -m host.experiments.node_experiment OUT_DIR [--quick]
     a = sys.argv[1:]
     r = run_node_experiment(a[0] if a and not a[0].startswith("-") else "node_out", quick="--quick" in a)
     print(r["goal"])

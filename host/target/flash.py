@@ -19,7 +19,7 @@ firmware needs must parse, the arrays' declared sizes and element counts must ma
 dimension macros, and SL_MODEL_HASH must be the FNV-1a hash of its dims and arrays (the header
 contract, host/codegen/header.py; a ROM-MPC header also needs SL_MODEL_NU_PHYS and SL_MODEL_RD).
 The firmware build runs the same check
-(``python -m host.codegen.flash check HEADER``, from firmware/CMakeLists.txt), and
+(``python -m host.target.flash check HEADER``, from firmware/CMakeLists.txt), and
 firmware/src/models/model_check.h checks the macros and sizes again at compile time.
 """
 
@@ -480,8 +480,8 @@ def format_summary(s: dict) -> str:
 # ------------------------------------------------------------------------------ the build's check
 
 def main(argv=None) -> int:
-    """``python -m host.codegen.flash check HEADER``: the check the firmware build runs."""
-    p = argparse.ArgumentParser(prog="python -m host.codegen.flash")
+    """``python -m host.target.flash check HEADER``: the check the firmware build runs."""
+    p = argparse.ArgumentParser(prog="python -m host.target.flash")
     p.add_argument("what", choices=["check"])
     p.add_argument("header", type=Path)
     a = p.parse_args(argv)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import can
 from cantools.database.errors import DecodeError
 
-from host.link.dbc import load_db
+from host.protocol.dbc import load_db
 
 
 class Codec:
@@ -18,7 +18,7 @@ class Codec:
     Parameters
     ----------
     db : cantools Database, optional
-        Defaults to :func:`host.link.dbc.load_db`.
+        Defaults to :func:`host.protocol.dbc.load_db`.
     """
 
     def __init__(self, db=None):

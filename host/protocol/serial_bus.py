@@ -1,6 +1,6 @@
 """The framed serial link as a python-can Bus: one message model, two transports.
 
-Frames are COBS + CRC-16 (``protocol/SERIAL.md``, :mod:`host.link.framing`); the port is
+Frames are COBS + CRC-16 (``protocol/SERIAL.md``, :mod:`host.protocol.framing`); the port is
 opened and configured with pyserial (raw, no flow control). Every frame is sent as
 ``0x00 COBS(raw) 0x00``; malformed frames are counted in ``rejected`` (per reason) and dropped,
 never delivered, and the noise among them in ``resync``.
@@ -18,7 +18,7 @@ import can
 import serial
 
 from host.errors import LinkError
-from host.link.framing import FrameStream, encode_frame
+from host.protocol.framing import FrameStream, encode_frame
 
 
 class FramedSerialBus(can.BusABC):

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from host.errors import EmulatorError
-from host.link.dbc import REPO_ROOT
+from host.protocol.dbc import REPO_ROOT
 
 #: Where ``make firmware`` builds the emulator.
 DEFAULT_FW_EMU = REPO_ROOT / "build" / "host" / "fw_emu"

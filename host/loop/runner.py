@@ -27,10 +27,10 @@ import can
 
 from host.errors import FirmwareRebooted, LinkError, SoftLoopError
 from host.fileio import atomic_file, save_figure
-from host.link.bus import open_bus, parse_link
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus, parse_link
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
 from host.hil_sim.errors import SimulationUnstableError
 
@@ -60,7 +60,7 @@ class RunConfig:
     images: bool = False  # with sample_hz: also render a camera frame at every sample (robots with a camera)
     sim_factory: Callable | None = None  # (cfg, seed) -> simulator; default: the robot's own
     fw_binary: str | None = None  # fw_emu to start (default: build/host/fw_emu; a model image for predictive runs)
-    driver: object | None = None  # host.hil_sim.predictive.PredictiveDriver: the PREDICTIVE-mode schedule
+    driver: object | None = None  # host.loop.predictive.PredictiveDriver: the PREDICTIVE-mode schedule
 
 
 @dataclass
@@ -172,7 +172,7 @@ def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
     """Put one corrupted MODE_CMD VENT frame on the link (it must be counted and ignored)."""
     msg = codec.encode("MODE_CMD", MODE=1)
     if transport in ("serial", "serial-socket"):
-        from host.link.framing import cobs_encode, crc16_ccitt_false
+        from host.protocol.framing import cobs_encode, crc16_ccitt_false
 
         raw = bytes([1, 0xEE, msg.arbitration_id >> 8, msg.arbitration_id & 0xFF, len(msg.data)]) + bytes(msg.data)
         crc = crc16_ccitt_false(raw) ^ 0x5A5A  # wrong CRC
@@ -269,7 +269,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
 
             program = DefaultProgram(cfg)
         else:
-            from host.hil_sim.program import StepSine
+            from host.loop.program import StepSine
 
             program = StepSine(n)
     mocap_every = max(1, int(round(1.0 / (cfg.mocap.rate_hz * dt))))

@@ -1,6 +1,6 @@
 """A step-by-step lockstep HIL session, for host-side feedback controllers.
 
-:func:`host.hil_sim.runner.run_hil` runs a whole program (set-points as a function of time).
+:func:`host.loop.runner.run_hil` runs a whole program (set-points as a function of time).
 A controller on the host that reads the robot's measurement and decides the next set-points
 (a Jacobian controller, Koopman MPC, a model-based controller) needs the loop turned inside
 out: the host advances the lockstep clock by one control period at a time and sees the
@@ -26,12 +26,12 @@ from __future__ import annotations
 import math
 
 from host.errors import FirmwareRebooted, LinkError, SoftLoopError
-from host.link.bus import open_bus, parse_link
-from host.link.codec import Codec
-from host.link.emulator import Emulator
-from host.link.firmware import FirmwareLink
+from host.protocol.bus import open_bus, parse_link
+from host.protocol.codec import Codec
+from host.target.emulator import Emulator
+from host.target.firmware import FirmwareLink
 
-from host.hil_sim.runner import HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS
+from host.loop.runner import HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS
 
 __all__ = ["LockstepSession"]
 
@@ -51,7 +51,7 @@ class LockstepSession:
                  fw_binary: str | None = None, spin_s: float | None = 0.0):
         from host.hil_sim.actuation import InputSpace
         from host.hil_sim.robot_config import load_robot
-        from host.hil_sim.runner import firmware_params, make_sim, quiet_c_output, upload_params
+        from host.loop.runner import firmware_params, make_sim, quiet_c_output, upload_params
 
         with quiet_c_output():
             import host.hil_sim.planar_arm  # noqa: F401  (pybullet's banner, queued at import)

@@ -48,7 +48,7 @@ def run_inputs(U: np.ndarray, dt: float, robot: str = "six_input_arm", link: str
                seed: int = 0, progress: bool = False):
     """Run U through the firmware in lockstep; returns (frames (T, H, W) uint8, metrics)."""
     from host.hil_sim.robot_config import load_robot
-    from host.hil_sim.runner import RunConfig, run_hil
+    from host.loop.runner import RunConfig, run_hil
 
     cfg = load_robot(robot)
     if getattr(cfg, "camera", None) is None:

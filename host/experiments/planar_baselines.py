@@ -1,5 +1,5 @@
 r"""The DeePC paper's two benchmark controllers (seeds/004, section IV-B) on the planar arm, run
-on the host against fw_emu in lockstep (:class:`host.hil_sim.lockstep.LockstepSession`): the
+on the host against fw_emu in lockstep (:class:`host.loop.lockstep.LockstepSession`): the
 host reads the motion-capture tip, decides the chamber pressure and sends it as the firmware's
 pressure set-point, as the paper's host PC does over ROS.
 
@@ -293,7 +293,7 @@ def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, 
     time origin, as in the firmware's DeePC runs) the arm is held at the feed-forward of the
     reference's start.
     """
-    from host.hil_sim.lockstep import LockstepSession
+    from host.loop.lockstep import LockstepSession
 
     if kind not in ("kmpc", "pcc"):
         raise SoftLoopError(f"unknown host controller kind {kind!r}")

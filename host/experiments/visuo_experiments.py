@@ -5,7 +5,7 @@ Each shape experiment: build targets (a held-out frame, a drawn PNG shape, a tip
 sequence of shapes at given times, obstacles), optimise piecewise-linear inputs on the learned
 model by dual annealing (:mod:`host.control.visuo_control`), then close the loop: the inputs go
 to the firmware as a pressure set-point sequence in lockstep with the simulator
-(:func:`host.hil_sim.visuo_loop.run_inputs`) and the camera's frames are scored against the same
+(:func:`host.loop.visuo_loop.run_inputs`) and the camera's frames are scored against the same
 target. The table: target, predicted MSE (the model's, thresholded), achieved MSE (the
 simulator's), time to optimise; PNGs of target, prediction and result.
 """
@@ -102,7 +102,7 @@ def _drawn_shape(path: Path, n: int, sideways: float) -> Path:
 
 def _close_loop(opts, model, res, target, obstacles, name, out: Path):
     from host.control.visuo_control import compare_run, plot_target_prediction_result
-    from host.hil_sim.visuo_loop import run_inputs
+    from host.loop.visuo_loop import run_inputs
     from host.learn.visuo import prepare_images
 
     real = None
@@ -256,7 +256,7 @@ def run_visuo_experiment(name: str, opts: ExperimentOptions) -> dict:
 def _analysis(opts, model, out: Path) -> dict:
     """The decay and limit-cycle analyses, model against simulator."""
     from host.control.visuo_control import markdown_table, write_rows_json
-    from host.hil_sim.visuo_loop import decay_sequences, run_inputs
+    from host.loop.visuo_loop import decay_sequences, run_inputs
     from host.learn import visuo_analysis as va
     from host.learn.visuo import prepare_images
 

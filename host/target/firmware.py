@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import can
 
 from host.errors import FirmwareRebooted, LinkError, LockstepTimeout
-from host.link.codec import Codec
+from host.protocol.codec import Codec
 
 #: MODE_CMD resent at most this often by FirmwareLink.keep_mode
 MODE_RESEND_LIMIT = 5
@@ -358,7 +358,7 @@ class FirmwareLink:
             The expected SL_MODEL_HASH (int, or text such as ``"0x3E986345"``), or a dict with
             ``hash`` and optionally ``nu``, ``ny``, ``nx`` (an artifact's meta, the summary of
             ``softloop codegen`` / ``softloop flash`` with its ``dims``, or a
-            :class:`~host.codegen.flash.ModelHeader`'s ``summary()``).
+            :class:`~host.target.flash.ModelHeader`'s ``summary()``).
         timeout : float
             Wall seconds to wait for a MODEL_INFO (the firmware sends one at boot and every
             1000 ms), when none has been received yet.
