@@ -10,8 +10,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from host.learn.datasets import Dataset, Trial
-from host.learn.deepc import (OSQP_SETTINGS, DeePC, IncrementalDeePC, check_persistency, deepc_data,
-                              estimate_order, hankel, incremental_data, svd_reduce)
+from host.control.deepc import OSQP_SETTINGS, DeePC, IncrementalDeePC
+from host.learn.deepc import check_persistency, deepc_data, estimate_order, hankel, incremental_data, svd_reduce
 from host.learn.errors import DataError, ModelError, NotPersistentlyExcitingError
 from host.learn.lti import DiscreteLTI
 
@@ -292,7 +292,7 @@ def exact_deepc(ctl, u_ini, y_ini, y_ref, u_prev=None, guesses=(), y_bounds=True
                                      "grad_u": -(C[act].T @ lam)[c:]}
 
 
-#: the OSQP settings of the condensed solve (host.learn.deepc.OSQP_SETTINGS): its termination test
+#: the OSQP settings of the condensed solve (host.control.deepc.OSQP_SETTINGS): its termination test
 EPS_ABS, EPS_REL = OSQP_SETTINGS["eps_abs"], OSQP_SETTINGS["eps_rel"]
 
 

@@ -12,12 +12,12 @@ M_ref (N p, N p) (y = M U + M_ini z_ini + M_ref y_ref), and the data matrix's si
 The meta has the dimensions under the header's names (nu, ny, nx, t_ini, horizon, qp_n, qp_m),
 dt, units, channel names, the DeePC settings and the contract's hash (over the float32 arrays).
 
-The offset-free DeePC (``incremental=True``, :class:`host.learn.deepc.IncrementalDeePC`) adds
+The offset-free DeePC (``incremental=True``, :class:`host.control.deepc.IncrementalDeePC`) adds
 F_prev (N m, m) to the contract's arrays and M_prev (N p, m) to the host's (its q and prediction
 take u_prev; z_ini holds increments and y_ref enters less y(t-1)); its meta has ``incremental``
 1, which the header's hash covers.
 
-The condensed QP of :meth:`host.learn.deepc.DeePC.condense` is already in the contract's
+The condensed QP of :meth:`host.control.deepc.DeePC.condense` is already in the contract's
 convention (1/2 U^T H U + q^T U; z_ini = [u_ini; y_ini], time-major; U and y_ref time-major);
 its ``A_con`` stacks [I (box); D (rate)], and the box rows are the contract's u_min / u_max
 bounds on U, so the contract's A_con is D alone, and its bounds are per input (m,), not per step.
@@ -29,7 +29,8 @@ import numpy as np
 
 from host.codegen.header import INFTY, model_hash
 from host.learn.datasets import Dataset
-from host.learn.deepc import DeePC, IncrementalDeePC, deepc_data, incremental_data, truncate_columns
+from host.control.deepc import DeePC, IncrementalDeePC
+from host.learn.deepc import deepc_data, incremental_data, truncate_columns
 from host.learn.errors import DataError, ModelError
 from host.learn.model import ARTIFACT_VERSION
 
@@ -96,7 +97,7 @@ def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: f
     n : int or None         state dimension for the persistency check (order T_ini + N + n)
     truncate : int or None  keep only the first ``truncate`` Hankel columns (plain truncation, the
                             paper's comparison for the SVD reduction; not with r)
-    incremental : bool      the offset-free DeePC (host.learn.deepc.IncrementalDeePC): the same
+    incremental : bool      the offset-free DeePC (host.control.deepc.IncrementalDeePC): the same
                             problem on the input and output increments; the header then has
                             SL_MODEL_DEEPC_INCREMENTAL 1 and the array F_prev
 

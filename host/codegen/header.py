@@ -20,7 +20,7 @@ Arrays, in header (and hash) order, with their shapes:
 ``SL_MODEL_HASH`` is FNV-1a 32-bit over the little-endian bytes of the dimensions NU, NY, NX,
 T_INI, HORIZON, QP_N, QP_M as uint32, then every array as float32 in the order above.
 
-Offset-free DeePC (``incremental`` 1 in the artifact's meta; host.learn.deepc.IncrementalDeePC)
+Offset-free DeePC (``incremental`` 1 in the artifact's meta; host.control.deepc.IncrementalDeePC)
 defines ``SL_MODEL_DEEPC_INCREMENTAL 1u`` and one more array, and its linear term is::
 
     q = F_ini z_d + F_ref (y_ref - 1 (x) y(t-1)) + F_prev u_prev
@@ -578,7 +578,7 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
     ]
     if inc:
         L += [
-            "/* QP solved every predictive step (offset-free DeePC condensed; see host/learn/deepc.py,",
+            "/* QP solved every predictive step (offset-free DeePC condensed; see host/control/deepc.py,",
             " * IncrementalDeePC): the paper's DeePC on the increments du(k) = u(k) - u(k-1), dy(k) = y(k) - y(k-1),",
             " * posed in the absolute inputs U:",
             " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref (y_ref - y(t-1) tiled) + F_prev u_prev",
@@ -591,7 +591,7 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
         ]
     else:
         L += [
-            "/* QP solved every predictive step (DeePC condensed; see host/learn/deepc.py):",
+            "/* QP solved every predictive step (DeePC condensed; see host/control/deepc.py):",
             " *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref",
             " *   z_ini = [u_ini; y_ini]: u_ini = u(t-T_ini) .. u(t-1) stacked time-major (T_ini*NU), then",
             " *           y_ini = y(t-T_ini) .. y(t-1) stacked time-major (T_ini*NY)",

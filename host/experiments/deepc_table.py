@@ -522,7 +522,7 @@ def markdown(res: dict) -> str:
                    f"{_f(r.get('fw_iterations_mean'), 1)} | {_f(r.get('uncondensed_ms'), 1)} | {'; '.join(notes)} |")
     out += ["", f"**Goal**: {res['goal']['text']}", "",
             "Offset-free DeePC: the same problem (weights, regularisers, sizes) on the input and output "
-            "increments (host.learn.deepc.IncrementalDeePC, header flag SL_MODEL_DEEPC_INCREMENTAL). At rest it "
+            "increments (host.control.deepc.IncrementalDeePC, header flag SL_MODEL_DEEPC_INCREMENTAL). At rest it "
             "predicts rest at any operating point, so the arm's curved static map leaves no steady offset, "
             "which the paper's linear predictor of the absolute signals keeps where its static line is off the curve.", "",
             "fw QP iters/step: the firmware solver's ADMM iterations (0: its active-set step solved the "
