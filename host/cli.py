@@ -675,7 +675,7 @@ def cmd_train(args) -> int:
         raise SoftLoopError(f"model artifacts end in .npz (got --out {args.out})")
     check_target(args.out)
     if args.method == "rom-mpc":
-        from host.codegen.rom_artifact import cmd_train_rom
+        from host.commands.train_rom import cmd_train_rom
 
         return cmd_train_rom(args)
     if args.method != "deepc":  # pragma: no cover - argparse restricts choices
@@ -885,7 +885,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--time-limit", type=POS_FLOAT, default=None, metavar="S",
                    help="visuo: stop after the epoch that passes S wall seconds (not reproducible across machines)")
     v.add_argument("--no-progress", action="store_true", help="visuo: no progress bar")
-    from host.codegen.rom_artifact import add_train_rom_args
+    from host.commands.train_rom import add_train_rom_args
 
     add_train_rom_args(t)
     t.set_defaults(fn=cmd_train)

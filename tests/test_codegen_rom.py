@@ -22,7 +22,8 @@ from host.target.flash import FlashError, read_header
 from host.codegen.header import (ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, CodegenError, fnv1a32, model_hash,
                                  parse_header_arrays, parse_header_macros, render_header, validate_artifact,
                                  write_header)
-from host.codegen.rom_artifact import (add_train_rom_args, auto_cost_scale, cmd_train_rom, parse_pairs,
+from host.commands.train_rom import add_train_rom_args, cmd_train_rom
+from host.codegen.rom_artifact import (auto_cost_scale, parse_pairs,
                                        rom_artifact, train_rom)
 from host.control.rom_mpc import antagonistic_map
 from host.learn.datasets import save_dataset

@@ -24,7 +24,8 @@ import pytest
 import scipy.sparse as sp
 
 from host.target import flash as flash_mod
-from host.codegen.default import DEFAULT_HEADER, plant
+from host.codegen.default import DEFAULT_HEADER
+from host.learn.synthetic import plant
 from host.errors import SoftLoopError
 from host.protocol.bus import open_bus
 from host.protocol.codec import Codec

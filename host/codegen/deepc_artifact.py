@@ -29,15 +29,12 @@ import numpy as np
 
 from host.codegen.header import INFTY, model_hash
 from host.learn.datasets import Dataset
-from host.control.deepc import DeePC, IncrementalDeePC
-from host.learn.deepc import deepc_data, incremental_data, truncate_columns
+from host.control.deepc import PAPER_DEFAULTS, IncrementalDeePC, fit_deepc
+from host.learn.datasets import select_outputs
 from host.learn.errors import DataError, ModelError
 from host.learn.model import ARTIFACT_VERSION
 
 __all__ = ["PAPER_DEFAULTS", "DEMO_DEEPC", "select_outputs", "train_deepc", "deepc_artifact"]
-
-#: DeePC paper, section IV-C (weights in the units of its data)
-PAPER_DEFAULTS = dict(T_ini=30, N=45, r=200, lambda_y=1000.0, lambda_g=300.0, Q=0.1, R=1e-5)
 
 #: the demo's DeePC: the paper's sizes (T_ini 30, N 45, r 200, 8 Hz, u in [0, 90 psi]) and its
 #: weights in SI units (Q 0.1 per mm^2 = 1e5 per m^2, R 1e-5 per psi^2 = 2.1e-13 per Pa^2,
@@ -48,98 +45,15 @@ DEMO_DEEPC = dict(sample_hz=8.0, trials=5, duration_s=60.0, t_ini=30, horizon=45
                   r_weight="2.1e-7", lambda_y=1e15, lambda_g=3e8, u_min="0", u_max="620528")
 
 
-def select_outputs(ds: Dataset, outputs) -> list[int]:
-    """Output channel indices from names or indices (None: all)."""
-    if outputs is None:
-        return list(range(ds.p))
-    idx = []
-    for o in outputs:
-        o = str(o).strip()
-        if o in ds.output_names:
-            idx.append(ds.output_names.index(o))
-        elif o.lstrip("-").isdigit() and 0 <= int(o) < ds.p:
-            idx.append(int(o))
-        else:
-            raise DataError(f"unknown output {o!r}: the dataset's outputs are {ds.output_names or list(range(ds.p))} "
-                            f"(names or indices 0..{ds.p - 1})")
-    if len(set(idx)) != len(idx):
-        raise DataError(f"output(s) given twice: {outputs}")
-    return idx
-
-
-def _per_channel(v, k: int, name: str) -> np.ndarray:
-    a = np.asarray(v, dtype=float).reshape(-1)
-    if a.size == 1:
-        a = np.full(k, float(a[0]))
-    if a.shape != (k,):
-        raise ModelError(f"{name} must be one value or {k} values (one per channel), got {a.size}")
-    if not np.all(np.isfinite(a)):
-        raise ModelError(f"{name} must be finite, got {a.tolist()}")
-    return a
-
-
 def train_deepc(ds: Dataset, T_ini: int = 30, N: int = 45, r="auto", lambda_y: float = 1000.0,
                 lambda_g: float = 300.0, Q=0.1, R=1e-5, u_min=None, u_max=None, du_max=None, outputs=None,
                 n: int | None = None, truncate: int | None = None, incremental: bool = False):
-    """DeePC from the training trials of ``ds``; returns (artifact, controller).
-
-    Parameters
-    ----------
-    ds : Dataset
-    T_ini, N : int          past and future lengths
-    r : "auto", int or None SVD reduction to r columns; "auto": 200 (the paper) when the data
-                            matrix has more than 200 rows and columns, else none; None / 0: none
-    lambda_y, lambda_g : float > 0
-    Q : scalar or (p,)      output weight;  R : scalar or (m,) input weight
-    u_min, u_max : scalar, (m,) or None (None: the training inputs' range)
-    du_max : scalar, (m,) or None (no rate limit)
-    outputs : list of names / indices or None (all)
-    n : int or None         state dimension for the persistency check (order T_ini + N + n)
-    truncate : int or None  keep only the first ``truncate`` Hankel columns (plain truncation, the
-                            paper's comparison for the SVD reduction; not with r)
-    incremental : bool      the offset-free DeePC (host.control.deepc.IncrementalDeePC): the same
-                            problem on the input and output increments; the header then has
-                            SL_MODEL_DEEPC_INCREMENTAL 1 and the array F_prev
-
-    Raises NotPersistentlyExcitingError (too little / too poor data, with the ranks), ModelError.
-    """
-    train = ds.train
-    if not train:
-        raise DataError("the dataset has no training trials")
-    oi = select_outputs(ds, outputs)
-    trials = [(tr.u, tr.y[:, oi]) for tr in train]
-    m, p = ds.m, len(oi)
-    data = (incremental_data if incremental else deepc_data)(trials, T_ini, N, n=n)
-    rows, cols = data.H.shape
-    r_given = r
-    if truncate is not None:
-        if r not in (None, 0, "auto"):
-            raise ModelError("truncation and SVD reduction are alternatives: give --truncate or --r, not both")
-        data = truncate_columns(data, truncate)
-        r = None
-    if r == "auto":
-        r = PAPER_DEFAULTS["r"] if min(rows, cols) > PAPER_DEFAULTS["r"] else None
-    elif r is not None and int(r) == 0:
-        r = None
-    u_all = np.vstack([tr.u for tr in train])
-    lo = u_all.min(axis=0) if u_min is None else _per_channel(u_min, m, "u_min")
-    hi = u_all.max(axis=0) if u_max is None else _per_channel(u_max, m, "u_max")
-    dmax = None if du_max is None else _per_channel(du_max, m, "du_max")
-    ctl = (IncrementalDeePC if incremental else DeePC)(data, T_ini, N, Q=Q, R=R, lambda_y=lambda_y,
-                                                       lambda_g=lambda_g, u_min=lo, u_max=hi, du_max=dmax,
-                                                       r=None if r is None else int(r))
-    settings = {"T_ini": int(T_ini), "N": int(N), "r": None if r is None else int(r),
-                "r_requested": r_given if r_given in (None, "auto") else int(r_given),
-                "lambda_y": float(lambda_y), "lambda_g": float(lambda_g),
-                "Q": np.asarray(Q, dtype=float).tolist(), "R": np.asarray(R, dtype=float).tolist(),
-                "u_min": lo.tolist(), "u_max": hi.tolist(), "du_max": None if dmax is None else dmax.tolist(),
-                "n_check": n, "truncate": None if truncate is None else int(truncate)}
-    if incremental:
-        settings["incremental"] = True
-    extra = {"hankel_rows": int(rows), "hankel_columns": int(cols), "trial_columns": data.trial_columns,
-             "train_trials": len(train), "output_index": oi,
-             "pe_rank": None if data.pe is None else int(data.pe["rank"])}
-    return deepc_artifact(ctl, ds, settings, oi, extra), ctl
+    """DeePC from the training trials of ``ds`` (:func:`host.control.deepc.fit_deepc`, same
+    parameters) and its model artifact; returns (artifact, controller)."""
+    ctl, settings, extra = fit_deepc(ds, T_ini=T_ini, N=N, r=r, lambda_y=lambda_y, lambda_g=lambda_g, Q=Q, R=R,
+                                     u_min=u_min, u_max=u_max, du_max=du_max, outputs=outputs, n=n,
+                                     truncate=truncate, incremental=incremental)
+    return deepc_artifact(ctl, ds, settings, extra["output_index"], extra), ctl
 
 
 def deepc_artifact(ctl, ds: Dataset, settings: dict, output_index=None, extra=None) -> dict:

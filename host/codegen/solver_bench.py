@@ -39,8 +39,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from host.codegen.deepc_artifact import train_deepc
-from host.codegen.default import babble, simulate
-from host.codegen.default import plant as default_plant
+from host.learn.synthetic import babble, simulate
+from host.learn.synthetic import plant as default_plant
 from host.codegen.header import write_header
 from host.learn.datasets import Dataset, Trial
 

@@ -315,3 +315,22 @@ def load_dataset(path: str | Path) -> Dataset:
     if path.suffix == ".npz":
         return _load_npz(path)
     raise DataError(f"{path}: unknown dataset format (use a .npz SoftLoop dataset or the soft arm's .mat)")
+
+
+def select_outputs(ds: Dataset, outputs) -> list[int]:
+    """Output channel indices from names or indices (None: all)."""
+    if outputs is None:
+        return list(range(ds.p))
+    idx = []
+    for o in outputs:
+        o = str(o).strip()
+        if o in ds.output_names:
+            idx.append(ds.output_names.index(o))
+        elif o.lstrip("-").isdigit() and 0 <= int(o) < ds.p:
+            idx.append(int(o))
+        else:
+            raise DataError(f"unknown output {o!r}: the dataset's outputs are {ds.output_names or list(range(ds.p))} "
+                            f"(names or indices 0..{ds.p - 1})")
+    if len(set(idx)) != len(idx):
+        raise DataError(f"output(s) given twice: {outputs}")
+    return idx
