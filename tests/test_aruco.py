@@ -231,7 +231,7 @@ def test_tracker_rejects_bad_arguments(kw, match):
 
 def test_marker_on_the_planar_arm_tip(tmp_path, monkeypatch):
     """The simulator use: the marker kept on the tip link's -y face each frame, as it bends."""
-    from host.hil_sim.planar_arm import PlanarArmSim
+    from host.hil_sim.chain import ChainSim as PlanarArmSim  # the planar arm: a one-segment chain
 
     monkeypatch.setenv("SOFTLOOP_CACHE", str(tmp_path))
     with PlanarArmSim("planar_arm") as sim:

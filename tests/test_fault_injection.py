@@ -21,7 +21,7 @@ import time
 import pytest
 
 from host.cli import _print_run
-from host.hil_sim.planar_arm import PlanarArmSim
+from host.hil_sim.chain import ChainSim as PlanarArmSim  # the planar arm: a one-segment chain
 from host.hil_sim.robot_config import load_robot
 from host.loop.runner import HEARTBEAT_PERIOD_TICKS, RunConfig, quiet_c_output, run_hil
 from host.protocol.bus import open_bus

@@ -21,7 +21,7 @@ from host.hil_sim.pneumatics import (
     orifice_mass_flow,
     pa_to_counts,
 )
-from host.hil_sim.planar_arm import PlanarArmSim, SimulationUnstableError
+from host.hil_sim.chain import ChainSim, SimulationUnstableError, make_simulator
 from host.hil_sim.robot_config import (
     ROBOTS_DIR,
     RobotConfigError,
@@ -339,7 +339,7 @@ def test_sensor_noise_statistics(cfg):
 
 @pytest.fixture
 def sim(cfg):
-    with PlanarArmSim(cfg, seed=0) as s:
+    with make_simulator(cfg, seed=0) as s:
         yield s
 
 
@@ -466,7 +466,7 @@ def test_uniform_moment_gives_constant_curvature(sim, cfg):
 def test_chamber_spanning_part_of_the_arm_bends_only_its_joints(cfg):
     chambers = (dataclasses.replace(cfg.chambers[0], joints=(5, 9)), cfg.chambers[1])
     part = dataclasses.replace(cfg, chambers=chambers)
-    with PlanarArmSim(part) as s:
+    with make_simulator(part) as s:
         s.set_gravity(False)
         _fill_smoothly(s, 0)
         _run(s, 0.5)
@@ -481,7 +481,7 @@ def test_chambers_bend_in_opposite_directions_growing_with_pressure(cfg):
     deflections = {}
     for chamber in (0, 1):
         xs = []
-        with PlanarArmSim(cfg, seed=0) as s:
+        with make_simulator(cfg, seed=0) as s:
             for target in (100e3, 250e3, 400e3):
                 _pressurise(s, chamber, target)
                 _run(s, 1.0)
@@ -499,7 +499,7 @@ def test_chambers_bend_in_opposite_directions_growing_with_pressure(cfg):
 def test_same_seed_same_run_different_seed_different_noise(cfg):
     def run(seed):
         counts, tips, mocap = [], [], []
-        with PlanarArmSim(cfg, seed=seed) as s:
+        with make_simulator(cfg, seed=seed) as s:
             for k in range(600):
                 counts.append(s.sensor_counts())
                 on = s.dt if (k % 10) < 4 else 0.0
@@ -517,7 +517,7 @@ def test_same_seed_same_run_different_seed_different_noise(cfg):
 
 
 def test_mocap_noise_level(cfg):
-    with PlanarArmSim(cfg, seed=2) as s:
+    with make_simulator(cfg, seed=2) as s:
         x0, z0 = s.tip_position()
         m = np.array([s.mocap() for _ in range(4000)])
     assert m[:, 0].mean() == pytest.approx(x0, abs=3e-5)
@@ -525,7 +525,7 @@ def test_mocap_noise_level(cfg):
 
 
 def test_unstable_state_raises(cfg):
-    with PlanarArmSim(cfg) as s:
+    with make_simulator(cfg) as s:
         s.set_gravity(False)
         s.apply_tip_force(50.0, 0.0)                     # far beyond any pneumatic load
         with pytest.raises(SimulationUnstableError, match=r"t = \d+\.\d+ s: joint \d+ "):
@@ -537,12 +537,83 @@ def test_too_fine_chain_for_the_tick_is_refused(cfg):
     chambers = tuple(dataclasses.replace(c, joints=(0, 29)) for c in cfg.chambers)
     bad = dataclasses.replace(cfg, arm=arm, chambers=chambers)
     with pytest.raises(RobotConfigError, match=r"arm\.n_links .*unstable"):
-        PlanarArmSim(bad)
+        make_simulator(bad)
 
 
 def test_close_disconnects(cfg):
-    with PlanarArmSim(cfg) as s:
+    with make_simulator(cfg) as s:
         cid = s.client_id
         assert p.isConnected(physicsClientId=cid)
     assert not p.isConnected(physicsClientId=cid)
     s.close()                                            # idempotent
+
+
+# --------------------------------------------------------------------------- one simulator
+
+
+UNIFORM_METHODS = ("step", "sensor_counts", "encoder_counts", "pressures_pa", "channel_values", "tip_position",
+                   "tip_pose", "outputs", "mocap", "joint_state", "state", "state_names", "centerline", "imu",
+                   "base_position", "render", "apply_tip_force", "set_gravity", "set_chamber_pressures", "close")
+
+
+@pytest.mark.parametrize("robot", ["planar_arm", "eight_chamber_arm", "tendon_arm"])
+def test_every_robot_is_one_simulator_with_one_interface(robot):
+    """The planar arm (a one-segment planar chain) and the chain robots come from the same class
+    and answer the same interface, so a caller needs no test of which robot it has."""
+    cfg = load_robot(robot)
+    with make_simulator(cfg, seed=0) as s:
+        assert type(s) is ChainSim
+        for name in UNIFORM_METHODS:
+            assert callable(getattr(s, name)), name
+        assert s.dt == cfg.sim.dt_s and s.time == 0.0
+        assert s.n_chambers == s.n_channels == len(s.channel_names)
+        assert s.actuator in ("pneumatic", "motor") and s.camera is None and s.marker is None
+        zeros = [0.0] * s.n_channels
+        s.step(zeros, zeros)
+        assert s.time == pytest.approx(s.dt)
+        assert len(s.sensor_counts()) == s.n_channels and len(s.pressures_pa()) == s.n_channels
+        assert len(s.encoder_counts()) == (s.n_channels if s.actuator == "motor" else 0)
+        assert len(s.tip_position()) == len(s.tip_axes)
+        assert len(s.mocap()) == len(s.outputs()) == len(s.output_names)
+        q, qd = s.joint_state()
+        assert len(q) == len(qd) == s.n_dof
+        assert len(s.state()) == len(s.state_names()) >= 2 * s.n_dof
+        assert s.state()[:2 * s.n_dof] == q + qd
+        assert len(s.imu()) == len(getattr(cfg, "imus", ()))
+        assert len(s.base_position()) == 3 and len(s.tip_pose()[0]) == 3
+        assert len(s.centerline()) >= 3
+        assert len(s.natural_frequencies_hz) == s.n_dof and s.damping_alpha >= 0.0
+        with pytest.raises(ValueError, match="has no \\[camera\\]"):
+            s.render()
+        s.apply_tip_force(0.0, 0.0)
+        s.apply_tip_force(0.0, 0.0, 0.0)
+        s.set_gravity(True)
+
+
+def test_the_planar_arm_answers_the_chain_interface_in_its_plane(cfg):
+    with make_simulator(cfg, seed=0) as s:
+        assert s.tip_axes == ("x", "z") and s.actuator == "pneumatic" and not s.implicit
+        assert s.output_names == cfg.robot.outputs and s.channel_names == ("plus_x", "minus_x")
+        n = cfg.arm.n_links
+        assert s.state_names() == [f"q{j}" for j in range(n)] + [f"qd{j}" for j in range(n)]
+        _pressurise(s, 0, 200e3)
+        _run(s, 0.2)
+        q, qd = s.joint_state()
+        assert s.state() == q + qd and max(abs(v) for v in qd) > 0
+        x, z = s.tip_position()
+        assert s.outputs() == [x, z]
+        pos, _ = s.tip_pose()                                   # PyBullet's kinematics, 3-D
+        assert pos[0] == pytest.approx(x, abs=1e-6) and pos[2] == pytest.approx(z, abs=1e-6)
+        assert abs(pos[1]) < 1e-9
+        assert s.base_position() == (0.0, 0.0, 0.0) and s.imu() == [] and s.encoder_counts() == []
+        s.set_chamber_pressures([0.0, 0.0])
+        assert s.pressures_pa() == [0.0, 0.0]
+        with pytest.raises(ValueError, match="needs 2 pressures"):
+            s.set_chamber_pressures([0.0])
+
+
+def test_make_simulator_takes_a_name_and_refuses_what_is_no_robot():
+    with make_simulator("planar_arm") as s:
+        assert s.cfg.robot.name == "planar_arm"
+    with pytest.raises(TypeError, match="needs a robot config"):
+        make_simulator(42)

@@ -206,7 +206,7 @@ class Camera:
     Parameters
     ----------
     client_id : int
-        The PyBullet client (e.g. ``PlanarArmSim.client_id``). The camera does not own it.
+        The PyBullet client (e.g. ``ChainSim.client_id``). The camera does not own it.
     cfg : CameraConfig, optional
         Default ``CameraConfig()``.
     seed : int

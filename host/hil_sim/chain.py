@@ -1,21 +1,26 @@
-"""Chain robots in PyBullet: segments of rigid links with spring-damper joints (SoMo-style),
-pneumatic chambers or lead-screw motors with rods, water drag, motion capture, IMUs, a camera.
+"""The robots in PyBullet: one chain simulator for every robot file. A robot is a chain of
+segments of rigid links with spring-damper joints (SoMo-style), with pneumatic chambers or
+lead-screw motors with rods, water drag, motion capture, IMUs, a camera. The planar arm (the
+``robot_config`` schema, the robot of the DeePC paper) is a one-segment planar chain.
+
+Use :func:`make_simulator` (or :class:`ChainSim`) for any loaded robot config.
 
 Discretisation
 --------------
 Segment ``s`` (length ``L_s``, ``n_s`` links, cell ``l_s = L_s / n_s``) has its joints ("nodes") at
-arc lengths ``(i + 1/2) l_s`` from its start (the midpoint rule of the planar arm, whose static
-tip deflection converges to Euler-Bernoulli as O(1/n^2)); rigid links join consecutive nodes, a
-stub joins the base to the first node and the last link ends at the tip. Each node has:
+arc lengths ``(i + 1/2) l_s`` from its start (the midpoint rule, whose static tip deflection
+converges to Euler-Bernoulli as O(1/n^2): ``F L^3/(3 E I) (1 - 1/(4 n^2))``, -0.25 % at n = 10);
+rigid links join consecutive nodes, a stub joins the base to the first node and the last link
+ends at the tip. Each node has:
 
 - ``bending = "planar"``: one revolute joint about -y (q > 0 bends toward +x of the link frame);
 - ``bending = "3d"``: that joint and a second one about +x (q > 0 bends toward +y), with a tiny
   gimbal link between them;
 - ``extensible``: first a prismatic joint along the link axis (q > 0 lengthens).
 
-Joint stiffness ``k = E I / l_s`` per bending joint and ``n_s k_axial`` per prismatic joint (the
-segment's spring rate, springs in series); damping from ``joint_damping_nms_per_rad`` (and
-``axial_damping_ns_per_m``).
+Joint stiffness ``k = E I / l_s`` per bending joint (the bending stiffness of the ``l_s``-long beam
+cell centred on the node) and ``n_s k_axial`` per prismatic joint (the segment's spring rate,
+springs in series); damping from ``joint_damping_nms_per_rad`` (and ``axial_damping_ns_per_m``).
 
 Actuators: a chamber with blocked moment ``k_b`` (N m/Pa) pushing its segment toward the direction
 ``phi = direction_deg + twist_deg`` applies ``k_b p (cos phi, sin phi)`` on the (x, y) bending
@@ -27,6 +32,19 @@ the joint torques ``-G^T k_rod (G q - x)`` and the force ``k_rod (G q - x)`` on 
 carriage. Each motor is a DC motor (R, K_t = K_e, rotor inertia J, gear N, lead-screw lead,
 efficiency) on an H-bridge: ``V = V_supply (forward_on - reverse_on) / dt``.
 
+The planar arm
+--------------
+Its file (``[arm]``, ``[[chambers]]`` with ``side`` and ``joints``) is read as one planar segment
+hanging from a fixed base at the origin along -z: ``arm.n_links`` nodes, link lengths ``l`` (``l =
+L/n``) and ``l/2`` for the last, which carries ``arm.tip_mass_kg`` at the tip; chamber ``c`` applies
+``side_c k_b p_c`` on the joints it spans (``joints``, inclusive; all by default). Its damping is
+given as a ratio of the first bending mode: ``joint_damping_nms_per_rad`` (material damping,
+stiffness-proportional, it damps the high chain modes) plus PyBullet's link damping
+(coefficient ``alpha``, ``-alpha m v (1 + |v|)`` per link, Bullet's form), mass-proportional, with
+``alpha`` chosen so that the first mode about the hanging rest (gravity included) has
+``arm.damping_ratio``. Its points are reported in its plane: ``tip_position()``, ``mocap()`` and
+``centerline()`` give ``(x, z)``; its states are named ``q0 .. q{n-1}, qd0 ..``.
+
 Integration
 -----------
 A fixed-base chain is integrated with PyBullet's semi-implicit Euler step, its springs and
@@ -34,8 +52,17 @@ dampers made implicit: with the joint-space mass matrix ``M`` and bias forces ``
 gravity) of PyBullet at the start of the tick, ``v+`` solves
 ``(M + h (C + h K)) v+ = M v + h (tau - b - K q)`` and PyBullet is given the torque
 ``tau - K q - (C + h K) v+``, which makes its own step land on ``v+``. Stiff, light links are then
-stable at the 1 ms tick. A floating base (the swimmer) uses explicit torques, and the
-construction refuses a chain whose tick would be unstable.
+stable at the 1 ms tick. A floating base (the swimmer) and the planar arm (whose link damping is
+PyBullet's own) use explicit torques ``tau - K q - C qdot``; the construction refuses a chain
+whose explicit tick would be unstable (spectral radius of the linearised tick >= 1), naming the
+parameters to change.
+
+Tick: ``step(on_a_s, on_b_s)``: per channel, the seconds the inlet / exhaust valve (pneumatic) or
+the forward / reverse H-bridge (motor) was on, the first that many seconds of the tick. The
+chambers integrate their valve flows over the tick (:class:`host.hil_sim.pneumatics.Chamber`) or
+the motors move their carriages, then the joint torques from the new pressures (rod positions)
+and the state at the start of the tick are applied and PyBullet advances one ``sim.dt_s``. The
+joint state is read once per tick, after stepping.
 
 Water (``[fluid]``): resistive-force theory per link, ``F = -(c_t v_t + c_n v_n) l`` with the
 link's tangential and normal velocity components at its centre of mass.
@@ -45,22 +72,54 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import random
 import weakref
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import pybullet as p
 
-from .chain_config import ChainRobotConfig
-from .planar_arm import SimulationUnstableError, _disconnect
+from .errors import SimulationUnstableError
 from .pneumatics import Chamber, PressureSensor
 from .robot_config import load_robot
 
-__all__ = ["ChainSim", "SimulationUnstableError"]
+if TYPE_CHECKING:
+    from .robot_config import ChainRobotConfig
+    from .robot_config import RobotConfig
 
-_MAX_JOINT_VELOCITY = 1000.0
+__all__ = ["ChainSim", "make_simulator", "SimulationUnstableError"]
+
+_MAX_JOINT_VELOCITY = 1000.0  # rad/s (m/s), PyBullet's clamp (set per joint; its default is 100)
 _GIMBAL_MASS_FRACTION = 1e-3
+
+
+def _disconnect(cid: int) -> None:
+    try:
+        if p.isConnected(physicsClientId=cid):
+            p.disconnect(physicsClientId=cid)
+    except Exception:  # interpreter shutdown
+        pass
+
+
+def make_simulator(cfg: "ChainRobotConfig | RobotConfig | str | os.PathLike", seed: int = 0,
+                   camera: bool = False) -> "ChainSim":
+    """The simulator of any robot: a loaded config (the planar arm's or a chain robot's) or a
+    robot name / TOML path.
+
+    Parameters
+    ----------
+    cfg : robot config, str or Path
+    seed : int
+        Seed of every sensor's noise; the same seed gives the same run.
+    camera : bool
+        Build the robot file's camera (and ArUco marker), if it has one.
+
+    Returns
+    -------
+    ChainSim
+    """
+    return ChainSim(cfg, seed=seed, camera=camera)
 
 
 @dataclasses.dataclass
@@ -70,36 +129,153 @@ class _Dof:
     segment: int
     stiffness: float
     damping: float
+    label: str = ""  # state names: "q" + label, "qd" + label
+    desc: str = ""   # in messages: "joint " + desc
+
+
+class _PlanarArmGeometry:
+    """Link lengths, masses, centres of mass and inertias of the planar arm's chain."""
+
+    def __init__(self, cfg: "RobotConfig"):
+        arm = cfg.arm
+        n = arm.n_links
+        l = arm.length_m / n
+        rho = arm.mass_kg / arm.length_m
+        t, w = arm.thickness_m, arm.width_m
+        self.n = n
+        self.l = l
+        self.lens = [l] * (n - 1) + [0.5 * l]
+        self.masses, self.com, self.inertia = [], [], []
+        for i, li in enumerate(self.lens):
+            mr = rho * li
+            zr = -0.5 * li
+            mt = arm.tip_mass_kg if i == n - 1 else 0.0
+            m = mr + mt
+            zc = (mr * zr - mt * li) / m                   # tip mass at z = -li
+            ix = mr * (li * li + w * w) / 12 + mr * (zr - zc) ** 2 + mt * (li + zc) ** 2
+            iy = mr * (li * li + t * t) / 12 + mr * (zr - zc) ** 2 + mt * (li + zc) ** 2
+            iz = mr * (w * w + t * t) / 12
+            self.masses.append(m)
+            self.com.append(zc)                             # along the link, from its joint
+            self.inertia.append((ix, iy, iz))
+
+    def linear_modes(self, k: float, c: float, g: float):
+        """Mass, stiffness, damping matrices (joint space) of the chain linearised about hanging.
+
+        Returns
+        -------
+        M, K, C : ndarray, shape (n, n)
+        """
+        n = self.n
+        lens = np.array(self.lens)
+        m = np.array(self.masses)
+        dc = -np.array(self.com)                            # CoM distance from its joint, > 0
+        A = np.zeros((n, n))                                # x_com = A @ phi (absolute angles)
+        for i in range(n):
+            A[i, :i] = lens[:i]
+            A[i, i] = dc[i]
+        m_phi = (A.T * m) @ A + np.diag([iy for _, iy, _ in self.inertia])
+        kg = np.array([g * (m[j + 1:].sum() * lens[j] + m[j] * dc[j]) for j in range(n)])
+        S = np.tril(np.ones((n, n)))                        # phi = S @ q
+        M = S.T @ m_phi @ S
+        K = k * np.eye(n) + S.T @ np.diag(kg) @ S
+        C = c * np.eye(n)
+        return M, K, C
+
+
+def _tick_spectral_radius(M: np.ndarray, K: np.ndarray, D: np.ndarray, h: float) -> float:
+    """Spectral radius of Bullet's semi-implicit Euler tick linearised about rest:
+    ``v += h M^-1 (-K q - D v); q += h v``."""
+    n = M.shape[0]
+    Minv = np.linalg.inv(M)
+    A = np.zeros((2 * n, 2 * n))
+    Av_q = -h * Minv @ K
+    Av_v = np.eye(n) - h * Minv @ D
+    A[n:, :n] = Av_q
+    A[n:, n:] = Av_v
+    A[:n, :n] = np.eye(n) + h * Av_q
+    A[:n, n:] = h * Av_v
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
 class ChainSim:
-    """PyBullet HIL simulator of a chain robot (any ``kind = "chain"`` robot file).
+    """PyBullet HIL simulator of any robot (a chain robot file, or the planar arm's).
 
     Parameters
     ----------
-    cfg : ChainRobotConfig or str
-        The robot, or its name / path.
+    cfg : robot config, str or Path
+        A loaded robot (:func:`host.hil_sim.robot_config.load_robot`: the planar arm's or a
+        chain robot's config), or its name / path.
     seed : int
-        Seed of every sensor's noise (independent streams per sensor).
+        Seed of every sensor's noise (independent streams: pressure sensors, motion capture,
+        IMUs, camera); the same seed gives the same run.
     camera : bool
         Build the camera (and the ArUco marker) of the robot file, if it has one.
 
-    The tick is ``step(forward_or_inlet_s, reverse_or_exhaust_s)``, as for the planar arm:
-    per channel (chamber or motor), the seconds each valve (or H-bridge direction) was on.
+    The tick is ``step(on_a_s, on_b_s)``: per channel (chamber or motor), the seconds each valve
+    (or H-bridge direction) was on.
+
+    Attributes
+    ----------
+    cfg : the robot config
+    dt : float
+        Tick, s (``cfg.sim.dt_s``).
+    actuator : str
+        ``"pneumatic"`` or ``"motor"``.
+    n_channels, n_chambers : int
+        Firmware channels: chambers or motors (the same number under both names).
+    channel_names : tuple of str
+        The chambers' (pneumatic) or rods' (motor) names, in channel order.
+    chamber_names : tuple of str
+        The chambers' names (empty for a motor robot).
+    output_names : tuple of str
+        The robot's outputs, in the order of :meth:`mocap` and :meth:`outputs`.
+    tip_axes : tuple of str
+        The axes of :meth:`tip_position`: ``("x", "z")`` for the planar arm, ``("x", "y", "z")``
+        for a chain robot.
+    n_dof : int
+        Joint coordinates (:meth:`joint_state`).
+    client_id, body_id : int
+        The PyBullet client (DIRECT) and the robot's multibody, e.g. for a camera.
+    camera, marker
+        The robot's camera and ArUco marker body, or None.
+    natural_frequencies_hz : tuple of float
+        Of the chain about its rest (the planar arm: linearised about hanging, with gravity),
+        lowest first.
+    implicit : bool
+        The springs and dampers are integrated implicitly (a fixed-base chain robot).
+    damping_alpha : float
+        Mass-proportional (PyBullet link) damping coefficient, 1/s (0 but for the planar arm).
+    step_spectral_radius : float or None
+        Of the linearised explicit tick (None when implicit).
     """
 
-    def __init__(self, cfg: ChainRobotConfig | str, seed: int = 0, camera: bool = True):
-        if not isinstance(cfg, ChainRobotConfig):
+    #: the marker's face sits this far beyond the tip, along the arm's axis (the plate's thickness)
+    MARKER_STANDOFF_M = 0.001
+
+    def __init__(self, cfg: "ChainRobotConfig | RobotConfig | str | os.PathLike", seed: int = 0,
+                 camera: bool = True):
+        if isinstance(cfg, (str, os.PathLike)):
             cfg = load_robot(cfg)
-            if not isinstance(cfg, ChainRobotConfig):
-                raise TypeError(f"{cfg.robot.name} is not a chain robot (use PlanarArmSim)")
+        if hasattr(cfg, "segments"):
+            self._planar_arm = False
+        elif hasattr(cfg, "arm"):
+            self._planar_arm = True
+        else:
+            raise TypeError(f"ChainSim needs a robot config (load_robot) or a robot name or path, "
+                            f"not a {type(cfg).__name__}")
         self.cfg = cfg
         self.dt = float(cfg.sim.dt_s)
-        self.actuator = cfg.robot.actuator
-        self.n_chambers = self.n_channels = cfg.n_channels
+        self.actuator = "pneumatic" if self._planar_arm else cfg.robot.actuator
+        self.n_chambers = self.n_channels = cfg.n_chambers
         self.output_names = cfg.robot.outputs
+        self.chamber_names = tuple(c.name for c in cfg.chambers)
+        self.channel_names = (self.chamber_names if self.actuator == "pneumatic"
+                              else tuple(r.name for r in cfg.rods))
         self._g = cfg.sim.gravity_m_s2
         self._lim = cfg.sim.max_joint_angle_rad
+        self._vmax = 0.99 * _MAX_JOINT_VELOCITY
+        # independent random streams (each unaffected by how often the others are sampled)
         root = random.Random(seed)
         self._rng_sensor = random.Random(root.getrandbits(64))
         self._rng_mocap = random.Random(root.getrandbits(64))
@@ -107,9 +283,13 @@ class ChainSim:
         self._cam_seed = root.getrandbits(31)
         self._ticks = 0
         self._tip_force = np.zeros(3)
+        self._fx = self._fz = 0.0
 
-        self._layout()
-        self._actuators()
+        if self._planar_arm:
+            self._layout_planar_arm()
+        else:
+            self._layout()
+            self._actuators()
 
         self.client_id = cid = p.connect(p.DIRECT)
         if cid < 0:
@@ -117,10 +297,11 @@ class ChainSim:
         self._finalizer = weakref.finalize(self, _disconnect, cid)
         try:
             self._build()
-            self._stability_check()
+            if not self._planar_arm:
+                self._stability_check()
             self.camera = None
             self.marker = None
-            if camera and cfg.camera is not None:
+            if camera and self._camera_spec is not None:
                 self._build_camera()
         except Exception:
             self.close()
@@ -128,11 +309,86 @@ class ChainSim:
         self._read_state()
         self._imu_prev: dict = {}
         self._imu_last: dict = {}
-        seg_index = {sg.name: i for i, sg in enumerate(cfg.segments)}
-        self._imu_link = [self._seg_tip[seg_index[im.segment]][0] for im in cfg.imus]
-        self._imu_every = [max(1, int(round(1.0 / (im.rate_hz * self.dt)))) for im in cfg.imus]
+        seg_index = {name: i for i, name in enumerate(self._segment_names)}
+        self._imu_link = [self._seg_tip[seg_index[im.segment]][0] for im in self._imus]
+        self._imu_every = [max(1, int(round(1.0 / (im.rate_hz * self.dt)))) for im in self._imus]
 
     # ------------------------------------------------------------------ layout
+
+    def _layout_planar_arm(self) -> None:
+        """The planar arm's file as a one-segment planar chain (see the module's docstring)."""
+        cfg = self.cfg
+        arm = cfg.arm
+        self._geo = geo = _PlanarArmGeometry(cfg)
+        n = geo.n
+        self._n = n
+        self._k = k = arm.joint_stiffness_nm_per_rad
+        self._c = c = arm.joint_damping_nms_per_rad
+        self._dofs = [_Dof("bx", j, 0, k, c, label=str(j), desc=str(j)) for j in range(n)]
+        self.n_dof = n
+        self._nodes = [((j + 0.5) * geo.l, 0) for j in range(n)]
+        self._link_len = list(geo.lens)
+        self._stub_len = 0.5 * geo.l
+        self._segment_names = ("arm",)
+        self._seg_end = [arm.length_m]
+        self._seg_last_link = [n - 1]
+        self._fixed = True
+        self._base_pos = (0.0, 0.0, 0.0)
+        self._fluid = None
+        self._imus = ()
+        self._camera_spec = None
+        self._aruco = None
+        self.tip_axes = ("x", "z")
+        self._mocap_points = "tip"
+        self._out_axes = (0, 1)
+        self._n_mocap_points = 1
+        # joint -> ((chamber index, side * k_bend), ...)
+        kb = cfg.pneumatics.bending_moment_nm_per_pa
+        per_joint = [tuple((ci, ch.side * kb) for ci, ch in enumerate(cfg.chambers)
+                           if ch.joints[0] <= j <= ch.joints[1]) for j in range(n)]
+        self._uniform = all(pj == per_joint[0] for pj in per_joint)
+        self._per_joint = per_joint
+        self._moment_coef = per_joint[0]
+        self._B = np.zeros((n, cfg.n_chambers))
+        for j, pj in enumerate(per_joint):
+            for ci, coef in pj:
+                self._B[j, ci] = coef
+        self._chambers = [Chamber(cfg.pneumatics, cfg.sim) for _ in cfg.chambers]
+        self._sensors = [PressureSensor(cfg.sensor, self._rng_sensor) for _ in cfg.chambers]
+        self._pa = cfg.pneumatics.atmosphere_pa
+        self._G = np.zeros((0, n))
+        self._Krod = np.zeros((n, n))
+        self._K = k * np.eye(n)
+        self._C = c * np.eye(n)
+        self._damping_and_stability_check(geo)
+
+    def _damping_and_stability_check(self, geo: _PlanarArmGeometry) -> None:
+        """The planar arm: ``alpha`` for ``arm.damping_ratio`` and the explicit tick's stability,
+        from the chain linearised about hanging (before the multibody is built: it needs
+        ``alpha``)."""
+        cfg = self.cfg
+        M, K, C = geo.linear_modes(self._k, self._c, self._g)
+        w2, vecs = np.linalg.eig(np.linalg.solve(M, K))
+        order = np.argsort(w2.real)
+        w = np.sqrt(np.maximum(w2.real[order], 0.0))
+        self.natural_frequencies_hz = tuple(float(x) / (2 * math.pi) for x in w)
+        psi = vecs[:, order[0]].real
+        psi = psi / math.sqrt(float(psi @ M @ psi))
+        # 2 zeta w1 = psi^T (C + alpha M) psi = psi^T C psi + alpha
+        alpha = 2.0 * cfg.arm.damping_ratio * w[0] - float(psi @ C @ psi)
+        self.damping_alpha = max(alpha, 0.0)
+        self.implicit = False
+        h = self.dt
+        rho = _tick_spectral_radius(M, K, C + self.damping_alpha * M, h)
+        self.step_spectral_radius = rho
+        if not rho < 1.0:
+            n = geo.n
+            raise cfg.error("arm.n_links",
+                            f"= {n} with the stiffness, damping and mass given makes the explicit "
+                            f"{h * 1e3:g} ms step unstable (highest chain mode "
+                            f"{w[-1]:.0f} rad/s, w*dt = {w[-1] * h:.2f}, tick spectral radius "
+                            f"{rho:.4f} >= 1): lower arm.n_links or "
+                            f"arm.joint_damping_nms_per_rad, or sim.dt_s")
 
     def _layout(self) -> None:
         cfg = self.cfg
@@ -154,6 +410,9 @@ class ChainSim:
             if s.bending == "3d":
                 dofs.append(_Dof("by", ni, si, s.joint_stiffness_nm_per_rad,
                                  s.joint_damping_nms_per_rad))
+        for i, d in enumerate(dofs):
+            d.label = f"{i}_{d.kind}"
+            d.desc = f"node {d.node} ({cfg.segments[d.segment].name}) {d.kind}"
         self._dofs = dofs
         self.n_dof = len(dofs)
         # real links: from node i to node i+1 (or the tip)
@@ -186,6 +445,20 @@ class ChainSim:
         self._stub_mass = mass_between(0.0, self._stub_len)[0]
         self._seg_last_link = [max(i for i, (_, sj) in enumerate(nodes) if sj == si)
                                for si in range(len(cfg.segments))]
+        self._segment_names = tuple(s.name for s in cfg.segments)
+        self._seg_end = [self._seg_start[si] + s.length_m for si, s in enumerate(cfg.segments)]
+        self._fixed = cfg.base.fixed
+        self._base_pos = tuple(cfg.base.position_m)
+        self._fluid = cfg.fluid
+        self._imus = tuple(cfg.imus)
+        self._camera_spec = cfg.camera
+        self._aruco = cfg.aruco
+        self.tip_axes = ("x", "y", "z")
+        mc = cfg.mocap
+        self._mocap_points = mc.points
+        self._out_axes = (0, 2) if mc.axes == "xz" else (0, 1, 2)
+        self._n_mocap_points = mc.n_points
+        self.damping_alpha = 0.0
 
     def _actuators(self) -> None:
         cfg = self.cfg
@@ -249,10 +522,93 @@ class ChainSim:
 
     def _build(self) -> None:
         cid = self.client_id
-        cfg = self.cfg
         p.resetSimulation(physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0, physicsClientId=cid)
         p.setGravity(0.0, 0.0, -self._g, physicsClientId=cid)
+        body, inertia, base_inertia = (self._planar_arm_body(cid) if self._planar_arm
+                                       else self._chain_body(cid))
+        n_links = len(body["linkMasses"])
+        self.body_id = b = p.createMultiBody(
+            baseCollisionShapeIndex=-1,
+            linkCollisionShapeIndices=[-1] * n_links,
+            linkOrientations=[[0, 0, 0, 1]] * n_links,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n_links,
+            useMaximalCoordinates=False,
+            physicsClientId=cid,
+            **body)
+        # body-level settings (PyBullet applies link damping to the whole multibody)
+        alpha = self.damping_alpha
+        p.changeDynamics(b, -1, linearDamping=alpha, angularDamping=alpha, physicsClientId=cid)
+        p.changeDynamics(b, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid)
+        if base_inertia is not None:
+            p.changeDynamics(b, -1, localInertiaDiagonal=base_inertia, physicsClientId=cid)
+        # inertias in a call of their own: PyBullet 3.2 drops localInertiaDiagonal when it comes
+        # with damping or activation-state arguments
+        for j in range(n_links):
+            p.changeDynamics(b, j, jointDamping=0.0, maxJointVelocity=_MAX_JOINT_VELOCITY,
+                             linearDamping=alpha, angularDamping=alpha, physicsClientId=cid)
+            p.changeDynamics(b, j, localInertiaDiagonal=list(inertia[j]), physicsClientId=cid)
+        for j in range(n_links):
+            got = p.getDynamicsInfo(b, j, physicsClientId=cid)[2]
+            if any(abs(a - e) > 1e-9 * max(1.0, e) for a, e in zip(got, inertia[j])):
+                raise RuntimeError(f"PyBullet did not take the inertia of link {j}: {got}")
+        p.setJointMotorControlArray(b, list(range(n_links)), p.VELOCITY_CONTROL,
+                                    forces=[0.0] * n_links, physicsClientId=cid)
+        self._n_pb_links = n_links
+        self._joints = list(range(n_links))
+        self._pb_link_len = []   # per PyBullet link: length of geometry (0 for gimbals)
+        real = set(self._real_link_index)
+        k = 0
+        for j in range(n_links):
+            if j in real:
+                self._pb_link_len.append(self._link_len[k])
+                k += 1
+            else:
+                self._pb_link_len.append(0.0)
+        self._tip_link = n_links - 1
+        self._tip_offset = [0.0, 0.0, -self._link_len[-1]]
+        # per segment: the PyBullet index of its last real link (its tip frame) and distal offset
+        self._seg_tip = []
+        for si, end in enumerate(self._seg_end):
+            ni = self._seg_last_link[si]
+            self._seg_tip.append((self._real_link_index[ni], end - self._nodes[ni][0]))
+
+    def _planar_arm_body(self, cid: int) -> tuple[dict, list, None]:
+        """The planar arm's multibody: one revolute link per node (createMultiBody's arguments,
+        the links' inertias, no base inertia)."""
+        geo = self._geo
+        arm = self.cfg.arm
+        n, l = geo.n, geo.l
+        hx, hy = arm.thickness_m / 2, arm.width_m / 2
+        base_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[hx, hy, l / 4],
+                                       visualFramePosition=[0, 0, -l / 4],
+                                       rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=cid)
+        vis = []
+        for i, li in enumerate(geo.lens):
+            vis.append(p.createVisualShape(p.GEOM_BOX, halfExtents=[hx, hy, li / 2],
+                                           visualFramePosition=[0, 0, -li / 2],
+                                           rgbaColor=[0.9, 0.6 if i % 2 else 0.5, 0.2, 1],
+                                           physicsClientId=cid))
+        self._real_link_index = list(range(n))
+        self._dof_joint = list(range(n))
+        self._base_orn = [0, 0, 0, 1]
+        body = dict(
+            baseMass=0.0,
+            baseVisualShapeIndex=base_vis,
+            basePosition=[0, 0, 0],
+            linkMasses=geo.masses,
+            linkVisualShapeIndices=vis,
+            linkPositions=[[0, 0, -l / 2]] + [[0, 0, -l]] * (n - 1),
+            linkInertialFramePositions=[[0, 0, zc] for zc in geo.com],
+            linkParentIndices=list(range(n)),
+            linkJointTypes=[p.JOINT_REVOLUTE] * n,
+            linkJointAxis=[[0, -1, 0]] * n)
+        return body, geo.inertia, None
+
+    def _chain_body(self, cid: int) -> tuple[dict, list, list | None]:
+        """A chain robot's multibody: per node its joints (a gimbal link between two), the real
+        link last (createMultiBody's arguments, the links' inertias, the floating base's)."""
+        cfg = self.cfg
         masses, vis, pos, inert_pos, inertia, parents, jtypes, axes = [], [], [], [], [], [], [], []
         self._real_link_index = []
         self._dof_joint = []
@@ -316,7 +672,6 @@ class ChainSim:
                     jtypes.append(p.JOINT_REVOLUTE)
                     axes.append([1, 0, 0])
                 self._dof_joint.append(len(masses) - 1)
-        n_links = len(masses)
         s0 = cfg.segments[0]
         r0 = 0.5 * (s0.diameter_m or s0.thickness_m)
         base_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[r0 * 1.4, r0 * 1.4, max(self._stub_len / 2, 1e-3)],
@@ -327,64 +682,31 @@ class ChainSim:
         else:  # local -z -> world -x: rotation about +y by +90 degrees
             orn = list(p.getQuaternionFromEuler([0, math.pi / 2, 0]))
         self._base_orn = orn
-        fixed = cfg.base.fixed
+        fixed = self._fixed
         base_mass = 0.0 if fixed else cfg.base.mass_kg + self._stub_mass
-        self.body_id = p.createMultiBody(
+        base_inertia = None
+        if not fixed:
+            L0 = self._stub_len
+            ib = base_mass * (L0 ** 2 + (2 * r0) ** 2) / 12 + 1e-9
+            base_inertia = [ib, ib, base_mass * r0 * r0 * 0.5 + 1e-9]
+        body = dict(
             baseMass=base_mass,
-            baseCollisionShapeIndex=-1,
             baseVisualShapeIndex=base_vis,
             basePosition=list(cfg.base.position_m),
             baseOrientation=orn,
             baseInertialFramePosition=[0, 0, -self._stub_len / 2],
             linkMasses=masses,
-            linkCollisionShapeIndices=[-1] * n_links,
             linkVisualShapeIndices=vis,
             linkPositions=pos,
-            linkOrientations=[[0, 0, 0, 1]] * n_links,
             linkInertialFramePositions=inert_pos,
-            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n_links,
             linkParentIndices=parents,
             linkJointTypes=jtypes,
-            linkJointAxis=axes,
-            useMaximalCoordinates=False,
-            physicsClientId=cid)
-        b = self.body_id
-        p.changeDynamics(b, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
-        p.changeDynamics(b, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid)
-        if not fixed:
-            L0 = self._stub_len
-            ib = base_mass * (L0 ** 2 + (2 * r0) ** 2) / 12 + 1e-9
-            p.changeDynamics(b, -1, localInertiaDiagonal=[ib, ib, base_mass * r0 * r0 * 0.5 + 1e-9],
-                             physicsClientId=cid)
-        for j in range(n_links):
-            p.changeDynamics(b, j, jointDamping=0.0, maxJointVelocity=_MAX_JOINT_VELOCITY,
-                             linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
-            p.changeDynamics(b, j, localInertiaDiagonal=list(inertia[j]), physicsClientId=cid)
-        p.setJointMotorControlArray(b, list(range(n_links)), p.VELOCITY_CONTROL,
-                                    forces=[0.0] * n_links, physicsClientId=cid)
-        self._n_pb_links = n_links
-        self._joints = list(range(n_links))
-        self._fixed = fixed
-        self._pb_link_len = []   # per PyBullet link: length of geometry (0 for gimbals)
-        real = set(self._real_link_index)
-        k = 0
-        for j in range(n_links):
-            if j in real:
-                self._pb_link_len.append(self._link_len[k])
-                k += 1
-            else:
-                self._pb_link_len.append(0.0)
-        self._tip_link = n_links - 1
-        self._tip_offset = [0.0, 0.0, -self._link_len[-1]]
-        # per segment: the PyBullet index of its last real link (its tip frame) and distal offset
-        self._seg_tip = []
-        for si, s in enumerate(cfg.segments):
-            ni = self._seg_last_link[si]
-            end = self._seg_start[si] + s.length_m
-            self._seg_tip.append((self._real_link_index[ni], end - self._nodes[ni][0]))
+            linkJointAxis=axes)
+        return body, inertia, base_inertia
 
     def _stability_check(self) -> None:
-        """Implicit springs for a fixed base; explicit (floating base): refuse an unstable tick."""
+        """A chain robot: implicit springs for a fixed base; explicit (floating base): refuse an
+        unstable tick."""
         q0 = [0.0] * self.n_dof
         if self._fixed:
             M = np.array(p.calculateMassMatrix(self.body_id, q0, physicsClientId=self.client_id))
@@ -395,19 +717,11 @@ class ChainSim:
         w2 = np.linalg.eigvals(np.linalg.solve(M, self._K)).real
         self.natural_frequencies_hz = tuple(sorted(float(math.sqrt(max(x, 0.0)) / (2 * math.pi)) for x in w2))
         self.implicit = self._fixed
+        self.step_spectral_radius = None
         if self.implicit:
             return
         h = self.dt
-        n = self.n_dof
-        Minv = np.linalg.inv(M)
-        A = np.zeros((2 * n, 2 * n))
-        Av_q = -h * Minv @ self._K
-        Av_v = np.eye(n) - h * Minv @ self._C
-        A[n:, :n] = Av_q
-        A[n:, n:] = Av_v
-        A[:n, :n] = np.eye(n) + h * Av_q
-        A[:n, n:] = h * Av_v
-        rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+        rho = _tick_spectral_radius(M, self._K, self._C, h)
         self.step_spectral_radius = rho
         if not rho < 1.0 + 1e-9:
             w = 2 * math.pi * self.natural_frequencies_hz[-1]
@@ -419,13 +733,13 @@ class ChainSim:
     def _build_camera(self) -> None:
         from .camera import ArucoMarkerBody, Camera, CameraConfig
 
-        c = self.cfg.camera
+        c = self._camera_spec
         cc = CameraConfig(width=c.width, height=c.height, fov_deg=c.fov_deg, eye=c.eye, target=c.target,
                           up=c.up, near_m=c.near_m, far_m=c.far_m, grey=c.grey, noise_std=c.noise_std,
                           rate_hz=c.rate_hz, background_rgb=c.background_rgb, supersample=c.supersample)
         self.camera = Camera(self.client_id, cc, seed=self._cam_seed)
-        if self.cfg.aruco is not None:
-            a = self.cfg.aruco
+        if self._aruco is not None:
+            a = self._aruco
             self.marker = ArucoMarkerBody(self.client_id, a.size_m, marker_id=a.marker_id,
                                           dictionary=a.dictionary)
             self._place_marker()
@@ -433,13 +747,27 @@ class ChainSim:
     # ------------------------------------------------------------------ state
 
     def _read_state(self) -> None:
+        if self._planar_arm:
+            # one revolute joint per link: the joint states as Python floats (the hot path)
+            st = p.getJointStates(self.body_id, self._joints, physicsClientId=self.client_id)
+            qs, qds, _, _ = zip(*st)
+            self._q = qs
+            self._qd = qds
+            lim = self._lim
+            vmax = self._vmax
+            s = sum(qs) + sum(qds)
+            # max/min catch the limits; the sum catches NaN and inf (NaN - NaN, inf - inf are NaN)
+            if (max(qs) > lim or min(qs) < -lim or max(qds) > vmax or min(qds) < -vmax
+                    or s - s != 0.0):
+                self._diagnose()
+            return
         st = p.getJointStates(self.body_id, self._joints, physicsClientId=self.client_id)
         dj = self._dof_joint
         self._q = np.array([st[j][0] for j in dj])
         self._qd = np.array([st[j][1] for j in dj])
         s = float(self._q.sum() + self._qd.sum())
         if not math.isfinite(s) or np.abs(self._q).max() > self._lim or \
-                np.abs(self._qd).max() > 0.99 * _MAX_JOINT_VELOCITY:
+                np.abs(self._qd).max() > self._vmax:
             self._diagnose()
         if not self._fixed:
             pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client_id)
@@ -451,52 +779,137 @@ class ChainSim:
 
     def _diagnose(self) -> None:
         t = self.time
+        lim = self._lim
         for d, q, qd in zip(self._dofs, self._q, self._qd):
-            name = f"node {d.node} ({self.cfg.segments[d.segment].name}) {d.kind}"
-            if not math.isfinite(q) or not math.isfinite(qd):
-                raise SimulationUnstableError(f"t = {t:.3f} s: joint {name} state is non-finite "
-                                              f"(q {q}, qdot {qd})")
-            lim = self._lim
-            if d.kind != "ext" and abs(q) > lim:
+            name = d.desc
+            ext = d.kind == "ext"
+            if not math.isfinite(q):
+                raise SimulationUnstableError(f"t = {t:.3f} s: joint {name} "
+                                              f"{'extension' if ext else 'angle'} is {q}")
+            if not math.isfinite(qd):
+                raise SimulationUnstableError(f"t = {t:.3f} s: joint {name} velocity is {qd}")
+            if not ext and abs(q) > lim:
                 raise SimulationUnstableError(
                     f"t = {t:.3f} s: joint {name} angle {q:.3f} rad exceeds the sanity limit "
                     f"sim.max_joint_angle_rad = {lim:g} rad")
-            if abs(qd) > 0.99 * _MAX_JOINT_VELOCITY:
-                raise SimulationUnstableError(f"t = {t:.3f} s: joint {name} velocity {qd:.1f} reached "
-                                              f"PyBullet's joint velocity limit")
-        # prismatic beyond the angle limit in metres is allowed (extension), nothing else failed
+            if abs(qd) > self._vmax:
+                unit = "m/s" if ext else "rad/s"
+                raise SimulationUnstableError(
+                    f"t = {t:.3f} s: joint {name} velocity {qd:.1f} {unit} reached the joint "
+                    f"velocity limit ({_MAX_JOINT_VELOCITY:g} {unit}, PyBullet clamps there)")
+        # a prismatic joint beyond the angle limit in metres is allowed (extension): nothing failed
 
     # ------------------------------------------------------------------ tick
 
     def sensor_counts(self) -> list[int]:
-        """ADC counts of each chamber's pressure sensor (pneumatic); zeros for a motor robot."""
+        """ADC counts of each chamber's pressure sensor now (noise and quantisation); zeros for
+        a motor robot."""
         if self.actuator != "pneumatic":
             return [0] * self.n_channels
         pa = self._pa
         return [s.counts(c.P - pa) for s, c in zip(self._sensors, self._chambers)]
 
     def encoder_counts(self) -> list[int]:
-        """Quadrature encoder counts of each motor (motor robots)."""
+        """Quadrature encoder counts of each motor (motor robots); empty for a pneumatic one."""
         if self.actuator != "motor":
             return []
         mpc = self._m_per_count
         return [int(math.floor(x / mpc + 0.5)) for x in self._x]
 
     def step(self, on_a_s: Sequence[float], on_b_s: Sequence[float]) -> None:
-        """One tick. Pneumatic: inlet / exhaust valve seconds per chamber; motor: forward /
-        reverse H-bridge seconds per motor."""
+        """Advance the actuators and the physics by one tick ``dt``.
+
+        Parameters
+        ----------
+        on_a_s, on_b_s : sequence of float, length n_channels
+            Pneumatic: seconds each chamber's inlet / exhaust valve was open during this tick;
+            motor: seconds each motor's H-bridge drove forward / reverse. Each in ``[0, dt]``, on
+            for the first that many seconds of the tick.
+
+        Raises
+        ------
+        ValueError
+            Wrong length, a negative, non-finite or longer-than-dt on-time (nothing is stepped).
+        SimulationUnstableError
+            The physics state became non-finite or left the sanity limits.
+        """
         n = self.n_channels
+        pneumatic = self.actuator == "pneumatic"
         if len(on_a_s) != n or len(on_b_s) != n:
-            raise ValueError(f"step() needs {n} and {n} on-times (got {len(on_a_s)} and {len(on_b_s)})")
-        h = self.dt
-        tol = h * 1.000001
-        for i, (a, b) in enumerate(zip(on_a_s, on_b_s)):
+            what = ("inlet", "exhaust", "opening times") if pneumatic else ("forward", "reverse", "on-times")
+            raise ValueError(f"step() needs {n} {what[0]} and {n} {what[1]} {what[2]} "
+                             f"(got {len(on_a_s)} and {len(on_b_s)})")
+        tol = self.dt * 1.000001
+        for a, b in zip(on_a_s, on_b_s):
             if not (0.0 <= a <= tol and 0.0 <= b <= tol):
-                raise ValueError(f"step(): on-time [{i}] = ({a!r}, {b!r}) s, each must be in [0, dt = {h:g}] s")
+                self._bad_on_time(on_a_s, on_b_s)
+        if self._planar_arm:
+            self._step_planar_arm(on_a_s, on_b_s)
+        else:
+            self._step_chain(on_a_s, on_b_s)
+        self._ticks += 1
+        self._read_state()
+        if self._imu_every:
+            due = [k for k, e in enumerate(self._imu_every) if self._ticks % e == 0]
+            if due:
+                self._sample_imus(due)
+
+    def _bad_on_time(self, on_a, on_b) -> None:
+        if self.actuator == "pneumatic":
+            names, what = ("inlet_open_s", "exhaust_open_s"), "seconds the valve was open this tick"
+        else:
+            names, what = ("forward_on_s", "reverse_on_s"), "seconds the H-bridge drove this tick"
+        for name, seq in zip(names, (on_a, on_b)):
+            for i, t in enumerate(seq):
+                if not (0.0 <= t <= self.dt * 1.000001):
+                    raise ValueError(f"step(): {name}[{i}] = {t!r} s, must be in [0, dt = "
+                                     f"{self.dt:g}] s ({what})")
+
+    def _step_planar_arm(self, inlet_open_s, exhaust_open_s) -> None:
+        """The planar arm's tick: explicit joint torques in Python floats (springs, dampers and
+        chamber moments from the state at the start of the tick; PyBullet's link damping)."""
+        chambers = self._chambers
+        for c, ti, te in zip(chambers, inlet_open_s, exhaust_open_s):
+            c.step(ti, te)
+        k, cj = self._k, self._c
+        if self._uniform:
+            m = 0.0
+            for ci, coef in self._moment_coef:
+                m += coef * (chambers[ci].P - self._pa)
+            tau = [m - k * q - cj * qd for q, qd in zip(self._q, self._qd)]
+        else:
+            pg = [c.P - self._pa for c in chambers]
+            tau = [sum(coef * pg[ci] for ci, coef in pj) - k * q - cj * qd
+                   for pj, q, qd in zip(self._per_joint, self._q, self._qd)]
+        if self._fx != 0.0 or self._fz != 0.0:
+            self._add_planar_tip_force(tau)
+        cid = self.client_id
+        p.setJointMotorControlArray(self.body_id, self._joints, p.TORQUE_CONTROL, forces=tau,
+                                    physicsClientId=cid)
+        p.stepSimulation(physicsClientId=cid)
+
+    def _add_planar_tip_force(self, tau: list[float]) -> None:
+        # generalised force of a world-frame tip force: tau_j = -Fx dz_j + Fz dx_j with
+        # d_j = r_tip - r_joint_j (joint axis -y; a force along y has none)
+        phi = 0.0
+        sx, cz = [], []
+        for q, li in zip(self._q, self._geo.lens):
+            phi += q
+            sx.append(li * math.sin(phi))
+            cz.append(-li * math.cos(phi))
+        dx = dz = 0.0
+        fx, fz = self._fx, self._fz
+        for j in range(self._n - 1, -1, -1):
+            dx += sx[j]
+            dz += cz[j]
+            tau[j] += -fx * dz + fz * dx
+
+    def _step_chain(self, on_a_s, on_b_s) -> None:
+        h = self.dt
         q, qd = self._q, self._qd
         tau = np.zeros(self.n_dof)
         if self.actuator == "pneumatic":
-            pg = np.empty(n)
+            pg = np.empty(self.n_channels)
             pa = self._pa
             for i, (c, a, b) in enumerate(zip(self._chambers, on_a_s, on_b_s)):
                 c.step(a, b)
@@ -518,7 +931,7 @@ class ChainSim:
             torque = tau - self._K @ q - D @ v_next
         else:
             torque = tau - self._K @ q - self._C @ qd
-        if self.cfg.fluid is not None:
+        if self._fluid is not None:
             self._apply_drag()
         forces = [0.0] * self._n_pb_links
         for dj, t in zip(self._dof_joint, torque.tolist()):
@@ -526,12 +939,6 @@ class ChainSim:
         p.setJointMotorControlArray(self.body_id, self._joints, p.TORQUE_CONTROL, forces=forces,
                                     physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
-        self._ticks += 1
-        self._read_state()
-        if self._imu_every:
-            due = [k for k, e in enumerate(self._imu_every) if self._ticks % e == 0]
-            if due:
-                self._sample_imus(due)
 
     def _motor_step(self, fwd, rev) -> np.ndarray:
         h = self.dt
@@ -604,6 +1011,7 @@ class ChainSim:
 
     @property
     def time(self) -> float:
+        """Simulated time, s."""
         return self._ticks * self.dt
 
     def channel_values(self) -> list[float]:
@@ -618,8 +1026,20 @@ class ChainSim:
         return p.getLinkStates(self.body_id, self._real_link_index, computeForwardKinematics=1,
                                physicsClientId=self.client_id)
 
-    def centerline(self) -> np.ndarray:
-        """World points (k, 3) from the base joint through every node to the tip."""
+    def centerline(self):
+        """The base joint, every node and the tip, from the base outward: world points, an
+        ndarray (k, 3); the planar arm: a list of (x, z) in its plane (base at the origin)."""
+        if self._planar_arm:
+            pts = [(0.0, 0.0)]
+            phi = 0.0
+            x, z = 0.0, -0.5 * self._geo.l
+            pts.append((x, z))
+            for q, li in zip(self._q, self._geo.lens):
+                phi += q
+                x += li * math.sin(phi)
+                z -= li * math.cos(phi)
+                pts.append((x, z))
+            return pts
         pts = [self._base_frame_origin()]
         frames = self._link_frames()
         for st in frames:
@@ -632,35 +1052,47 @@ class ChainSim:
     def _base_frame_origin(self) -> np.ndarray:
         """The base frame's origin (PyBullet reports the base's centre of mass)."""
         if self._fixed:
-            return np.array(self.cfg.base.position_m, dtype=float)
+            return np.array(self._base_pos, dtype=float)
         com, orn = self._base[0], self._base[1]
         R = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
         return np.array(com) - R @ np.array([0.0, 0.0, -self._stub_len / 2])
 
-    def tip_position(self) -> tuple[float, float, float]:
-        """True tip position (x, y, z), m."""
+    def tip_position(self) -> tuple[float, ...]:
+        """True tip position, m: (x, y, z) in the world; the planar arm: (x, z) in its plane
+        (base frame, hanging rest (0, -length))."""
+        if self._planar_arm:
+            phi = 0.0
+            x = 0.0
+            z = -0.5 * self._geo.l
+            for q, li in zip(self._q, self._geo.lens):
+                phi += q
+                x += li * math.sin(phi)
+                z -= li * math.cos(phi)
+            return (x, z)
         st = p.getLinkState(self.body_id, self._tip_link, computeForwardKinematics=1,
                             physicsClientId=self.client_id)
         R = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
         return tuple((np.array(st[4]) + R @ np.array(self._tip_offset)).tolist())
 
     def tip_pose(self) -> tuple[np.ndarray, tuple]:
+        """The tip's world position (3,) and orientation (quaternion x, y, z, w) from PyBullet's
+        forward kinematics (every robot, the planar arm too)."""
         st = p.getLinkState(self.body_id, self._tip_link, computeForwardKinematics=1,
                             physicsClientId=self.client_id)
         R = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
         return np.array(st[4]) + R @ np.array(self._tip_offset), st[5]
 
     def outputs(self) -> list[float]:
-        """The robot's outputs without noise (the [mocap] points, in output order)."""
-        mc = self.cfg.mocap
-        ax = [0, 2] if mc.axes == "xz" else [0, 1, 2]
-        if mc.points == "tip":
+        """The robot's outputs without noise (the motion-capture points, in output order: the
+        tip's coordinates or equally spaced centerline points; the planar arm: tip x, z)."""
+        ax = self._out_axes
+        if self._mocap_points == "tip":
             tip = self.tip_position()
             return [tip[a] for a in ax]
         pts = self.centerline()
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         s = np.concatenate([[0.0], np.cumsum(seg)])
-        want = np.linspace(0.0, s[-1], mc.n_points)
+        want = np.linspace(0.0, s[-1], self._n_mocap_points)
         out = []
         for w in want:
             i = min(int(np.searchsorted(s, w, side="right")) - 1, len(seg) - 1)
@@ -670,7 +1102,8 @@ class ChainSim:
         return out
 
     def mocap(self) -> tuple[float, ...]:
-        """The outputs with Gaussian noise ``mocap.noise_m`` per coordinate."""
+        """The outputs with Gaussian noise ``mocap.noise_m`` per coordinate (the planar arm:
+        the tip (x, z)). The caller samples it at ``cfg.mocap.rate_hz``."""
         y = self.outputs()
         s = self.cfg.mocap.noise_m
         if s > 0:
@@ -679,12 +1112,15 @@ class ChainSim:
         return tuple(y)
 
     def joint_state(self) -> tuple[list[float], list[float]]:
-        return self._q.tolist(), self._qd.tolist()
+        """(q, qdot): joint positions (rad; m for a prismatic joint) and rates, base outward
+        (the planar arm: one angle per joint, > 0 bends toward +x)."""
+        return list(map(float, self._q)), list(map(float, self._qd))
 
     def state(self) -> list[float]:
         """The full state: joint positions and rates, then (floating base) base position,
         quaternion, linear and angular velocity, then (motors) rod positions and rates."""
-        out = self._q.tolist() + self._qd.tolist()
+        q, qd = self.joint_state()
+        out = q + qd
         if not self._fixed:
             pos, orn, lin, ang = self._base
             out += list(pos) + list(orn) + list(lin) + list(ang)
@@ -693,8 +1129,9 @@ class ChainSim:
         return out
 
     def state_names(self) -> list[str]:
-        names = [f"q{i}_{d.kind}" for i, d in enumerate(self._dofs)]
-        names += [f"qd{i}_{d.kind}" for i, d in enumerate(self._dofs)]
+        """Names of :meth:`state`'s components (the planar arm: q0 .. q{n-1}, qd0 .. qd{n-1})."""
+        names = [f"q{d.label}" for d in self._dofs]
+        names += [f"qd{d.label}" for d in self._dofs]
         if not self._fixed:
             names += ["base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw",
                       "base_vx", "base_vy", "base_vz", "base_wx", "base_wy", "base_wz"]
@@ -703,6 +1140,7 @@ class ChainSim:
         return names
 
     def base_position(self) -> tuple[float, float, float]:
+        """The base frame's origin in the world, m (fixed: the robot file's base position)."""
         return tuple(self._base_frame_origin().tolist())
 
     def _sample_imus(self, due: list[int]) -> None:
@@ -710,7 +1148,7 @@ class ChainSim:
         g = np.array([0.0, 0.0, -self._g])
         t = self.time
         for k in due:
-            im = self.cfg.imus[k]
+            im = self._imus[k]
             li = self._imu_link[k]
             st = p.getLinkState(self.body_id, li, computeLinkVelocity=1, computeForwardKinematics=1,
                                 physicsClientId=cid)
@@ -733,14 +1171,12 @@ class ChainSim:
     def imu(self) -> list[dict]:
         """The latest sample of each IMU (taken every 1 / rate_hz of simulated time, held in
         between): specific force (m/s^2) and angular rate (rad/s) in its segment-tip frame, with
-        bias and white noise, its time ``t`` and (for tests) the true orientation."""
-        missing = [k for k in range(len(self.cfg.imus)) if k not in self._imu_last]
+        bias and white noise, its time ``t`` and (for tests) the true orientation. Empty for a
+        robot without IMUs (the planar arm)."""
+        missing = [k for k in range(len(self._imus)) if k not in self._imu_last]
         if missing:
             self._sample_imus(missing)
-        return [dict(self._imu_last[k]) for k in range(len(self.cfg.imus))]
-
-    #: the marker's face sits this far beyond the tip, along the arm's axis (the plate's thickness)
-    MARKER_STANDOFF_M = 0.001
+        return [dict(self._imu_last[k]) for k in range(len(self._imus))]
 
     def _place_marker(self) -> None:
         if self.marker is None:
@@ -758,11 +1194,11 @@ class ChainSim:
     def aruco_tracker(self):
         """A :class:`host.sense.aruco.ArucoTracker` with this camera's calibration (intrinsics,
         no distortion, its pose in the world) and the robot's marker."""
-        if self.camera is None or self.cfg.aruco is None:
+        if self.camera is None or self._aruco is None:
             raise ValueError(f"{self.cfg.robot.name} has no camera with an ArUco marker")
         from host.sense.aruco import ArucoTracker
 
-        a = self.cfg.aruco
+        a = self._aruco
         return ArucoTracker(self.camera.intrinsics(), self.camera.distortion(), a.size_m,
                             dictionary=a.dictionary, marker_id=a.marker_id,
                             camera_pose=self.camera.extrinsics())
@@ -776,7 +1212,8 @@ class ChainSim:
         return np.asarray(detection.position_world) - self.MARKER_STANDOFF_M * n
 
     def render(self) -> np.ndarray:
-        """A camera frame (uint8; grey (H, W) or RGB (H, W, 3)); the marker follows the tip."""
+        """A camera frame (uint8; grey (H, W) or RGB (H, W, 3)); the marker follows the tip.
+        Raises ValueError for a robot without a camera (or built with camera=False)."""
         if self.camera is None:
             raise ValueError(f"{self.cfg.robot.name} has no [camera] (or it was built with camera=False)")
         self._place_marker()
@@ -784,26 +1221,33 @@ class ChainSim:
 
     # ------------------------------------------------------------------ loads and settings
 
-    def apply_tip_force(self, fx: float, fy: float, fz: float = None) -> None:
-        """A persistent world-frame force (N) on the tip; (0, 0, 0) removes it. With two
-        arguments, (fx, fz) as for the planar arm."""
+    def apply_tip_force(self, fx: float, fy: float, fz: float | None = None) -> None:
+        """A persistent world-frame force (N) on the tip, until changed; (0, 0, 0) removes it.
+        With two arguments, (fx, fz), as for the planar arm (on which a y force does nothing)."""
         if fz is None:
             fx, fy, fz = fx, 0.0, fy
         f = np.array([fx, fy, fz], dtype=float)
         if not np.all(np.isfinite(f)):
-            raise ValueError(f"apply_tip_force: force must be finite (got {f})")
+            raise ValueError(f"apply_tip_force: force must be finite (got {fx!r}, {fy!r}, {fz!r})")
         self._tip_force = f
+        self._fx, self._fz = float(fx), float(fz)
 
     def set_gravity(self, enabled: bool) -> None:
+        """Switch gravity (cfg.sim.gravity_m_s2 along -z) on or off."""
         self._g = self.cfg.sim.gravity_m_s2 if enabled else 0.0
         p.setGravity(0.0, 0.0, -self._g, physicsClientId=self.client_id)
 
     def set_chamber_pressures(self, pa: Sequence[float]) -> None:
         """Set each chamber's gauge pressure directly (tests, calibration): no valve flow."""
+        if self.actuator != "pneumatic":
+            raise ValueError(f"{self.cfg.robot.name} has no chambers (its actuators are motors)")
+        if len(pa) != len(self._chambers):
+            raise ValueError(f"set_chamber_pressures needs {len(self._chambers)} pressures (got {len(pa)})")
         for c, v in zip(self._chambers, pa):
             c.p = float(v)
 
     def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
         self._finalizer()
 
     def __enter__(self) -> "ChainSim":
