@@ -1,5 +1,6 @@
 """Neural-ODE forward kinematics from 25 points and its Jacobian controller (seeds/002):
-host/learn/node.py and host/control/node_control.py. Light: one thread, < 60 s in all."""
+host/learn/node.py and host/control/node_control.py, the rigs of host/loop/node_rig.py. Light: one
+thread, < 90 s in all."""
 
 from __future__ import annotations
 
@@ -10,13 +11,13 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("torchdiffeq")
 torch.set_num_threads(1)
 
-from host.control.node_control import (AnalyticPlant, KinematicLoop, NodeController,  # noqa: E402
-                                       STATIC_TARGETS_SMALL, damped_pinv, run_static_targets, run_task,
-                                       trajectory)
+from host.control.node_control import (NodeController, STATIC_TARGETS_SMALL,  # noqa: E402
+                                       damped_pinv, run_static_targets, run_task, trajectory)
 from host.learn.errors import DataError  # noqa: E402
 from host.learn.node import (Demonstrations, MLPConfig, NodeConfig, TrainingPoints,  # noqa: E402
-                             central_jacobian, collect_demonstrations, load_model, pick_indices,
+                             central_jacobian, load_model, pick_indices,
                              train_fnn, train_narx, train_node, training_points)
+from host.loop.node_rig import AnalyticPlant, KinematicLoop  # noqa: E402
 
 LO, HI = [-5e-3] * 3, [5e-3] * 3
 
@@ -176,21 +177,26 @@ def test_unreachable_target_is_reported_not_chased():
 
 
 def test_closed_loop_static_target_on_the_simulated_tendon_arm():
-    """25 camera points from a short demonstration record, the NODE, and the kinematic loop
-    (rods set directly each 1/15 s, mocap feedback) reach a static target within 0.3 mm."""
+    """25 camera points from a short demonstration record (through the firmware: fw_emu in
+    lockstep, the motor PID moving the rods), the NODE, and the kinematic loop (rods set directly
+    each 1/15 s, mocap feedback) reach a static target within 0.3 mm."""
     pytest.importorskip("pybullet")
     pytest.importorskip("cv2")
-    from host.hil_sim.chain import ChainSim
+    from host.loop.node_rig import NodeRig, collect_demonstrations
+    from host.target.emulator import find_fw_emu
 
-    sim = ChainSim("tendon_arm")
+    try:
+        find_fw_emu()
+    except Exception as exc:    # not built here: `make firmware`
+        pytest.skip(str(exc))
     n = 150
-    demo = collect_demonstrations(n, seed=3, camera_idx=pick_indices(n, 25, seed=4), sim=sim,
-                                  settle_ticks=800)
+    with NodeRig("tendon_arm", camera=True) as rig:
+        demo = collect_demonstrations(rig, n, seed=3, camera_idx=pick_indices(n, 25, seed=4))
     assert np.isfinite(demo.x_cam).all(axis=1).sum() == 25
     pts = training_points(demo, 25, tip="camera")
     node, _ = train_node(pts, FAST)
     fnn, _ = train_fnn(demo.subset(np.arange(n)), None)
-    loop = KinematicLoop(sim=sim, feedback="mocap", settle_ticks=800)
+    loop = KinematicLoop(feedback="mocap", settle_ticks=800)
     for model in (node, fnn):
         r = run_task(model, "static", loop, offset=(5e-3, -4e-3, -1e-3), duration_s=6.0)
         assert r["status"] == "ok", r
@@ -282,7 +288,7 @@ def test_firmware_loop_drives_the_tip_through_the_firmware_and_closes():
     controller brings the TRUE tip to a static target; the session (and fw_emu) is closed on
     leaving the block, also when a task raises."""
     pytest.importorskip("pybullet")
-    from host.control.node_control import FirmwareLoop
+    from host.loop.node_rig import FirmwareLoop
     from host.errors import SoftLoopError
     from host.target.emulator import find_fw_emu
 
@@ -329,7 +335,7 @@ def test_firmware_loop_drives_the_tip_through_the_firmware_and_closes():
 def test_firmware_loop_camera_feedback_sees_the_tip():
     pytest.importorskip("pybullet")
     pytest.importorskip("cv2")
-    from host.control.node_control import FirmwareLoop
+    from host.loop.node_rig import FirmwareLoop
     from host.errors import SoftLoopError
     from host.target.emulator import find_fw_emu
 

@@ -17,14 +17,13 @@ to the input limits. Additions of ours, each reported in the metrics:
   model's training tips are flagged ``outside_demo`` (informational: the paper's point is
   that the NODE generalises beyond it).
 
-Plants (``loop``): :class:`FirmwareLoop` (the simulated tendon arm through the firmware: fw_emu
-in lockstep with the simulator, the firmware's motor position PID driving the rods, the tip from
-the camera's ArUco marker or the mocap), :class:`KinematicLoop` (the arm at the kinematic level:
-rods set directly each control step, the arm's dynamics run ``1 kHz / rate`` ticks between
-steps) and :class:`AnalyticPlant` (a known function, for tests). All have ``lo``, ``hi``,
-``dt``, ``reset() -> x``, ``apply(u)`` and ``measure() -> x``; the simulator's loops also
-``truth()`` (the true tip: errors are scored on it), ``sim``, ``missed_frames``,
-``set_feedback()`` and ``close()``.
+Plants (``loop``, passed in; this module runs none): anything with ``lo``, ``hi``, ``dt``,
+``reset() -> x``, ``apply(u)`` and ``measure() -> x``, and optionally ``truth()`` (the true tip:
+errors are then scored on it), ``missed_frames`` and ``feedback``. The tendon arm's are in
+:mod:`host.loop.node_rig`: ``FirmwareLoop`` (through the firmware: fw_emu in lockstep with the
+simulator, the firmware's motor position PID driving the rods, the tip from the camera's ArUco
+marker or the mocap), ``KinematicLoop`` (the arm at the kinematic level: rods set directly each
+control step) and ``AnalyticPlant`` (a known function, for tests).
 
 Tasks (``run_task``): ``"static"`` (SSE, its deviation and settling time per axis) and the
 trajectories ``"circle"``, ``"square"``, ``"eight"``, ``"triangle"``, ``"helix"`` and
@@ -62,9 +61,9 @@ import numpy as np
 
 from host.errors import SoftLoopError
 
-__all__ = ["ControllerConfig", "NodeController", "KinematicLoop", "AnalyticPlant", "run_task",
+__all__ = ["ControllerConfig", "NodeController", "run_task",
            "check_reachable", "damped_pinv", "trajectory", "run_static_targets", "TASKS", "TASK_DEFAULTS",
-           "STATIC_TARGETS", "STATIC_TARGETS_SMALL", "FirmwareLoop", "SCALE_XY", "SCALE_Z"]
+           "STATIC_TARGETS", "STATIC_TARGETS_SMALL", "SCALE_XY", "SCALE_Z"]
 
 TASKS = ("static", "circle", "square", "eight", "triangle", "helix", "square_helix")
 
@@ -176,231 +175,6 @@ class NodeController:
         sat = bool(np.any(u_new != u_raw))
         self.saturated_steps += int(sat)
         return u_new, sat
-
-
-# ============================================================================ plants
-
-class AnalyticPlant:
-    """A known static map ``x = f(u)`` (plus optional Gaussian noise) as a loop."""
-
-    def __init__(self, f, lo, hi, dt: float = 1 / 15, noise_m: float = 0.0, seed: int = 0):
-        self.f = f
-        self.lo = np.asarray(lo, float)
-        self.hi = np.asarray(hi, float)
-        self.dt = dt
-        self.noise = noise_m
-        self.rng = np.random.default_rng(seed)
-        self.u = np.zeros(len(self.lo))
-
-    def reset(self):
-        self.u = np.zeros(len(self.lo))
-        return self.measure()
-
-    def apply(self, u):
-        self.u = np.clip(np.asarray(u, float), self.lo, self.hi)
-
-    def measure(self):
-        x = np.asarray(self.f(self.u), float).ravel()
-        return x + (self.rng.normal(0, self.noise, x.shape) if self.noise else 0.0)
-
-
-def _check_feedback(feedback: str) -> None:
-    if feedback not in ("mocap", "camera"):
-        raise SoftLoopError(f"feedback {feedback!r}: use 'mocap' or 'camera'")
-
-
-class _TipFeedback:
-    """The measurement half of a loop: the mocap tip or the camera's ArUco tip (the last one
-    when a frame misses the marker, counted in ``missed_frames``), switchable between tasks
-    by :meth:`set_feedback` when the simulator has its camera."""
-
-    def _init_feedback(self, feedback: str) -> None:
-        _check_feedback(feedback)
-        self.feedback = feedback
-        self._tracker = self.sim.aruco_tracker() if getattr(self.sim, "camera", None) is not None else None
-        if feedback == "camera" and self._tracker is None:
-            raise SoftLoopError("feedback 'camera' needs the simulator built with its camera")
-        self._last = None
-        self.missed_frames = 0
-        self.frames = 0
-
-    def set_feedback(self, feedback: str) -> None:
-        """Switch the feedback ('mocap' / 'camera'; the camera needs the simulator's camera)."""
-        _check_feedback(feedback)
-        if feedback == "camera" and self._tracker is None:
-            raise SoftLoopError("feedback 'camera' needs the simulator built with its camera "
-                                "(camera=True)")
-        self.feedback = feedback
-
-    def _camera_tip(self):
-        self.frames += 1
-        det = self._tracker.detect(self.sim.render())
-        if det is None or det.position_world is None:
-            self.missed_frames += 1
-            if self._last is None:
-                raise SoftLoopError("the camera does not see the tip marker")
-            return self._last
-        self._last = np.asarray(self.sim.tip_from_marker(det), float)
-        return self._last
-
-
-class KinematicLoop(_TipFeedback):
-    """The simulated tendon arm at the kinematic level: ``apply(u)`` sets the rods to
-    ``input_map . u`` (the unpowered lead screws hold them) and runs the arm ``1/rate`` s;
-    ``measure()`` is the mocap tip or (``feedback="camera"``) the ArUco tip (the last one
-    when a frame misses the marker). Not the firmware path: see :class:`FirmwareLoop`.
-    ``camera``: build the simulator with its camera even for mocap feedback (to switch with
-    ``set_feedback`` later); default: only for camera feedback."""
-
-    def __init__(self, robot: str = "tendon_arm", sim=None, rate_hz: float = 15.0,
-                 feedback: str = "mocap", settle_ticks: int = 1500, camera: bool | None = None):
-        from host.hil_sim.actuation import InputSpace
-        from host.hil_sim.chain import ChainSim
-
-        _check_feedback(feedback)
-        cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
-        self.sim = sim if sim is not None else ChainSim(robot, camera=cam)
-        self.space = InputSpace(self.sim.cfg)
-        self.lo = np.array(self.space.lo)
-        self.hi = np.array(self.space.hi)
-        self.ticks = max(1, int(round(1.0 / (rate_hz * self.sim.dt))))
-        self.dt = self.ticks * self.sim.dt
-        self.settle_ticks = settle_ticks
-        self._init_feedback(feedback)
-        self._z = [0.0] * self.sim.n_channels
-
-    def _set(self, u):
-        self.sim._x = np.asarray(self.space.to_channels(list(map(float, u))), float)
-        self.sim._xd = np.zeros_like(self.sim._x)
-
-    def reset(self):
-        self._set(np.zeros(len(self.lo)))
-        for _ in range(self.settle_ticks):
-            self.sim.step(self._z, self._z)
-        return self.measure()
-
-    def apply(self, u):
-        self._set(np.clip(np.asarray(u, float), self.lo, self.hi))
-        for _ in range(self.ticks):
-            self.sim.step(self._z, self._z)
-
-    def measure(self):
-        if self.feedback == "mocap":
-            return np.asarray(self.sim.tip_position(), float)
-        return self._camera_tip()
-
-    def truth(self):
-        return np.asarray(self.sim.tip_position(), float)
-
-    def close(self) -> None:
-        """Close the simulator (also one passed in)."""
-        self.sim.close()
-
-
-class FirmwareLoop(_TipFeedback):
-    """The simulated tendon arm through the firmware (HIL): a
-    :class:`host.loop.lockstep.LockstepSession` (fw_emu in lockstep with the simulator).
-    ``apply(u)`` sends the rod set-points ``input_map . u`` (``set_inputs``) and runs the
-    lockstep clock ``1/rate`` s, the firmware's motor position PID driving the DC motors
-    (speed-limited: ~2.5 mm/s of rod, a 1 mm step settles in ~0.42 s); ``measure()`` is the
-    ArUco tip of a camera frame taken after the step (``feedback="camera"``, the last one
-    when a frame misses the marker, counted in ``missed_frames``) or the latest mocap sample
-    the firmware received (``"mocap"``); ``truth()`` the simulator's true tip.
-
-    ``camera``: build the simulator with its camera also for mocap feedback, to switch between
-    tasks with ``set_feedback`` (default: only for camera feedback).
-
-    ``reset()`` sends ``u = 0`` and runs the clock until the tip is still (at least
-    ``settle_min_s``, at most ``settle_max_s``: the motors need ~2 s to bring a rod back from
-    5 mm). A firmware fault raises :class:`SoftLoopError` (from ``advance``). Close it
-    (``close()``, or use it as a context manager): it owns an fw_emu process.
-
-    ``spin_s``: the host's busy-poll per lockstep round trip (the serial-socket bus's
-    ``spin_s``; 0 = sleep in select at once). The default 0 keeps the loop fast when the
-    machine's cores are shared (busy-polling both ends on a contended core costs ~8x),
-    at no cost on an idle machine; ``None`` keeps the bus's own default.
-    """
-
-    def __init__(self, robot: str = "tendon_arm", rate_hz: float = 15.0, feedback: str = "camera",
-                 seed: int = 0, link: str = "serial-socket", fw_binary: str | None = None,
-                 settle_min_s: float = 1.0, settle_max_s: float = 8.0, settle_tol_m: float = 2e-6,
-                 spin_s: float | None = 0.0, camera: bool | None = None):
-        from host.loop.lockstep import LockstepSession
-
-        _check_feedback(feedback)
-        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
-            raise SoftLoopError(f"rate_hz must be a positive number, got {rate_hz!r}")
-        cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
-        self.session = LockstepSession(robot, link=link, seed=seed, camera=cam, fw_binary=fw_binary, spin_s=spin_s)
-        try:
-            s = self.session
-            self.sim = s.sim
-            self.space = s.space
-            self.lo = np.array(self.space.lo, float)
-            self.hi = np.array(self.space.hi, float)
-            self.ticks = max(1, int(round(1.0 / (rate_hz * s.dt))))
-            self.dt = self.ticks * s.dt
-            self._mocap_is_tip = len(s.mocap()) == 3
-            if feedback == "mocap" and not self._mocap_is_tip:
-                raise SoftLoopError(f"{robot}'s mocap gives {len(s.mocap())} numbers, not the tip's x, y, z: "
-                                    f"use feedback='camera'")
-            self._init_feedback(feedback)
-        except BaseException:
-            self.session.close()
-            raise
-        self.settle_min_s = float(settle_min_s)
-        self.settle_max_s = float(settle_max_s)
-        self.settle_tol_m = float(settle_tol_m)
-
-    @property
-    def t(self) -> float:
-        """The lockstep clock (simulated s)."""
-        return self.session.t
-
-    def reset(self):
-        s = self.session
-        s.set_inputs(np.zeros(len(self.lo)))
-        s.advance(self.settle_min_s)
-        t_end = s.t + max(0.0, self.settle_max_s - self.settle_min_s)
-        prev = self.truth()
-        while s.t < t_end:
-            s.advance(0.1)
-            x = self.truth()
-            if np.linalg.norm(x - prev) < self.settle_tol_m:
-                break
-            prev = x
-        return self.measure()
-
-    def apply(self, u):
-        self.session.set_inputs(np.clip(np.asarray(u, float), self.lo, self.hi))
-        self.session.advance(self.dt)
-
-    def set_feedback(self, feedback: str) -> None:
-        if feedback == "mocap" and not self._mocap_is_tip:
-            raise SoftLoopError("this robot's mocap is not the tip's x, y, z: use feedback='camera'")
-        super().set_feedback(feedback)
-
-    def measure(self):
-        if self.feedback == "mocap":
-            return np.asarray(self.session.mocap(), float)
-        return self._camera_tip()
-
-    def truth(self):
-        return np.asarray(self.session.tip_position(), float)
-
-    def close(self) -> None:
-        self.session.close()
-
-    @property
-    def closed(self) -> bool:
-        return self.session.sim is None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
 
 
 # ============================================================================ tasks

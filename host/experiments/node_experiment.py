@@ -3,21 +3,26 @@
 ``run_node_experiment(out_dir, seed=0, quick=False, progress=True, loop=None, feedback=None,
 period_s=None) -> dict``:
 
-1. demonstrations from the simulated arm (``collect_demonstrations``: slow random inputs
-   within +-3 mm, 15 Hz; full 3000 samples, quick 240);
+1. demonstrations from the simulated arm through the firmware
+   (:func:`host.loop.node_rig.collect_demonstrations` on a :class:`~host.loop.node_rig.NodeRig`:
+   fw_emu in lockstep, the rods' set-points on slow random input trajectories within +-3 mm, the
+   firmware's motor position PID moving the rods, 15 Hz samples of the inputs the rods reached,
+   the mocap and, for the 25 training points, the camera; full 3000 samples, quick 240);
 2. models: the NODE from exactly 25 points (full: camera / ArUco tips, as the paper; quick:
    mocap tips and fewer iterations), the FNN and the NARX baselines by MSE on the whole record
    (mocap tips);
 3. each model in the same Jacobian controller and loop, at 15 Hz: by default (``loop =
-   "firmware"``) :class:`~host.control.node_control.FirmwareLoop`, HIL through the firmware
+   "firmware"``) :class:`~host.loop.node_rig.FirmwareLoop`, HIL through the firmware
    (fw_emu in lockstep with the simulator; the firmware's motor position PID drives the rods);
-   ``loop="kinematic"`` (quick's default) the :class:`KinematicLoop` (rods set directly).
+   ``loop="kinematic"`` (quick's default) the :class:`~host.loop.node_rig.KinematicLoop` (rods
+   set directly in the simulator: the reference without the firmware).
    Feedback (``feedback``): ``"split"`` by default (``FEEDBACK_SPLIT``): the camera's ArUco tip
    for Table II (static targets) and Table IV (seen / unseen), the mocap for Table III and
    III-b: a frame costs ~0.13-0.2 s to render, ~2-3 s per simulated second at 15 Hz (one
    full run on a loaded 2-core machine: 3.2 s of wall per simulated second with the camera,
    0.7 s with the mocap; 37 min in all with the split, ~1.2 h estimated with the camera on
-   every task); ``"camera"`` /
+   every task; the demonstrations through the firmware add ~1 s of wall per simulated second,
+   ~200 s simulated for the full 3000 samples); ``"camera"`` /
    ``"mocap"`` for every table. Errors are scored on the TRUE tip (the simulator's), the
    feedback's own error vs the true tip is in each row (``meas_*``, "cam err").
 
@@ -243,7 +248,8 @@ def _markdown(res: dict) -> str:
     size_txt = "; ".join(f"{t} " + ", ".join(f"{k} {mm(v)} mm" for k, v in kw.items()) for t, kw in sizes.items())
     md = ["# Neural-ODE control experiments (seeds/002, Tables II-IV) on the simulated tendon arm", "",
           f"Mode: {'quick' if cfg['quick'] else 'full'}, seed {cfg['seed']}; {cfg['n_demo']} demonstration "
-          f"samples (inputs within +-3 mm, the paper's); NODE from {cfg['node_points']} {cfg['node_tip']} points "
+          f"samples through the firmware (set-points within +-3 mm, the paper's; the inputs the rods reached, "
+          f"RMS {cfg.get('demo_lag_rms_mm', float('nan')):.3f} mm behind the set-points); NODE from {cfg['node_points']} {cfg['node_tip']} points "
           f"({cfg['node_iterations']} iterations), FNN / NARX on the whole record (mocap tips, "
           f"{cfg['mlp_iterations']} iterations).",
           "",
@@ -361,14 +367,13 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     ``"split"`` (the default: ``FEEDBACK_SPLIT``, camera for Tables II and IV, mocap for III
     and III-b; quick: mocap everywhere), ``"camera"`` or ``"mocap"`` for every table.
     ``period_s``: the trajectories' period (default ``PERIOD_S``; quick 6 s)."""
+    import numpy as np
     import torch
 
-    from host.control.node_control import (FirmwareLoop, KinematicLoop, STATIC_TARGETS, TASK_DEFAULTS,
-                                           run_static_targets, run_task)
+    from host.control.node_control import STATIC_TARGETS, TASK_DEFAULTS, run_static_targets, run_task
     from host.errors import SoftLoopError
-    from host.hil_sim.chain import ChainSim
-    from host.learn.node import (MLPConfig, NodeConfig, collect_demonstrations, pick_indices, train_fnn,
-                                 train_narx, train_node, training_points)
+    from host.learn.node import MLPConfig, NodeConfig, pick_indices, train_fnn, train_narx, train_node, training_points
+    from host.loop.node_rig import FirmwareLoop, KinematicLoop, NodeRig, collect_demonstrations
 
     loop_kind = loop if loop is not None else ("kinematic" if quick else "firmware")
     if loop_kind not in LOOPS:
@@ -412,34 +417,28 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
         period, lead = (PERIOD_S if period_s is None else float(period_s)), LEAD_S
 
     t0 = time.perf_counter()
-    sim = ChainSim("tendon_arm", seed=seed, camera=(tip == "camera" or (use_camera and loop_kind == "kinematic")))
     cam_idx = pick_indices(n_demo, 25, seed=seed + 1) if tip == "camera" else None
-    say(f"collecting {n_demo} demonstration samples")
-    try:
-        demo = collect_demonstrations(n_demo, seed=seed, camera_idx=cam_idx, sim=sim, settle_ticks=settle)
-    except BaseException:
-        sim.close()
-        raise
+    say(f"collecting {n_demo} demonstration samples through the firmware (fw_emu in lockstep)")
+    with NodeRig("tendon_arm", seed=seed, camera=(tip == "camera")) as rig:
+        demo = collect_demonstrations(rig, n_demo, seed=seed, camera_idx=cam_idx)
     timings["demonstrations"] = time.perf_counter() - t0
+    # how far the rods were behind their set-points at the samples (the motors' speed limit)
+    lag_mm = float(np.sqrt(np.mean(np.sum((demo.u - demo.u_setpoint) ** 2, axis=1)))) * 1e3
 
     t0 = time.perf_counter()
-    try:
-        pts = training_points(demo, 25, tip=tip, seed=seed + 1)
-        node, ninfo = train_node(pts, ncfg)
-        say(f"NODE trained ({ninfo['train_rmse_m'] * 1e3:.3f} mm train RMSE)")
-        fnn, finfo = train_fnn(demo, MLPConfig(**mcfg))
-        narx, rinfo = train_narx(demo, MLPConfig(x_noise_m=3e-4, **mcfg))
-    except BaseException:
-        sim.close()
-        raise
+    pts = training_points(demo, 25, tip=tip, seed=seed + 1)
+    node, ninfo = train_node(pts, ncfg)
+    say(f"NODE trained ({ninfo['train_rmse_m'] * 1e3:.3f} mm train RMSE)")
+    fnn, finfo = train_fnn(demo, MLPConfig(**mcfg))
+    narx, rinfo = train_narx(demo, MLPConfig(x_noise_m=3e-4, **mcfg))
     timings["training"] = time.perf_counter() - t0
     models = {"node": node, "fnn": fnn, "narx": narx}
     if loop_kind == "firmware":
-        sim.close()       # the demonstrations' simulator; the HIL session has its own
         say("starting the firmware (fw_emu) in lockstep with the simulator")
         ctl_loop = FirmwareLoop("tendon_arm", rate_hz=RATE_HZ, feedback="mocap", seed=seed, camera=use_camera)
     else:
-        ctl_loop = KinematicLoop(sim=sim, rate_hz=RATE_HZ, feedback="mocap", settle_ticks=settle)
+        ctl_loop = KinematicLoop("tendon_arm", rate_hz=RATE_HZ, feedback="mocap", settle_ticks=settle, seed=seed,
+                                 camera=use_camera)
 
     def tkw(task, **extra):
         kw = dict(lead_s=lead, period_s=period, **extra)
@@ -519,7 +518,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     goal, gcheck = _goal(rows)
     config = {"quick": quick, "seed": seed, "n_demo": n_demo, "node_points": 25, "node_tip": tip,
               "node_iterations": ncfg.iterations, "mlp_iterations": mcfg["iterations"], "rate_hz": RATE_HZ,
-              "loop": loop_kind, "feedback": fb, "feedback_per_table": plan,
+              "demo_lag_rms_mm": lag_mm, "loop": loop_kind, "feedback": fb, "feedback_per_table": plan,
               "static_duration_s": static_s, "static_offsets_m": [list(o) for o in static_offsets],
               "trajectory_period_s": period, "lead_s": lead, "loads_g": list(loads),
               "task_sizes_m": {t: {k: v for k, v in TASK_DEFAULTS[t].items() if k != "period_s"} for t in tasks},

@@ -21,15 +21,17 @@ Two NODE vector fields (``NodeConfig.field``):
 ``xi = (x - x_0) / x_scale`` and ``nu = u / u_scale`` (per-axis scales from the training
 points). Everything runs in float64 on the CPU.
 
-Data (``collect_demonstrations``) come from the simulated tendon arm
-(``host/hil_sim/robots/tendon_arm.toml``), rods set directly (kinematic level: the unpowered
-lead screws hold them), slow random input trajectories within +-3 mm (the paper's
-demonstration region) recorded at 15 Hz; tips from the mocap (truth) always and from the
-camera's ArUco marker for the samples asked (the 25 training points by default).
+Data (:class:`Demonstrations`) are recorded elsewhere: on the simulated tendon arm through the
+firmware by :func:`host.loop.node_rig.collect_demonstrations` (slow random input trajectories
+within +-3 mm, the paper's demonstration region, at 15 Hz; the inputs the rods reached, the
+mocap tip always and the camera's ArUco tip for the samples asked, the 25 training points by
+default). This module holds the datasets, the models and their training; it runs no simulator.
 
 Public API::
 
-    demo = collect_demonstrations(n=3000, seed=0, camera_idx=pick_indices(3000, 25, seed=1))
+    from host.loop.node_rig import NodeRig, collect_demonstrations
+    with NodeRig(camera=True) as rig:
+        demo = collect_demonstrations(rig, n=3000, seed=0, camera_idx=pick_indices(3000, 25, seed=1))
     pts = training_points(demo, 25, tip="camera", seed=1)      # refuses fewer than asked
     node, info = train_node(pts, NodeConfig())
     fnn, _ = train_fnn(demo_train);  narx, _ = train_narx(demo_train)
@@ -39,7 +41,6 @@ Public API::
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -55,7 +56,7 @@ from host.learn.errors import DataError, ModelError
 __all__ = [
     "Demonstrations", "TrainingPoints", "NodeConfig", "MLPConfig",
     "NodeModel", "FNNModel", "NARXModel",
-    "collect_demonstrations", "collect_static", "pick_indices", "training_points", "split_demo",
+    "pick_indices", "training_points", "split_demo",
     "train_node", "train_fnn", "train_narx", "central_jacobian", "load_model",
     "DEMO_HALF_RANGE_M", "N_POINTS",
 ]
@@ -72,9 +73,10 @@ DTYPE = torch.float64
 
 @dataclass
 class Demonstrations:
-    """A demonstration record at ``rate_hz``: ``u`` (N, 3) m, ``x_mocap`` (N, 3) m (truth),
-    ``x_cam`` (N, 3) m (ArUco; NaN where no frame was taken / found), ``x0_mocap`` and
-    ``x0_cam`` the rest tip at ``u = 0``."""
+    """A demonstration record at ``rate_hz``: ``u`` (N, 3) m (the inputs the rods were at),
+    ``x_mocap`` (N, 3) m (truth), ``x_cam`` (N, 3) m (ArUco; NaN where no frame was taken /
+    found), ``x0_mocap`` and ``x0_cam`` the rest tip at ``u = 0``; optionally ``u_setpoint``
+    (N, 3) m, the set-points sent at each sample, and ``t`` (N,) s, the sample times."""
 
     u: np.ndarray
     x_mocap: np.ndarray
@@ -83,6 +85,8 @@ class Demonstrations:
     x0_cam: np.ndarray
     rate_hz: float = 15.0
     robot: str = "tendon_arm"
+    u_setpoint: np.ndarray | None = None
+    t: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.u)
@@ -100,7 +104,9 @@ class Demonstrations:
     def subset(self, idx) -> "Demonstrations":
         idx = np.asarray(idx)
         return Demonstrations(self.u[idx], self.x_mocap[idx], self.x_cam[idx], self.x0_mocap,
-                              self.x0_cam, self.rate_hz, self.robot)
+                              self.x0_cam, self.rate_hz, self.robot,
+                              None if self.u_setpoint is None else self.u_setpoint[idx],
+                              None if self.t is None else self.t[idx])
 
 
 @dataclass
@@ -113,98 +119,11 @@ class TrainingPoints:
     tip: str = "camera"
 
 
-def _sim_and_space(robot: str, sim=None):
-    from host.hil_sim.actuation import InputSpace
-    from host.hil_sim.chain import ChainSim
-
-    s = sim if sim is not None else ChainSim(robot)
-    return s, InputSpace(s.cfg)
-
-
-def _set_rods(sim, space, u) -> None:
-    sim._x = np.asarray(space.to_channels(list(map(float, u))), dtype=float)
-    sim._xd = np.zeros_like(sim._x)
-
-
-def _camera_tip(sim, tracker) -> np.ndarray:
-    det = tracker.detect(sim.render())
-    if det is None or det.position_world is None:
-        return np.full(3, np.nan)
-    return np.asarray(sim.tip_from_marker(det), dtype=float)
-
-
 def pick_indices(n: int, k: int, seed: int = 0) -> np.ndarray:
     """``k`` distinct sample indices out of ``n`` (sorted), drawn at random."""
     if k > n:
         raise DataError(f"cannot pick {k} points out of {n} samples: fewer than the points asked for")
     return np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))
-
-
-def collect_demonstrations(n: int = 3000, seed: int = 0, half_range_m: float = DEMO_HALF_RANGE_M,
-                           rate_hz: float = 15.0, segment_s: tuple[float, float] = (1.0, 3.0),
-                           camera_idx=None, robot: str = "tendon_arm", sim=None,
-                           settle_ticks: int = 1500) -> Demonstrations:
-    """``n`` samples at ``rate_hz`` of slow random input trajectories within
-    ``+-half_range_m`` per input (cosine-eased ramps between random way-points, each lasting
-    a random time in ``segment_s``), rods set directly every 1 ms tick. The mocap tip is
-    recorded at every sample, the camera (ArUco) tip at the samples in ``camera_idx``
-    (``"all"`` for every sample: ~0.17 s a frame). Also the rest tip at ``u = 0``."""
-    sim, space = _sim_and_space(robot, sim)
-    tracker = sim.aruco_tracker() if sim.camera is not None else None
-    rng = np.random.default_rng(seed)
-    z = [0.0] * sim.n_channels
-    cam = set(range(n)) if (isinstance(camera_idx, str) and camera_idx == "all") else \
-        set(int(i) for i in (camera_idx if camera_idx is not None else ()))
-    if cam and tracker is None:
-        raise DataError(f"{robot}: no camera, cannot take camera tips")
-    _set_rods(sim, space, np.zeros(3))
-    for _ in range(settle_ticks):
-        sim.step(z, z)
-    x0m = np.asarray(sim.tip_position(), float)
-    x0c = _camera_tip(sim, tracker) if tracker is not None else np.full(3, np.nan)
-    dt = sim.dt
-    every = max(1, int(round(1.0 / (rate_hz * dt))))
-    U = np.zeros((n, 3))
-    XM = np.zeros((n, 3))
-    XC = np.full((n, 3), np.nan)
-    a = np.zeros(3)
-    b = rng.uniform(-half_range_m, half_range_m, 3)
-    T = rng.uniform(*segment_s)
-    t_seg = 0.0
-    k = 0
-    tick = 0
-    while k < n:
-        if t_seg >= T:
-            a, b, T, t_seg = b, rng.uniform(-half_range_m, half_range_m, 3), rng.uniform(*segment_s), 0.0
-        w = 0.5 - 0.5 * math.cos(math.pi * min(1.0, t_seg / T))
-        u = a + (b - a) * w
-        _set_rods(sim, space, u)
-        sim.step(z, z)
-        t_seg += dt
-        tick += 1
-        if tick % every == 0:
-            U[k] = u
-            XM[k] = sim.tip_position()
-            if k in cam:
-                XC[k] = _camera_tip(sim, tracker)
-            k += 1
-    return Demonstrations(U, XM, XC, x0m, x0c, rate_hz, robot)
-
-
-def collect_static(u_list, robot: str = "tendon_arm", sim=None, settle_ticks: int = 400,
-                   camera: bool = False) -> np.ndarray:
-    """Settled tips (mocap, or camera if ``camera``) for each input in ``u_list`` (the
-    quasi-static map, e.g. for held-out points outside the demonstration region)."""
-    sim, space = _sim_and_space(robot, sim)
-    tracker = sim.aruco_tracker() if camera else None
-    z = [0.0] * sim.n_channels
-    out = []
-    for u in np.atleast_2d(u_list):
-        _set_rods(sim, space, u)
-        for _ in range(settle_ticks):
-            sim.step(z, z)
-        out.append(_camera_tip(sim, tracker) if camera else np.asarray(sim.tip_position()))
-    return np.array(out)
 
 
 def training_points(demo: Demonstrations, n: int = N_POINTS, tip: str = "camera", seed: int = 0,
