@@ -4,21 +4,25 @@ the swimmer's travelling-wave propulsion, IMU readings)."""
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import json
 import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from host.hil_sim.robot_config import ROBOTS_DIR, RobotConfigError, list_robots, load_robot
+from host.hil_sim import robot_config as rc
+from host.hil_sim.robot_config import ROBOTS_DIR, RobotConfigError, list_robots, load_robot, toml_lines
 
 pytest.importorskip("pybullet")
 
 from host.hil_sim.chain import ChainSim, SimulationUnstableError  # noqa: E402
-from host.hil_sim.chain_config import ChainRobotConfig  # noqa: E402
+from host.hil_sim.robot_config import ChainRobotConfig  # noqa: E402
 from host.loop.runner import quiet_c_output  # noqa: E402
 
 ALL = ["planar_arm", "swimmer", "six_input_arm", "tendon_arm", "eight_chamber_arm"]
@@ -118,6 +122,152 @@ def test_bad_chain_file_is_refused_with_its_name_and_line(tmp_path, case):
     key = param.rpartition(".")[2]
     # the line named is the parameter's own, or (missing) its table's header
     assert key in lines[e.line - 1] or lines[e.line - 1].startswith("[")
+
+
+# --------------------------------------------------------------------------- the schema
+
+
+def _nth_line(text: str, pattern: str, n: int = 0) -> int:
+    """1-based line of the nth line matching ``pattern`` (regex, at line start)."""
+    return [i for i, ln in enumerate(text.splitlines(), 1) if re.match(pattern, ln)][n]
+
+
+def _refused(tmp_path, robot: str, pattern: str, new: str, nth: int = 0) -> tuple[str, RobotConfigError]:
+    """The shipped robot with its nth line matching ``pattern`` replaced by ``new`` (a line, or
+    nothing): the edited text and the error loading it raises."""
+    text = (ROBOTS_DIR / f"{robot}.toml").read_text()
+    lines = text.splitlines()
+    at = _nth_line(text, pattern, nth) - 1
+    lines[at:at + 1] = [new] if new else []
+    text = "\n".join(lines) + "\n"
+    f = tmp_path / f"{robot}.toml"
+    f.write_text(text)
+    with pytest.raises(RobotConfigError) as ei:
+        load_robot(f)
+    return text, ei.value
+
+
+SCHEMA_BAD = [
+    # (robot, line to edit, its nth match, replacement, parameter, line named: the edited one
+    #  (None) or the nth match of a pattern, message after the parameter)
+    ("planar_arm", r"cap_pa\s*=", 1, "cap_pa = -5.0", "chambers[1].cap_pa", None,
+     "must be > 0 (got -5.0)"),
+    ("six_input_arm", r"n_links\s*=", 0, "n_links = 0", "segments[0].n_links", None,
+     "must be in [1, 60] (got 0)"),
+    ("planar_arm", r"cap_pa\s*=", 1, "", "chambers[1].cap_pa", (r"\[\[chambers\]\]", 1),
+     "is missing (required in [chambers[1]])"),
+    ("eight_chamber_arm", r"twist_deg\s*=", 1, "twist_degs = 45", "segments[1].twist_degs", None,
+     "is not a known parameter (did you mean segments[1].twist_deg?)"),
+    ("six_input_arm", r"width\s*=", 0, 'width = "128"', "camera.width", None,
+     "must be an integer (got str '128')"),
+    ("tendon_arm", r"eye\s*=", 0, "eye = [0.0, 0.0]", "camera.eye", None,
+     "must be a list of three numbers [x, y, z] (got [0.0, 0.0])"),
+    ("swimmer", r"inputs\s*=", 0, 'inputs = ["s1_left", 2]', "robot.inputs", None,
+     "must be a list of strings (got ['s1_left', 2])"),
+    ("tendon_arm", r"kind\s*=", 0, 'kind = "snake"', "robot.kind", None,
+     "must be one of planar, chain (got 'snake')"),
+    ("eight_chamber_arm", r"pwm_period_s\s*=", 0, "pwm_period_s = 0.2", "board.pwm_period_s", None,
+     "must be in [0.001, 0.1] (got 0.2)"),
+    ("six_input_arm", r"\[mocap\]", 0, "[motor]", "motor", None,
+     'belongs to a motor robot; this one has [robot] actuator = "pneumatic"'),
+]
+
+
+@pytest.mark.parametrize("case", SCHEMA_BAD, ids=[f"{c[0]}:{c[4]}" for c in SCHEMA_BAD])
+def test_schema_error_names_the_file_the_key_path_and_its_line(tmp_path, case):
+    """Every error of the one schema, for a key at any depth (arrays of tables included): the
+    file, the dotted key path and the line -- its own, or its table's when it is missing."""
+    robot, pattern, nth, new, param, at, message = case
+    text, e = _refused(tmp_path, robot, pattern, new, nth)
+    line = _nth_line(text, re.escape(new)) if at is None else _nth_line(text, *at)
+    assert (e.path, e.parameter, e.line) == (str(tmp_path / f"{robot}.toml"), param, line)
+    assert str(e) == f"{robot}.toml:{line}: {param} {message}"
+
+
+def test_a_misspelt_parameter_is_named_before_the_missing_one(tmp_path):
+    _, e = _refused(tmp_path, "tendon_arm", r"gear_ratio\s*=", "gear_rato = 150.0")
+    assert e.parameter == "motor.gear_rato" and "did you mean motor.gear_ratio?" in str(e)
+
+
+def test_toml_lines_come_from_the_parser():
+    text = "\n".join([
+        'top = 1',                          # 1
+        '[a.b]',                            # 2  (a has no header of its own)
+        'x = 1',                            # 3
+        'y.z = 2',                          # 4  dotted key
+        '[[c]]',                            # 5
+        'n = 1',                            # 6
+        '[c.sub]',                          # 7  a table of c[0]
+        'm = """two',                       # 8
+        'lines"""',                         # 9
+        '[[c]]',                            # 10
+        'n = [1,',                          # 11
+        '  2]',                             # 12
+        'p = [{q = 1},',                    # 13
+        '     {q = 2}]',                    # 14
+        '[a]',                              # 15
+        'w = 1',                            # 16
+    ]) + "\n"
+    assert toml_lines(text) == {
+        "top": 1, "a": 15, "a.b": 2, "a.b.x": 3, "a.b.y": 4, "a.b.y.z": 4, "a.w": 16,
+        "c": 5, "c[0]": 5, "c[0].n": 6, "c[0].sub": 7, "c[0].sub.m": 8, "c[1]": 10,
+        "c[1].n": 11, "c[1].p": 13, "c[1].p[0]": 13, "c[1].p[0].q": 13, "c[1].p[1]": 14,
+        "c[1].p[1].q": 14}
+
+
+@pytest.mark.parametrize("robot", ALL)
+def test_loaded_robots_are_frozen_dataclasses_of_tuples(robot):
+    """The loaded config (not the pydantic models): frozen dataclasses, tuples for sequences."""
+    cfg = load_robot(robot)
+    assert cfg.source == str(ROBOTS_DIR / f"{robot}.toml") and cfg.line_of("sim.dt_s") is not None
+
+    def walk(v, where):
+        if dataclasses.is_dataclass(v):
+            assert v.__dataclass_params__.frozen, where
+            for f in dataclasses.fields(v):
+                if f.name != "lines":
+                    walk(getattr(v, f.name), f"{where}.{f.name}")
+        elif isinstance(v, tuple):
+            for i, x in enumerate(v):
+                walk(x, f"{where}[{i}]")
+        else:
+            assert v is None or isinstance(v, (str, int, float, bool)), (where, type(v))
+
+    walk(cfg, robot)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.board.pid.kp = 0.0  # type: ignore[misc]
+
+
+def test_every_table_model_declares_its_configs_parameters():
+    """Schema and loaded configs in step: each table's model declares every parameter of the
+    dataclass it loads into (but the derived ones)."""
+    derived = {rc.ChainRobotInfo: {"outputs"}, rc.ChainChamberConfig: {"sonic_scale"}}
+    pairs = [(rc.PlanarRobotTable, rc.RobotInfo), (rc.ArmTable, rc.ArmConfig),
+             (rc.ValveTable, rc.ValveConfig), (rc.PneumaticsTable, rc.PneumaticsConfig),
+             (rc.ChamberTable, rc.ChamberConfig), (rc.SensorTable, rc.SensorConfig),
+             (rc.MocapTable, rc.MocapConfig), (rc.PidTable, rc.PidConfig),
+             (rc.BoardTable, rc.BoardConfig), (rc.SimTable, rc.SimConfig),
+             (rc.ChainRobotTable, rc.ChainRobotInfo), (rc.BaseTable, rc.BaseConfig),
+             (rc.SegmentTable, rc.SegmentConfig), (rc.ChainChamberTable, rc.ChainChamberConfig),
+             (rc.ActuationTable, rc.ActuationConfig), (rc.MotorTable, rc.MotorConfig),
+             (rc.RodTable, rc.RodConfig), (rc.FluidTable, rc.FluidConfig),
+             (rc.ChainMocapTable, rc.ChainMocapConfig), (rc.CameraTable, rc.CameraSpec),
+             (rc.ArucoTable, rc.ArucoSpec), (rc.ImuTable, rc.ImuConfig)]
+    for table, config in pairs:
+        names = {f.name for f in dataclasses.fields(config)} - derived.get(config, set())
+        assert names <= set(table.model_fields), (table.__name__, names - set(table.model_fields))
+
+
+def test_the_schema_is_one_module_that_imports_no_other_robot_module():
+    """One schema for every robot: chain_config.py is gone, and robot_config imports nothing of
+    host.hil_sim (no cycle can go through it)."""
+    here = Path(rc.__file__)
+    assert not (here.parent / "chain_config.py").exists()
+    for node in ast.walk(ast.parse(here.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            assert node.level == 0 and not (node.module or "").startswith("host.hil_sim"), node.module
+        elif isinstance(node, ast.Import):
+            assert not any(a.name.startswith("host.hil_sim") for a in node.names)
 
 
 # --------------------------------------------------------------------------- statics and dynamics

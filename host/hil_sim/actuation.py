@@ -19,7 +19,7 @@ import random
 
 from host.errors import SoftLoopError
 
-from .chain_config import ChainRobotConfig
+from .robot_config import ChainRobotConfig
 
 __all__ = ["InputSpace", "input_space", "DefaultProgram", "BabbleProgram", "inputs_to_channels"]
 
