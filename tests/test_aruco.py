@@ -231,10 +231,10 @@ def test_tracker_rejects_bad_arguments(kw, match):
 
 def test_marker_on_the_planar_arm_tip(tmp_path, monkeypatch):
     """The simulator use: the marker kept on the tip link's -y face each frame, as it bends."""
-    from host.hil_sim.chain import ChainSim as PlanarArmSim  # the planar arm: a one-segment chain
+    from host.hil_sim.chain import make_simulator
 
     monkeypatch.setenv("SOFTLOOP_CACHE", str(tmp_path))
-    with PlanarArmSim("planar_arm") as sim:
+    with make_simulator("planar_arm") as sim:
         cid, n = sim.client_id, sim.cfg.arm.n_links
         l = sim.cfg.arm.length_m / n
         cam = Camera(cid, CameraConfig(width=480, height=480, fov_deg=40,

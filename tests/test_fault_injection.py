@@ -21,7 +21,7 @@ import time
 import pytest
 
 from host.cli import _print_run
-from host.hil_sim.chain import ChainSim as PlanarArmSim  # the planar arm: a one-segment chain
+from host.hil_sim.chain import make_simulator
 from host.hil_sim.robot_config import load_robot
 from host.loop.runner import HEARTBEAT_PERIOD_TICKS, RunConfig, quiet_c_output, run_hil
 from host.protocol.bus import open_bus
@@ -55,7 +55,7 @@ class Recorder:
 
     def __init__(self, cfg, seed, counts=None):
         with quiet_c_output():               # pybullet's banner
-            self.sim = PlanarArmSim(cfg, seed=seed)
+            self.sim = make_simulator(cfg, seed=seed)
         self.k = 0                       # the tick whose counts were read last
         self.inlet, self.exhaust = [], []
         self._counts = counts
