@@ -23,9 +23,112 @@ def test_parse_link_forms():
     assert (s.transport, s.target, s.emulated) == ("serial", "/dev/ttyACM0", False)
     s = parse_link("can:slcan:/dev/ttyUSB0")
     assert (s.transport, s.target, s.emulated) == ("slcan", "/dev/ttyUSB0", False)
-    for bad in ("", "can:", "can:kvaser:0", "serial:", "socketcan:"):
+    # can:kvaser:0 was refused here before issue 16: any python-can interface is a link now
+    # (test_parse_link_any_python_can_interface)
+    for bad in ("", "can:", "can:kvaser", "can:kvaser:", "serial:", "socketcan:"):
         with pytest.raises(LinkError):
             parse_link(bad)
+
+
+@pytest.mark.parametrize("spec,transport,target", [
+    ("can:pcan:PCAN_USBBUS1", "can:pcan", "PCAN_USBBUS1"),
+    ("can:kvaser:0", "can:kvaser", "0"),
+    ("can:gs_usb:0", "can:gs_usb", "0"),
+    ("can:vector:0,app_name=CANalyzer", "can:vector", "0,app_name=CANalyzer"),
+    ("can:serial:/dev/ttyUSB0", "can:serial", "/dev/ttyUSB0"),  # python-can's serial, not SoftLoop's
+    ("can:virtual:bench", "virtual", "bench"),
+    ("can:socketcan:can0", "socketcan", "can0"),
+    ("can:no_such_interface:1", "can:no_such_interface", "1"),  # python-can decides when it opens
+])
+def test_parse_link_any_python_can_interface(spec, transport, target):
+    s = parse_link(spec)
+    assert (s.transport, s.target, s.emulated) == (transport, target, False)
+    if transport.startswith("can:"):
+        assert s.label == spec
+
+
+def test_parse_link_refuses_a_malformed_can_link():
+    for bad in ("can:pcan", "can:pcan:", "can::0", "can:p can:0", "can:pcan:,bitrate=1"):
+        with pytest.raises(LinkError, match="can:INTERFACE:CHANNEL"):
+            parse_link(bad)
+
+
+def test_virtual_can_link_both_ways():
+    """can:virtual:NAME (python-can's in-process bus, no network): the host's firmware link talks
+    to a peer on the same channel -- a PARAM_GET out and its PARAM_VALUE back, FW_HEARTBEATs in."""
+    import threading
+
+    import can
+
+    spec = parse_link("can:virtual:softloop-test-link-both-ways")
+    bus = open_bus(spec.transport, spec.target)
+    peer = can.Bus(interface="virtual", channel=spec.target)
+    codec = Codec()
+    stop = threading.Event()
+    seen = []
+
+    def board():  # answers every PARAM_GET with the id times 10 and sends a heartbeat
+        seq = 0
+        while not stop.is_set():
+            msg = peer.recv(0.05)
+            if msg is None:
+                continue
+            name, sig = codec.decode(msg)
+            seen.append(name)
+            if name == "PARAM_GET":
+                peer.send(codec.encode("PARAM_VALUE", ID=sig["ID"], STATUS=0, VALUE=10.0 * sig["ID"]))
+                peer.send(codec.encode("FW_HEARTBEAT", STATE=1, N_CHAMBERS=2, SEQ=seq, FAULT_BITS=0,
+                                       BOOT_ID=3, UPTIME_MS=100 * seq))
+                seq += 1
+
+    t = threading.Thread(target=board, daemon=True)
+    t.start()
+    try:
+        fw = FirmwareLink(bus, codec)
+        assert fw.get_param("PID_KP") == 10.0 * codec.param_ids["PID_KP"]
+        assert fw.get_param("CAP_PA_0") == 10.0 * codec.param_ids["CAP_PA_0"]
+        fw.heartbeat()
+        fw.drain(0.2)
+        assert fw.tm.state == "IDLE" and fw.tm.heartbeats == 2 and fw.tm.boot_id == 3
+    finally:
+        stop.set()
+        t.join(2.0)
+        bus.shutdown()
+        peer.shutdown()
+    assert seen == ["PARAM_GET", "PARAM_GET", "HOST_HEARTBEAT"]
+
+
+def test_missing_python_can_interface_fails_with_python_cans_message():
+    """can:pcan:PCAN_USBBUS1 with no PCAN driver (or no adapter): a LinkError that carries what
+    python-can said, not a traceback."""
+    import can
+
+    try:
+        can.Bus(interface="pcan", channel="PCAN_USBBUS1", bitrate=1_000_000).shutdown()
+    except Exception as e:  # noqa: BLE001 - whatever python-can raises here
+        said = str(e)
+    else:
+        pytest.skip("a PCAN adapter is attached")
+    spec = parse_link("can:pcan:PCAN_USBBUS1")
+    with pytest.raises(LinkError) as exc:
+        open_bus(spec.transport, spec.target)
+    assert said in str(exc.value) and "'pcan'" in str(exc.value) and "PCAN_USBBUS1" in str(exc.value)
+    with pytest.raises(LinkError, match='Unknown interface type "no_such_interface"'):
+        open_bus(*(lambda s: (s.transport, s.target))(parse_link("can:no_such_interface:0")))
+    with pytest.raises(LinkError, match="KEY=VALUE"):
+        open_bus("can:pcan", "PCAN_USBBUS1,bitrate")
+
+
+def test_cli_run_on_a_missing_interface_exits_1_with_python_cans_message(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "host.cli", "run", "--link", "can:pcan:PCAN_USBBUS1",
+                        "--duration", "0.5", "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot open CAN interface 'pcan' channel 'PCAN_USBBUS1' with python-can" in lines[0]
 
 
 def test_codec_param_ids_come_from_the_dbc():

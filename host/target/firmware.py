@@ -15,23 +15,31 @@ import can
 
 from host.errors import FirmwareRebooted, LinkError, LockstepTimeout
 from host.protocol.codec import Codec
+from host.protocol.imu import ImuAssembler, ImuEncoder
+from host.protocol.enums import Fault, Mode, ParamStatus, SolverStatus, State, name_of, names
 
 #: MODE_CMD resent at most this often by FirmwareLink.keep_mode
 MODE_RESEND_LIMIT = 5
 #: the FW_HEARTBEAT.STATE an active MODE_CMD leads to
-_MODE_STATE = {"pressure": "PRESSURE", "position": "PRESSURE", "predictive": "PREDICTIVE"}
-STATES = ("BOOT", "IDLE", "PRESSURE", "VENT", "FAULT", "PREDICTIVE")
-#: MODE_CMD values. "pressure" is the set-point mode of either actuator kind (pressure PID for
-#: chambers, position PID for motors); "position" is its alias for ACTUATOR_KIND MOTOR.
-MODES = {"idle": 0, "vent": 1, "pressure": 2, "clear": 3, "predictive": 4, "position": 2}
-#: ACTUATOR_KIND parameter values
+_MODE_STATE = {"pressure": State.PRESSURE.name, "position": State.PRESSURE.name,
+               "predictive": State.PREDICTIVE.name}
+#: FW_HEARTBEAT.STATE names by value (the DBC's value table, :class:`host.protocol.enums.State`)
+STATES = names(State)
+#: MODE_CMD values (:class:`host.protocol.enums.Mode`) by the host's lower-case mode names.
+#: "pressure" is the set-point mode of either actuator kind (pressure PID for chambers, position
+#: PID for motors); "position" is its alias for ACTUATOR_KIND MOTOR; "clear" is CLEAR_FAULT.
+MODES = {**{m.name.lower(): int(m) for m in Mode if m is not Mode.CLEAR_FAULT},
+         "clear": int(Mode.CLEAR_FAULT), "position": int(Mode.PRESSURE)}
+#: ACTUATOR_KIND parameter values (a parameter's value, not a DBC value table: the DBC's
+#: PARAM_SET comment names them)
 ACTUATOR_KINDS = {"pneumatic": 0, "motor": 1}
-PARAM_STATUS = ("OK", "UNKNOWN_ID", "OUT_OF_RANGE", "NOT_FINITE", "BUSY")
-FAULT_NAMES = {1: "OVERPRESSURE", 2: "HEARTBEAT_LOST", 3: "SENSOR_RANGE", 4: "NONFINITE", 5: "HIL_SEQUENCE",
-               6: "SOLVER", 7: "OVER_TRAVEL"}
-#: SOLVER_STATUS.STATUS (the DBC's value table; predict/predictor.h sl_pred_status_t)
-SOLVER_STATUS = ("UNSOLVED", "SOLVED", "MAX_ITER_REACHED", "DEADLINE_REACHED", "PRIMAL_INFEASIBLE",
-                 "DUAL_INFEASIBLE", "WARMUP", "NO_MEASUREMENT", "NO_REFERENCE", "REFUSED")
+#: PARAM_VALUE.STATUS names by value (:class:`host.protocol.enums.ParamStatus`)
+PARAM_STATUS = names(ParamStatus)
+#: FAULT.CODE -> name (:class:`host.protocol.enums.Fault`)
+FAULT_NAMES = {int(f): f.name for f in Fault}
+#: SOLVER_STATUS.STATUS names by value (:class:`host.protocol.enums.SolverStatus`; the firmware's
+#: predict/predictor.h sl_pred_status_t)
+SOLVER_STATUS = names(SolverStatus)
 
 
 @dataclass
@@ -72,6 +80,12 @@ class Telemetry:
     #: held, t_s) and the inputs each step gave (PREDICT_INPUT), by step
     solver: list = field(default_factory=list)
     predict_u: dict = field(default_factory=dict)
+    #: IMU_TELEMETRY: the latest sample of each IMU the firmware forwarded, by index:
+    #: ``{"imu", "counter", "status" ("OK", "SATURATED", "STALE"), "accel_m_s2" (3),
+    #: "gyro_rad_s" (3), "t_s"}`` (t_s: the link's ``now_s`` when the sample's second half came)
+    imu: dict = field(default_factory=dict)
+    #: complete IMU samples received (STALE reports included)
+    imu_samples: int = 0
 
     def solver_status_counts(self) -> dict:
         out: dict = {}
@@ -103,7 +117,12 @@ class FirmwareLink:
         #: set once a reboot is seen: from then on only MODE_CMD VENT / IDLE may be sent
         self.rebooted: FirmwareRebooted | None = None
         #: the caller's clock (simulated seconds in a HIL run), stamped on received faults
+        #: and IMU samples
         self.now_s = 0.0
+        #: IMU_TELEMETRY halves paired into samples (its ``lost`` / ``unpaired`` counters)
+        self.imu_assembler = ImuAssembler(self.codec.db)
+        #: HIL_IMU encoding (its ``skipped`` / ``saturated`` counters)
+        self.imu_encoder = ImuEncoder(self.codec.db)
 
     # ------------------------------------------------------------------ sending
     def send(self, name: str, **signals) -> None:
@@ -190,6 +209,22 @@ class FirmwareLink:
                 continue
             self.send("MEASUREMENT", INDEX=i, **{f"Y_{2 * i}": round(a, 6), f"Y_{2 * i + 1}": round(b, 6)})
 
+    def send_hil_imu(self, samples) -> None:
+        """IMU samples ``(index, counter, accel_m_s2 (3), gyro_rad_s (3))`` as HIL_IMU frames
+        (ACCEL, then GYRO, per sample; :class:`host.protocol.imu.ImuEncoder`: saturated at the
+        registers' full scale, a non-finite sample left out and counted). In lockstep they go
+        before the tick's HIL_SENSOR frames; the firmware answers each complete sample with
+        IMU_TELEMETRY (:attr:`Telemetry.imu`)."""
+        if self.rebooted is not None:
+            raise self.rebooted
+        bus = self.bus
+        fast = getattr(bus, "send_frame", None)
+        for fid, d in self.imu_encoder.frames(samples):
+            if fast is not None:
+                fast(fid, d)
+            else:
+                bus.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
+
     def send_reference(self, step: int, y_ref) -> None:
         """Reference y_ref (m) for predictive step ``step`` (counted from entering PREDICTIVE),
         two outputs per REFERENCE frame. The firmware keeps a ring of upcoming steps."""
@@ -216,7 +251,7 @@ class FirmwareLink:
             raise LinkError(f"parameter {name} must be a number, got {value!r}") from None
         status, held = self._param_exchange("PARAM_SET", pid, timeout, retries, ID=pid, VALUE=value)
         if status != 0:
-            raise LinkError(f"firmware refused {name}={value}: {PARAM_STATUS[status] if status < len(PARAM_STATUS) else status}")
+            raise LinkError(f"firmware refused {name}={value}: {name_of(ParamStatus, status, str(status))}")
         return held
 
     def get_param(self, name: str, timeout: float = 0.5, retries: int = 3) -> float:
@@ -297,14 +332,14 @@ class FirmwareLink:
             tm.heartbeat_seq = seq
             tm.heartbeats += 1
             st = int(s["STATE"])
-            tm.state = STATES[st] if st < len(STATES) else f"STATE_{st}"
+            tm.state = name_of(State, st, f"STATE_{st}")
             tm.fault_bits = int(s["FAULT_BITS"])
             tm.uptime_ms = int(s["UPTIME_MS"])
             tm.n_chambers = int(s["N_CHAMBERS"])
             self._check_reboot(prev, int(s.get("BOOT_ID", 0)), tm.uptime_ms)
         elif name == "FAULT":
             code = int(s["CODE"])
-            tm.faults.append({"code": code, "name": FAULT_NAMES.get(code, str(code)),
+            tm.faults.append({"code": code, "name": name_of(Fault, code, str(code)),
                               "chamber": int(s["CHAMBER"]), "value": int(s["VALUE"]),
                               "fault_bits": int(s["FAULT_BITS"]), "t_s": self.now_s})
             tm.fault_bits = int(s["FAULT_BITS"])
@@ -320,9 +355,14 @@ class FirmwareLink:
             tm.model = {k.lower(): int(v) for k, v in s.items()}
         elif name == "SOLVER_STATUS":
             st = int(s["STATUS"])
-            tm.solver.append({"step": int(s["STEP"]), "status": SOLVER_STATUS[st] if st < len(SOLVER_STATUS) else str(st),
+            tm.solver.append({"step": int(s["STEP"]), "status": name_of(SolverStatus, st, str(st)),
                               "error": int(s["ERROR"]), "iterations": int(s["ITERATIONS"]),
                               "fail_streak": int(s["FAIL_STREAK"]), "held": bool(s["HELD"]), "t_s": self.now_s})
+        elif name == "IMU_TELEMETRY":
+            sample = self.imu_assembler.add(s, self.now_s)
+            if sample is not None:
+                tm.imu[sample["imu"]] = sample
+                tm.imu_samples += 1
         elif name == "PREDICT_INPUT":
             tm.predict_u.setdefault(int(s["STEP"]), {})[int(s["INDEX"])] = float(s["VALUE"])
 

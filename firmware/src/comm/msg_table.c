@@ -31,6 +31,8 @@ int sl_msg_dbc_length(uint16_t id)
         SL_MSG_CASE(HIL_SENSOR);
         SL_MSG_CASE(HIL_ACTUATOR);
         SL_MSG_CASE(HIL_ENCODER);
+        SL_MSG_CASE(HIL_IMU);
+        SL_MSG_CASE(IMU_TELEMETRY);
     default:
         return -1;
     }

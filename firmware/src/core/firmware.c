@@ -9,6 +9,7 @@
 #include "../control/valve_pwm.h"
 #include "../hal/hal.h"
 #include "../predict/predictor.h"
+#include "imu.h"
 #include "scheduler.h"
 #include "sl_assert.h"
 #include "softloop_dbc.h"
@@ -40,6 +41,8 @@ static bool g_hil_enc_active;
 static uint16_t g_hil_enc_tick;
 static uint8_t g_hil_enc_mask;
 static uint8_t g_hb_seq;
+/* IMU samples (HIL_IMU), per IMU, forwarded as IMU_TELEMETRY (core/imu.h) */
+static sl_imu_bank_t g_imu;
 static sl_job_t g_jobs[4];
 /* sensor transfer counts -> Pa as one multiply-add (sl_params_counts_to_pa, precomputed) */
 static float g_pa_per_count;
@@ -105,9 +108,20 @@ static uint16_t pressure_raw(float pa)
 static bool motor_kind(void) { return g.params.actuator_kind == (uint8_t)SL_ACTUATOR_MOTOR; }
 static void send_motor_telemetry(void);
 
+static void send_imu_telemetry(uint8_t imu);
+
 static void send_telemetry(uint32_t tick)
 {
     (void)tick; /* the scheduler runs this job every telemetry_period_ms */
+    {
+        /* an IMU that went quiet: reported once (nothing to do while no IMU ever sent) */
+        const uint8_t stale = sl_imu_check_stale(&g_imu, g.tick, SL_IMU_STALE_MS);
+        for (uint8_t k = 0; stale != 0u && k < SL_MAX_IMUS; ++k) {
+            if (stale & (1u << k)) {
+                send_imu_telemetry(k);
+            }
+        }
+    }
     if (motor_kind()) {
         send_motor_telemetry();
         return;
@@ -185,6 +199,34 @@ static void send_motor_telemetry(void)
         }
         send(SOFTLOOP_DBC_MOTOR_TELEMETRY_FRAME_ID, buf,
              softloop_dbc_motor_telemetry_pack(buf, &t, sizeof buf));
+    }
+}
+
+SL_STATIC_ASSERT(SOFTLOOP_DBC_IMU_TELEMETRY_STATUS_OK_CHOICE == SL_IMU_OK &&
+                     SOFTLOOP_DBC_IMU_TELEMETRY_STATUS_SATURATED_CHOICE == SL_IMU_SATURATED &&
+                     SOFTLOOP_DBC_IMU_TELEMETRY_STATUS_STALE_CHOICE == SL_IMU_STALE &&
+                     SOFTLOOP_DBC_IMU_TELEMETRY_KIND_GYRO_CHOICE == SL_IMU_GYRO &&
+                     SOFTLOOP_DBC_HIL_IMU_KIND_ACCEL_CHOICE == SL_IMU_ACCEL,
+                 imu_tables_in_sync);
+
+/* IMU_TELEMETRY: IMU imu's latest sample as counts (the HIL_IMU layout), accel then gyro. */
+static void send_imu_telemetry(uint8_t imu)
+{
+    const sl_imu_sample_t *s = &g_imu.slot[imu].last;
+    for (uint8_t kind = 0; kind < 2u; ++kind) {
+        struct softloop_dbc_imu_telemetry_t t;
+        uint8_t buf[8];
+        softloop_dbc_imu_telemetry_init(&t);
+        t.kind = kind;
+        t.imu = imu;
+        t.status = s->status;
+        t.counter = s->counter;
+        if (kind == (uint8_t)SL_IMU_ACCEL) {
+            t.accel_x = s->accel[0]; t.accel_y = s->accel[1]; t.accel_z = s->accel[2];
+        } else {
+            t.gyro_x = s->gyro[0]; t.gyro_y = s->gyro[1]; t.gyro_z = s->gyro[2];
+        }
+        send(SOFTLOOP_DBC_IMU_TELEMETRY_FRAME_ID, buf, softloop_dbc_imu_telemetry_pack(buf, &t, sizeof buf));
     }
 }
 
@@ -427,6 +469,7 @@ void fw_init(sl_clock_mode_t clock)
     g_hil_have_tick = false;
     g_hil_tick = 0u;
     g_hb_seq = 0u;
+    sl_imu_init(&g_imu);
     g.clock = clock;
     g_pred_next_tick = 0u;
     g_y_fresh_mask = 0u;
@@ -442,6 +485,8 @@ void fw_init(sl_clock_mode_t clock)
 }
 
 const sl_fw_state_t *fw_state(void) { return &g; }
+
+const sl_imu_bank_t *fw_imu(void) { return &g_imu; }
 
 /* ------------------------------------------------------------------ control tick */
 
@@ -806,6 +851,26 @@ static bool on_param_get(const uint8_t *d, uint8_t len)
     return st == SL_PARAM_OK;
 }
 
+/* HIL_IMU: one half of an IMU sample; a complete sample is checked and forwarded at once
+ * (IMU_TELEMETRY, at the IMU's own rate, outside the control tick). */
+static bool on_hil_imu(const uint8_t *d, uint8_t len)
+{
+    struct softloop_dbc_hil_imu_t m;
+    if (softloop_dbc_hil_imu_unpack(&m, d, len) != 0) return false;
+    int16_t xyz[3];
+    if (m.kind == (uint8_t)SL_IMU_ACCEL) {
+        xyz[0] = m.accel_x; xyz[1] = m.accel_y; xyz[2] = m.accel_z;
+    } else {
+        xyz[0] = m.gyro_x; xyz[1] = m.gyro_y; xyz[2] = m.gyro_z;
+    }
+    bool complete = false;
+    if (sl_imu_put(&g_imu, m.imu, m.kind, m.counter, xyz, g.tick, &complete) != SL_OK) return false;
+    if (complete) {
+        send_imu_telemetry(m.imu);
+    }
+    return true;
+}
+
 static bool on_hil_sensor(const uint8_t *d, uint8_t len)
 {
     struct softloop_dbc_hil_sensor_t s;
@@ -864,6 +929,7 @@ static const rx_entry_t k_rx[] = {
     { SOFTLOOP_DBC_HIL_SENSOR_FRAME_ID, on_hil_sensor },
     { SOFTLOOP_DBC_POSITION_SETPOINT_FRAME_ID, on_position_setpoint },
     { SOFTLOOP_DBC_HIL_ENCODER_FRAME_ID, on_hil_encoder },
+    { SOFTLOOP_DBC_HIL_IMU_FRAME_ID, on_hil_imu },
 };
 
 void fw_on_message(const sl_msg_t *msg)

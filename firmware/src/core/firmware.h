@@ -6,6 +6,7 @@
 #include <stdbool.h>
 #include <stdint.h>
 #include "../comm/frame.h"
+#include "imu.h"
 #include "params.h"
 #include "supervisor.h"
 #include "../predict/predictor.h"
@@ -68,6 +69,8 @@ void fw_on_message(const sl_msg_t *msg);
  * slcan line, IO: bytes lost in the receiver). */
 void fw_on_link_error(sl_err_t reason);
 const sl_fw_state_t *fw_state(void);
+/* The IMU samples received (HIL_IMU; core/imu.h): latest per IMU and the counters. */
+const sl_imu_bank_t *fw_imu(void);
 
 #ifdef __cplusplus
 }
