@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from host.experiments.hybrid import GPCorrection, HybridController, desired_q, run_hybrid_experiment
-from host.learn.pcc import (ActuationMap, ComplementaryFilter, SimRig, forward_kinematics,
+from host.experiments.hybrid_rig import SessionRig
+from host.learn.pcc import (ActuationMap, ComplementaryFilter, forward_kinematics,
                             line_fit_slope, pcc_from_rotations, segment_transform,
                             stiffness_load_test, true_stiffness)
 
@@ -30,7 +31,7 @@ POSES = [
 def poses():
     """Each pose blended on and held 1.5 s (gravity on): the sensed and true configuration."""
     out = []
-    with SimRig(seed=3) as rig:
+    with SessionRig(seed=3) as rig:
         for P in POSES:
             m = rig.move(np.array(P, float), move_s=0.6, hold_s=1.5, avg_s=0.22)
             out.append(m)
@@ -88,7 +89,7 @@ def test_line_fit_is_the_papers_formula_and_the_load_test_recovers_the_stiffness
     th = [15, 30, 45, 60, 75, 90]
     F = [2.5, 4.9, 7.6, 8.8, 9.3, 11.3]
     assert line_fit_slope(th, F) == pytest.approx(np.polyfit(th, F, 1)[0], rel=1e-12)
-    with SimRig(seed=1) as rig:
+    with SessionRig(seed=1) as rig:
         true = true_stiffness(rig.cfg)
         off = stiffness_load_test(rig, (0.3, 0.6, 0.9, 1.2), gravity=False, hold_s=1.0)
         on = stiffness_load_test(rig, (0.3, 0.6, 0.9, 1.2), gravity=True, hold_s=1.5)
@@ -110,7 +111,7 @@ def _nominal_map(rig) -> ActuationMap:
 def test_actuation_inverse_is_nonnegative_reproduces_the_torque_and_bends_the_arm():
     """A(q) P = tau with P >= 0 (the plain pseudo-inverse would need negative pressures); with
     gravity off those pressures give the desired total bend within 0.1 deg."""
-    with SimRig(seed=2) as rig:
+    with SessionRig(seed=2) as rig:
         amap = _nominal_map(rig)
         K = true_stiffness(rig.cfg)
         ctrl = HybridController(K, amap)

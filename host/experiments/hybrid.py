@@ -28,7 +28,9 @@ Experiment (:func:`run_hybrid_experiment`)
     Identify (stiffness load test, actuation map), train the GP, then circular tip paths at
     10, 12 and 15 degrees of total bend: ``phi*`` stepping around the circle through ``N``
     discretised configurations per rotation (24 x 2 rotations; quick: 8 x 1), each reached by
-    a half-cosine pressure blend of 0.4 s and held 0.4 s, measured over the last 0.22 s (one
+    a half-cosine blend of the pressure set-points of 0.4 s and held 0.4 s (the firmware's
+    pressure PID makes the pressures, the IMU samples reach the host through the firmware:
+    :class:`host.experiments.hybrid_rig.SessionRig`), measured over the last 0.22 s (one
     period of the arm's 4.5 Hz, lightly damped first mode, whose ringing otherwise aliases into
     the IMU tilt): sequential stabilisation (the paper's Section 2), 0.8 s per point (the
     paper: one rotation in 10 s), first with the feedforward alone, then with the hybrid. Per point the true tip (the simulator's, as a motion-capture reference)
@@ -67,8 +69,8 @@ from typing import Sequence
 import numpy as np
 
 from host.fileio import atomic_write_bytes
-from host.learn.pcc import (ActuationMap, SimRig, forward_kinematics, identify_actuation,
-                            stiffness_load_test)
+from host.experiments.hybrid_rig import SessionRig
+from host.learn.pcc import ActuationMap, forward_kinematics, identify_actuation, stiffness_load_test
 
 __all__ = ["GPCorrection", "HybridController", "desired_q", "collect_training_data",
            "run_path", "run_hybrid_experiment", "PATHS_DEG"]
@@ -186,7 +188,7 @@ class HybridController:
 # ----------------------------------------------------------------------------- Algorithm 1
 
 
-def collect_training_data(rig: SimRig, ctrl: HybridController, theta_grid_deg: Sequence[float],
+def collect_training_data(rig: SessionRig, ctrl: HybridController, theta_grid_deg: Sequence[float],
                           tau_grid: Sequence[float], phis_deg: Sequence[float] | None = None,
                           move_s: float = 0.4, hold_s: float = 0.4, avg_s: float = 0.22,
                           progress=None) -> dict:
@@ -213,7 +215,7 @@ def collect_training_data(rig: SimRig, ctrl: HybridController, theta_grid_deg: S
 # ----------------------------------------------------------------------------- paths
 
 
-def run_path(rig: SimRig, ctrl: HybridController, theta_deg: float, n_points: int, rotations: float,
+def run_path(rig: SessionRig, ctrl: HybridController, theta_deg: float, n_points: int, rotations: float,
              use_gp: bool, move_s: float = 0.4, hold_s: float = 0.4, avg_s: float = 0.22) -> dict:
     """A circular tip path at ``theta_deg`` total bend: ``phi*`` steps through ``n_points``
     configurations per rotation; each blended to and held. Per point the errors."""
@@ -285,7 +287,7 @@ def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str =
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _identify(rig: SimRig, mode: str, forces, levels, load_hold: float, id_hold: float, say) -> tuple:
+def _identify(rig: SessionRig, mode: str, forces, levels, load_hold: float, id_hold: float, say) -> tuple:
     """``"model"``: the paper's model taken literally, gravity-free parameters (the load and
     bend tests with the simulator's gravity off, bends from the true orientations): ``K_theta``
     = the elastic ``E I / L`` and ``A`` = the chambers' blocked moment, so the feedforward
@@ -344,7 +346,7 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
             raise ValueError(f"identification mode {m!r}: choose 'model' or 'bench'")
 
     rows, per_mode, results = [], {}, {}
-    with SimRig(seed=seed) as rig:
+    with SessionRig(seed=seed) as rig:
         filt = {"alpha": rig.sensor.alpha, "tau_s": rig.sensor.filters[0].tau_s,
                 "rate_hz": 1.0 / rig.sensor.filters[0].dt}
         for mode in modes:

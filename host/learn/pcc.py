@@ -69,7 +69,7 @@ import numpy as np
 
 __all__ = [
     "segment_transform", "forward_kinematics", "pcc_from_rotation", "pcc_from_rotations",
-    "bending_of_rotation", "ComplementaryFilter", "ImuTipSensor", "SimRig", "line_fit_slope",
+    "bending_of_rotation", "ComplementaryFilter", "ImuTipSensor", "mean_q", "line_fit_slope",
     "stiffness_load_test", "ActuationMap", "identify_actuation", "true_stiffness",
 ]
 
@@ -229,7 +229,9 @@ class ImuTipSensor:
             f.calibrate([s[k]["accel_m_s2"] for s in samples], [s[k]["gyro_rad_s"] for s in samples])
 
     def update(self, reading: list[dict]) -> bool:
-        """Feed one ``ChainSim.imu()`` result; only a new sample (its ``t``) is used."""
+        """Feed one reading: a dict per IMU with its sample time ``t`` (s), ``accel_m_s2`` and
+        ``gyro_rad_s`` (what the firmware's IMU telemetry carries); only a new sample (its
+        ``t``) is used."""
         t = reading[0]["t"]
         if self._t is not None and t <= self._t:
             return False
@@ -255,96 +257,19 @@ class ImuTipSensor:
         return bending_of_rotation(self.filters[-1].R)
 
 
-# ----------------------------------------------------------------------------- the simulated rig
+# ----------------------------------------------------------------------------- rigs
+#
+# The procedures below take a *rig*: the arm with its IMUs behind static moves. What they use of
+# it: ``cfg`` (the robot config), ``lengths``, ``n`` (chambers), ``P`` (the chamber pressures or
+# set-points it holds, Pa), ``sensor`` (an :class:`ImuTipSensor` fed from the IMUs), ``tick()``
+# (one control tick; a new IMU sample goes to ``sensor``), ``move(P, move_s, hold_s, avg_s)``
+# (blend, hold, average: a dict with ``q_imu``, ``theta_imu``, ``q_true``, ``theta_true``,
+# ``tip``) and ``sim`` (where the bench loads the arm: ``apply_tip_force``, ``set_gravity``).
+# The hybrid experiment's rig runs the arm through the firmware on the loop's session
+# (host/experiments/hybrid_rig.py); this module imports no simulator.
 
 
-class SimRig:
-    """A :class:`host.hil_sim.chain.ChainSim` of the eight-chamber arm with chamber pressures set
-    directly (valves closed), its IMUs read through :class:`ImuTipSensor`, and static moves:
-    ``move(P)`` blends the pressures smoothly (half-cosine) from the last set to ``P``, holds,
-    and returns the sensed and true configuration averaged over the end of the hold."""
-
-    def __init__(self, robot: str = "eight_chamber_arm", seed: int = 0, tau_s: float = 0.25,
-                 calibrate_s: float = 1.0):
-        from host.hil_sim.chain import ChainSim
-
-        self.sim = ChainSim(robot, seed=seed, camera=False)
-        cfg = self.sim.cfg
-        self.cfg = cfg
-        self.lengths = [s.length_m for s in cfg.segments]
-        self.n = self.sim.n_channels
-        self.p_max = np.array([c.setpoint_max_pa for c in cfg.chambers])
-        self.sensor = ImuTipSensor(len(cfg.imus), dt=1.0 / cfg.imus[0].rate_hz, tau_s=tau_s,
-                                   g=cfg.sim.gravity_m_s2)
-        self._z = [0.0] * self.n
-        self.P = np.zeros(self.n)
-        self.steps = 0
-        # rest calibration: pressures 0, hanging straight
-        samples = []
-        last_t = -1.0
-        for _ in range(int(round(calibrate_s / self.sim.dt))):
-            self._tick()
-            r = self.sim.imu()
-            if r[0]["t"] > last_t:
-                last_t = r[0]["t"]
-                samples.append(r)
-        self.sensor.calibrate(samples[len(samples) // 4:])
-
-    def close(self) -> None:
-        self.sim.close()
-
-    def __enter__(self) -> "SimRig":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def _tick(self) -> None:
-        self.sim.set_chamber_pressures(self.P.tolist())
-        self.sim.step(self._z, self._z)
-        self.steps += 1
-
-    def true_rotations(self) -> list[np.ndarray]:
-        return [np.array(r["orientation_true"]) for r in self.sim.imu()]
-
-    def move(self, P: Sequence[float] | None, move_s: float = 0.4, hold_s: float = 0.4,
-             avg_s: float = 0.22) -> dict:
-        """Blend to ``P`` (None: stay), hold, average. Returns ``q_imu``, ``theta_imu`` (total
-        tip bend, sensed), ``q_true``, ``theta_true``, ``tip`` (true, m)."""
-        P0 = self.P.copy()
-        P1 = P0 if P is None else np.asarray(P, float)
-        dt = self.sim.dt
-        nm = int(round(move_s / dt))
-        nh = int(round(hold_s / dt))
-        na = max(1, int(round(avg_s / dt)))
-        for k in range(nm):
-            w = 0.5 - 0.5 * math.cos(math.pi * (k + 1) / nm)
-            self.P = P0 + w * (P1 - P0)
-            self._tick()
-            self.sensor.update(self.sim.imu())
-        self.P = P1.copy()
-        qs, th, qt, tt, tips = [], [], [], [], []
-        for k in range(nh):
-            self._tick()
-            r = self.sim.imu()
-            new = self.sensor.update(r)
-            if k >= nh - na:
-                tips.append(self.sim.tip_position())
-                if new:
-                    qs.append(self.sensor.q())
-                    th.append(self.sensor.bending())
-                    R = [np.array(x["orientation_true"]) for x in r]
-                    qt.append(pcc_from_rotations(R[0], R[1]))
-                    tt.append(bending_of_rotation(R[1]))
-        if not qs:   # a hold shorter than one IMU period
-            qs, th = [self.sensor.q()], [self.sensor.bending()]
-            R = self.true_rotations()
-            qt, tt = [pcc_from_rotations(R[0], R[1])], [bending_of_rotation(R[1])]
-        return {"q_imu": _mean_q(qs), "theta_imu": float(np.mean(th)), "q_true": _mean_q(qt),
-                "theta_true": float(np.mean(tt)), "tip": np.mean(np.array(tips), axis=0)}
-
-
-def _mean_q(qs: list[np.ndarray]) -> np.ndarray:
+def mean_q(qs: list[np.ndarray]) -> np.ndarray:
     """Mean of configurations, the bending planes averaged as vectors (theta (cos, sin) phi)."""
     qs = np.asarray(qs)
     out = np.zeros(qs.shape[1])
@@ -372,7 +297,7 @@ def true_stiffness(cfg) -> list[float]:
     return [s.bending_stiffness_nm2 / s.length_m for s in cfg.segments]
 
 
-def stiffness_load_test(rig: SimRig, forces_n: Sequence[float] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2),
+def stiffness_load_test(rig, forces_n: Sequence[float] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2),
                         gravity: bool = True, direction_deg: float = 0.0, hold_s: float = 1.5,
                         use_imu: bool | None = None) -> dict:
     """The paper's Section 5.1 on the simulator: pressures 0, a known horizontal tip force per
@@ -397,8 +322,7 @@ def stiffness_load_test(rig: SimRig, forces_n: Sequence[float] = (0.2, 0.4, 0.6,
             for k in range(nm):   # ramp the load on
                 f = F_prev + (F - F_prev) * (0.5 - 0.5 * math.cos(math.pi * (k + 1) / nm))
                 sim.apply_tip_force(f * c, f * s, 0.0)
-                rig._tick()
-                rig.sensor.update(sim.imu())
+                rig.tick()
             F_prev = F
             m = rig.move(None, move_s=0.0, hold_s=hold_s, avg_s=min(0.66, hold_s))
             q = m["q_imu"] if use_imu else m["q_true"]
@@ -407,8 +331,7 @@ def stiffness_load_test(rig: SimRig, forces_n: Sequence[float] = (0.2, 0.4, 0.6,
         for k in range(300):      # and off again
             f = F_prev * (0.5 + 0.5 * math.cos(math.pi * (k + 1) / 300))
             sim.apply_tip_force(f * c, f * s, 0.0)
-            rig._tick()
-            rig.sensor.update(sim.imu())
+            rig.tick()
         sim.apply_tip_force(0.0, 0.0, 0.0)
         rig.move(None, move_s=0.0, hold_s=1.0)
     finally:
@@ -483,7 +406,7 @@ class ActuationMap:
                 "gain_nm_per_pa": self.gain, "p_max_pa": list(self.p_max)}
 
 
-def identify_actuation(rig: SimRig, K_theta: Sequence[float],
+def identify_actuation(rig, K_theta: Sequence[float],
                        levels_pa: Sequence[float] = (25e3, 50e3, 75e3, 100e3),
                        gravity: bool = True, hold_s: float = 1.0,
                        use_imu: bool | None = None) -> tuple[ActuationMap, dict]:
