@@ -1,6 +1,7 @@
 """The PCC + GPR hybrid of seeds/003 on the simulated eight-chamber arm (issue 7 item 4):
 host/learn/pcc.py (kinematics, IMU complementary filter, stiffness and actuation
-identification) and host/experiments/hybrid.py (feedforward, GP correction, the experiment)."""
+identification), host/learn/gp.py (GP correction), host/control/hybrid.py (feedforward + correction)
+and host/experiments/hybrid.py (the experiment)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from host.experiments.hybrid import GPCorrection, HybridController, desired_q, run_hybrid_experiment
+from host.control.hybrid import HybridController, desired_q
+from host.experiments.hybrid import run_hybrid_experiment
+from host.learn.gp import GPCorrection
 from host.experiments.hybrid_rig import SessionRig
 from host.learn.pcc import (ActuationMap, ComplementaryFilter, forward_kinematics,
                             line_fit_slope, pcc_from_rotations, segment_transform,

@@ -1,5 +1,6 @@
 """The hybrid controller of seeds/003 (PCC feedforward + Gaussian-process correction) on the
-simulated eight-chamber arm: ``softloop experiment hybrid``.
+simulated eight-chamber arm: ``softloop experiment hybrid``. The controller is
+:class:`host.control.hybrid.HybridController`, the correction :class:`host.learn.gp.GPCorrection`.
 
 Controller
     Desired configurations ``q* = [phi*, theta*/2, phi*, theta*/2]`` (the paper's Section 4:
@@ -15,7 +16,7 @@ Learning (the paper's Section 5.3, Algorithm 1)
     a test torque ``tau_T`` (a grid over ``[-tau_max, tau_max]``) on segment 2, the static total
     bend ``theta`` sensed by the IMUs (complementary filter); the bending plane ``phi*`` of the
     samples cycles over the circle (the paper assumes ``tau_L`` independent of ``phi``).
-    :class:`GPCorrection`: scikit-learn ``GaussianProcessRegressor`` with ``C * RBF (one length
+    :class:`host.learn.gp.GPCorrection`: scikit-learn ``GaussianProcessRegressor`` with ``C * RBF (one length
     scale per input) + WhiteKernel``, ``normalize_y=True``, over the inputs scaled to
     ``[0, 1]`` by the training ranges, ``(theta*, tau_T) -> theta``. At run time, 100 candidates
     ``tau_T`` linearly spaced in ``[-tau_max, tau_max]``, ``tau_L = argmin |theta_p - theta*|``
@@ -69,120 +70,14 @@ from typing import Sequence
 import numpy as np
 
 from host.fileio import atomic_write_bytes
+from host.control.hybrid import HybridController, desired_q
 from host.experiments.hybrid_rig import SessionRig
-from host.learn.pcc import ActuationMap, forward_kinematics, identify_actuation, stiffness_load_test
+from host.learn.gp import N_CANDIDATES, TAU_MAX_NM, GPCorrection
+from host.learn.pcc import forward_kinematics, identify_actuation, stiffness_load_test
 
-__all__ = ["GPCorrection", "HybridController", "desired_q", "collect_training_data",
-           "run_path", "run_hybrid_experiment", "PATHS_DEG"]
+__all__ = ["collect_training_data", "run_path", "run_hybrid_experiment", "PATHS_DEG"]
 
 PATHS_DEG = (10.0, 12.0, 15.0)
-TAU_MAX_NM = 0.03
-N_CANDIDATES = 100
-
-
-def desired_q(theta_total: float, phi: float) -> np.ndarray:
-    """The paper's set-point: both segments in the plane ``phi``, each bent ``theta / 2``."""
-    return np.array([phi, 0.5 * theta_total, phi, 0.5 * theta_total])
-
-
-# ----------------------------------------------------------------------------- GP
-
-
-class GPCorrection:
-    """GPR ``(theta* [deg], tau_T [N m]) -> theta [deg]`` with the extrapolation flag."""
-
-    def __init__(self, tau_max: float = TAU_MAX_NM, n_candidates: int = N_CANDIDATES, seed: int = 0):
-        self.tau_max = float(tau_max)
-        self.n_candidates = int(n_candidates)
-        self.seed = seed
-        self.gp = None
-        self.theta_range = (math.nan, math.nan)
-        self.n_queries = 0
-        self.n_extrapolated = 0
-        self.fit_warnings: list[str] = []
-
-    def _scale(self, X: np.ndarray) -> np.ndarray:
-        lo, hi = self.theta_range
-        X = np.atleast_2d(np.asarray(X, float))
-        return np.column_stack([(X[:, 0] - lo) / (hi - lo), X[:, 1] / self.tau_max])
-
-    def fit(self, theta_star_deg: Sequence[float], tau: Sequence[float], theta_deg: Sequence[float]) -> "GPCorrection":
-        from sklearn.gaussian_process import GaussianProcessRegressor
-        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-
-        ts = np.asarray(theta_star_deg, float)
-        self.theta_range = (float(ts.min()), float(ts.max()))
-        X = self._scale(np.column_stack([ts, np.asarray(tau, float)]))
-        y = np.asarray(theta_deg, float)
-        kernel = (ConstantKernel(1.0, (1e-3, 1e4)) * RBF([1.0, 1.0], (1e-2, 1e3))
-                  + WhiteKernel(1e-3, (1e-8, 1e0)))
-        self.gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=2,
-                                           random_state=self.seed)
-        import warnings
-
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            self.gp.fit(X, y)
-        # hyper-parameters at a bound (e.g. a nearly linear response wants an endless length
-        # scale): kept, and reported in the experiment's JSON rather than printed
-        self.fit_warnings = [str(w.message) for w in caught]
-        return self
-
-    def is_extrapolation(self, theta_star_deg: float, tau: float | None = None, tol_deg: float = 1e-6) -> bool:
-        lo, hi = self.theta_range
-        out = not (lo - tol_deg <= theta_star_deg <= hi + tol_deg)
-        if tau is not None:
-            out = out or abs(tau) > self.tau_max * (1 + 1e-9)
-        return bool(out)
-
-    def predict(self, theta_star_deg: float, tau: Sequence[float]) -> tuple[np.ndarray, np.ndarray, bool]:
-        """(theta_p [deg], std [deg], extrapolated) for one set-point and several torques."""
-        tau = np.atleast_1d(np.asarray(tau, float))
-        ext = self.is_extrapolation(theta_star_deg) or bool(np.any(np.abs(tau) > self.tau_max * (1 + 1e-9)))
-        X = self._scale(np.column_stack([np.full(len(tau), theta_star_deg), tau]))
-        m, s = self.gp.predict(X, return_std=True)
-        return m, s, ext
-
-    def choose(self, theta_star_deg: float) -> dict:
-        """Eq. 13: the candidate ``tau_T`` whose predicted bend is closest to ``theta*``."""
-        cand = np.linspace(-self.tau_max, self.tau_max, self.n_candidates)
-        m, s, ext = self.predict(theta_star_deg, cand)
-        k = int(np.argmin(np.abs(m - theta_star_deg)))
-        self.n_queries += 1
-        self.n_extrapolated += int(ext)
-        return {"tau_L": float(cand[k]), "theta_p_deg": float(m[k]), "std_deg": float(s[k]),
-                "extrapolated": ext, "at_bound": k in (0, len(cand) - 1)}
-
-    def kernel_text(self) -> str:
-        return str(self.gp.kernel_) if self.gp is not None else ""
-
-
-# ----------------------------------------------------------------------------- controller
-
-
-class HybridController:
-    """``P(q*) = A^+(q*) (K_theta q* + [0, 0, 0, tau_L])``, ``P`` in ``[0, setpoint_max]``."""
-
-    def __init__(self, K_theta: Sequence[float], amap: ActuationMap, gp: GPCorrection | None = None):
-        self.K_theta = [float(k) for k in K_theta]
-        self.amap = amap
-        self.gp = gp
-
-    def feedforward_torque(self, q: Sequence[float]) -> np.ndarray:
-        """Eq. 9: ``tau_F = K_theta q`` with ``K_theta = diag(0, k1, 0, k2)``."""
-        return np.array([0.0, self.K_theta[0] * q[1], 0.0, self.K_theta[1] * q[3]])
-
-    def pressures(self, q: Sequence[float], tau_L: float = 0.0) -> np.ndarray:
-        tau = self.feedforward_torque(q)
-        tau[3] += tau_L
-        return self.amap.pressures(q, tau)
-
-    def hybrid(self, theta_total: float, phi: float) -> tuple[np.ndarray, dict]:
-        q = desired_q(theta_total, phi)
-        if self.gp is None:
-            return self.pressures(q), {"tau_L": 0.0, "extrapolated": False}
-        c = self.gp.choose(math.degrees(theta_total))
-        return self.pressures(q, c["tau_L"]), c
 
 
 # ----------------------------------------------------------------------------- Algorithm 1
