@@ -44,7 +44,8 @@ CAMERA_FPS_GOAL = 100.0
 
 
 def bench_hil(robot: str, duration_s: float, links: list[str], seed: int = 0, repeats: int = 3) -> dict:
-    """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link.
+    """Real-time factor of the lockstep HIL run (simulated s per wall s, 1 kHz tick) per link:
+    :func:`host.loop.runner.run_hil`, a program over :class:`host.loop.session.Session`.
 
     Each link runs ``repeats`` times and reports the median (this machine is a small virtual
     machine whose scheduling varies from run to run) with every run's value beside it.
@@ -84,9 +85,9 @@ def bench_camera(cfg, seed: int = 0, n_frames: int = 200) -> dict:
     import dataclasses
 
     from host.hil_sim.camera import Camera, camera_fps
-    from host.loop.runner import make_sim
+    from host.loop.plant import make_simulator
 
-    sim = make_sim(cfg, seed=seed, camera=True)
+    sim = make_simulator(cfg, seed=seed, camera=True)
     try:
         sim.render()
         own = camera_fps(sim.camera, n_frames=n_frames)

@@ -62,6 +62,29 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 DEFAULT_MODEL = DEFAULT_OUT / "models" / "deepc.npz"
+#: --can-log's default: a trace in the run's output folder
+DEFAULT_CAN_LOG = "default"
+
+
+def _can_log_path(value, folder: Path, default_name: str = "can.asc") -> Path | None:
+    """--can-log: ``none`` records nothing; the default is ``folder / default_name``; else the
+    path given (.asc / .blf / .log: the suffix picks the format)."""
+    if value is None or str(value).lower() == "none":
+        return None
+    if value == DEFAULT_CAN_LOG:
+        return Path(folder) / default_name
+    path = Path(value)
+    from host.protocol.trace import check_path
+
+    check_path(path)  # a wrong suffix is refused before the run
+    return path
+
+
+def _add_can_log_arg(p: argparse.ArgumentParser, where: str) -> None:
+    p.add_argument("--can-log", default=DEFAULT_CAN_LOG, metavar="FILE",
+                   help="record every CAN frame both ways (python-can's can.Logger; .asc, .blf or .log by the "
+                        "suffix; time stamps in simulated time in lockstep) in FILE (default: " + where +
+                        "; 'none': no trace)")
 DEFAULT_HEADER = DEFAULT_OUT / "models" / "deepc.h"
 
 
@@ -112,7 +135,8 @@ def cmd_run_predictive(args) -> int:
     check_writable(out)  # before the runs, not after them
     m = run_tracking(args.robot, args.link, args.header, art["meta"], duration_s=args.duration,
                      period_s=args.period, seed=args.seed, baseline=not args.no_baseline,
-                     progress=not args.no_progress and sys.stderr.isatty(), out=out)
+                     progress=not args.no_progress and sys.stderr.isatty(), out=out,
+                     can_log=_can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out))
     if args.json:
         print(json.dumps(m))
         return 0
@@ -159,9 +183,11 @@ def cmd_run(args) -> int:
             raise SoftLoopError("--setpoints takes chamber pressures; it is not available for a motor robot")
         program = CsvProgram(args.setpoints, len(cfg.chambers), [c.setpoint_max_pa for c in cfg.chambers])
         label = str(args.setpoints)
-    rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
-                   program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty())
     out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
+    can_log = _can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out)
+    rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
+                   program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty(),
+                   can_log=can_log)
     from host.loop.runner import SimulationUnstableError
 
     fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
@@ -182,6 +208,8 @@ def cmd_run(args) -> int:
 
     def metrics(path):
         m["files"] = {"log": str(path.parent / "log.csv"), "plot": str(path.parent / png), "metrics": str(path)}
+        if can_log is not None:
+            m["files"]["can_log"] = str(can_log)
         write_json(m, path)
 
     fileio.write_results(out, {"log.csv": lambda p: write_log_csv(res.log, p),
@@ -304,7 +332,7 @@ def _parse_options(items) -> dict:
 def robots_table() -> list[dict]:
     """Every shipped robot with its actuators, inputs, outputs and sensors."""
     from host.hil_sim.actuation import InputSpace
-    from host.hil_sim.chain_config import ChainRobotConfig
+    from host.hil_sim.robot_config import ChainRobotConfig
     from host.hil_sim.robot_config import list_robots, load_robot
 
     out = []
@@ -369,7 +397,8 @@ def cmd_robots(args) -> int:
 
 def cmd_collect(args) -> int:
     from host.fileio import check_target, write_results
-    from host.loop.collect import collect
+    from host.hil_sim.robot_config import load_robot
+    from host.loop.collect import collect, trial_can_logs
     from host.learn.datasets import save_dataset
     from host.learn.errors import DataError
 
@@ -382,21 +411,26 @@ def cmd_collect(args) -> int:
         from host.fileio import check_writable
 
         check_writable(DEFAULT_OUT / "datasets")
+    target = out or DEFAULT_OUT / "datasets" / f"{load_robot(args.robot).robot.name}_babble.npz"
+    can_log = _can_log_path(args.can_log, target.parent, default_name=f"{target.stem}_can.asc")
     ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
                  sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
-                 progress=not args.no_progress, images=args.images, full_state=not args.no_state)
-    out = out or DEFAULT_OUT / "datasets" / f"{ds.robot}_babble.npz"
+                 progress=not args.no_progress, images=args.images, full_state=not args.no_state, can_log=can_log)
+    out = target
     path = write_results(out.parent, {out.name: lambda p: save_dataset(ds, p)}, "dataset")[out.name]
     n = sum(len(tr) for tr in ds.trials)
     info = {"dataset": str(path), "robot": ds.robot, "trials": len(ds.trials), "train": len(ds.train),
             "val": len(ds.val), "samples": n, "dt": ds.dt, "inputs": ds.input_names,
             "outputs": ds.output_names, "states": len(ds.state_names),
-            "images": list(ds.trials[0].images.shape[1:]) if ds.has_images else None}
+            "images": list(ds.trials[0].images.shape[1:]) if ds.has_images else None,
+            "can_logs": [str(p) for p in trial_can_logs(can_log, args.trials)] if can_log is not None else None}
     print(json.dumps(info) if args.json else
           f"wrote {path}: {len(ds.train)} train + {len(ds.val)} val trials, {n} samples at {1 / ds.dt:.0f} Hz, "
           f"inputs {ds.input_names}, outputs {ds.output_names if len(ds.output_names) <= 6 else str(len(ds.output_names)) + ' outputs'}, "
           f"{len(ds.state_names)} state components"
           + (f", images {ds.trials[0].images.shape[1:]}" if ds.has_images else ""))
+    if can_log is not None and not args.json:
+        print(f"CAN traces (one per trial): {', '.join(info['can_logs'])}")
     return 0
 
 
@@ -772,6 +806,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--header", type=Path, default=DEFAULT_HEADER, metavar="HEADER",
                    help=f"the header the firmware image was flashed with (default {DEFAULT_HEADER})")
     r.add_argument("--no-baseline", action="store_true", help="skip the open-loop baseline run")
+    _add_can_log_arg(r, "can.asc in the run's --out folder; with --controller also can-baseline.asc for the baseline")
     r.set_defaults(fn=cmd_run)
 
     b = sub.add_parser("bench", help="benchmarks (JSON with --json)",
@@ -821,6 +856,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset file (.npz; default out/datasets/ROBOT_babble.npz)")
     c.add_argument("--json", action="store_true", help="print a JSON summary")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_can_log_arg(c, "DATASET_can.asc beside the dataset, one file per trial: DATASET_can-trial0.asc, ...")
     c.set_defaults(fn=cmd_collect)
 
     e = sub.add_parser("evaluate", help="open-loop prediction error of a learned model, beside persistence and ARX",

@@ -330,7 +330,7 @@ def _emu_handles_sigusr1() -> bool:
 @pytest.mark.parametrize("transport", ["serial", "slcan"])
 def test_firmware_reboot_stops_the_run_with_a_clear_error(transport, monkeypatch):
     assert _emu_handles_sigusr1(), "fw_emu has no soft reboot on SIGUSR1"
-    import host.loop.runner as runner
+    import host.loop.session as runner  # the session opens the bus
 
     sent: list = []  # (id, rebooted already seen)
     seen = {}

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host.control.reference import SineReference, static_sweep, with_static_curve, workspace_from_data
+from host.control.reference import SineReference, with_static_curve, workspace_from_data
+from host.loop.sweep import static_sweep
 from host.errors import SoftLoopError
 from host.learn.errors import DataError
 
@@ -94,7 +95,7 @@ def test_static_curve_refuses_sweeps_it_cannot_use():
 
 
 def test_static_sweep_through_the_firmware_measures_the_settled_curve():
-    from host.loop.lockstep import LockstepSession
+    from host.loop.session import Session
 
     sw = static_sweep("planar_arm", u_range=(0.0, 6e5), levels=5, settle_s=3.0, average_s=0.5)
     assert sw["direction"] == ["up"] * 5 + ["down"] * 4
@@ -106,7 +107,7 @@ def test_static_sweep_through_the_firmware_measures_the_settled_curve():
     for i in range(4):  # the up and the down visit of a level agree: the arm had settled
         assert np.hypot(*(y[i] - y[8 - i])) < 1e-3
     # the level at 300 kPa against a hold three times as long
-    with LockstepSession("planar_arm") as s:
+    with Session("planar_arm") as s:
         s.set_inputs([3e5])
         s.advance(10.0)
         tip = np.asarray(s.tip_position())

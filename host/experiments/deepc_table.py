@@ -7,7 +7,7 @@ same time origin, scored the same way (true tip against y_ref every 10 ms over o
 1. **data**: babbling through the firmware at 8 Hz (the demo's: 5 trials x 60 s, the last for
    validation; 4 x 406 = 1624 Hankel columns at T_ini 30 + N 45 = L 75, 225 rows as the
    paper's), a 100 Hz record for the model-based controller's identification, and a static
-   sweep for the reference (:func:`host.control.reference.static_sweep`: the input stepped
+   sweep for the reference (:func:`host.loop.sweep.static_sweep`: the input stepped
    over the babbling's range, 24 levels up and back down, each held 4 s and its mocap averaged
    over 1 s). The reference (:class:`host.control.reference.SineReference`) is the paper's
    sinusoid in the training data's z range with X = f(Z) through the sweep's settled points
@@ -176,7 +176,8 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     from host.codegen.header import write_header
     from host.experiments.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
                                                run_host_tracking)
-    from host.control.reference import SineReference, static_sweep, with_static_curve, workspace_from_data
+    from host.control.reference import SineReference, with_static_curve, workspace_from_data
+    from host.loop.sweep import static_sweep
     from host.loop.predictive import T_SWITCH_S, run_tracking
     from host.hil_sim.robot_config import load_robot
     from host.loop.collect import collect

@@ -1,5 +1,5 @@
 r"""The DeePC paper's two benchmark controllers (seeds/004, section IV-B) on the planar arm, run
-on the host against fw_emu in lockstep (:class:`host.loop.lockstep.LockstepSession`): the
+on the host against fw_emu in lockstep (:class:`host.loop.session.Session`): the
 host reads the motion-capture tip, decides the chamber pressure and sends it as the firmware's
 pressure set-point, as the paper's host PC does over ROS.
 
@@ -293,7 +293,7 @@ def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, 
     time origin, as in the firmware's DeePC runs) the arm is held at the feed-forward of the
     reference's start.
     """
-    from host.loop.lockstep import LockstepSession
+    from host.loop.session import Session
 
     if kind not in ("kmpc", "pcc"):
         raise SoftLoopError(f"unknown host controller kind {kind!r}")
@@ -309,7 +309,7 @@ def run_host_tracking(controller, kind: str, ref, t0: float, duration_s: float, 
 
         bar = tqdm(total=round(duration_s, 1), unit="sim s", file=sys.stderr, leave=False, desc=kind)
     wall0 = time.perf_counter()
-    with LockstepSession(robot, link=link, seed=seed) as s:
+    with Session(robot, link=link, seed=seed) as s:
         chan = s.space.index[0]
 
         def send(u):

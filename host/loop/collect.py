@@ -19,18 +19,19 @@ from host.learn.datasets import Dataset, Trial, save_dataset
 
 def collect(robot: str = "planar_arm", duration_s: float = 30.0, trials: int = 4, val_trials: int = 1,
             sample_hz: float | None = None, link: str = "serial-socket", seed: int = 0, max_fraction: float = 1.0,
-            progress: bool = True, images: bool = False, full_state: bool = True) -> Dataset:
+            progress: bool = True, images: bool = False, full_state: bool = True, can_log=None) -> Dataset:
     """Run ``trials`` babbling trials of ``duration_s`` simulated seconds; the last
     ``val_trials`` are the validation split.
 
     ``sample_hz`` defaults to 100 Hz, or to the camera's rate when ``images`` are recorded (one
     frame per sample). u holds the robot's inputs (see :mod:`host.hil_sim.actuation`), y its
-    outputs (motion capture), x the simulator's full state when ``full_state``.
+    outputs (motion capture), x the simulator's full state when ``full_state``. ``can_log``: a
+    CAN trace per trial (:func:`trial_can_logs` of the path), None for none.
     """
     from host.errors import SoftLoopError
     from host.hil_sim.actuation import BabbleProgram, InputSpace
     from host.loop.babble import Babble
-    from host.hil_sim.chain_config import ChainRobotConfig
+    from host.hil_sim.robot_config import ChainRobotConfig
     from host.hil_sim.robot_config import load_robot
     from host.loop.runner import RunConfig, run_hil
 
@@ -55,6 +56,7 @@ def collect(robot: str = "planar_arm", duration_s: float = 30.0, trials: int = 4
 
         bar = tqdm(total=trials, unit="trial", file=sys.stderr, desc=f"collect {cfg.robot.name}")
     state_names: list[str] = []
+    logs = trial_can_logs(can_log, trials) if can_log is not None else [None] * trials
     for i in range(trials):
         s_i = seed * 1000 + i
         if chain:
@@ -66,7 +68,7 @@ def collect(robot: str = "planar_arm", duration_s: float = 30.0, trials: int = 4
             prog = Babble(len(cfg.chambers), actuated, [0.0] * len(actuated), hi, seed=s_i)
         res = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, program=prog,
                                 program_label="babble", seed=s_i, sample_hz=sample_hz, images=images,
-                                progress=progress and trials == 1))
+                                progress=progress and trials == 1, can_log=logs[i]))
         s = res.samples
         t = np.array([r[0] for r in s])
         if chain:
@@ -104,6 +106,14 @@ def collect(robot: str = "planar_arm", duration_s: float = 30.0, trials: int = 4
                    units=units,
                    source=f"softloop collect --robot {robot} (HIL over {link}, seed {seed})",
                    notes=notes + ("; state = the simulator's full state" if full_state else "")).validate()
+
+
+def trial_can_logs(path, trials: int) -> list:
+    """The CAN trace of each trial: ``path``'s stem + ``-trial<i>``, same folder and suffix."""
+    from pathlib import Path
+
+    path = Path(path)
+    return [path.with_name(f"{path.stem}-trial{i}{path.suffix}") for i in range(trials)]
 
 
 def collect_to_file(path, **kw) -> Dataset:

@@ -44,7 +44,8 @@ def require_hash(model_meta: dict, source="the model artifact") -> int:
 
 
 class PredictiveDriver:
-    """The PREDICTIVE schedule of one run (called by :func:`host.loop.runner._loop`)."""
+    """The PREDICTIVE schedule of one run (:func:`host.loop.runner.run_hil` calls it before each
+    tick of its :class:`~host.loop.session.Session`, and on the mocap ticks of the LINK_STATUS wait)."""
 
     def __init__(self, header: dict, reference, tick_dt: float, t_switch_s: float = T_SWITCH_S):
         self.header = header
@@ -125,12 +126,13 @@ def _summary(err: list) -> dict:
 
 def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_s: float | None = None,
                  period_s: float = 100.0, seed: int = 0, baseline: bool = True, progress: bool = False,
-                 out: Path | None = None, fw_binary=None) -> dict:
+                 out: Path | None = None, fw_binary=None, can_log=None) -> dict:
     """Predictive run (+ the open-loop baseline) on ``robot``; returns the metrics dict.
 
     header_path: the model header the image was flashed with; model_meta: the artifact's meta
     (its ``workspace`` gives the reference and the feed-forward; its ``hash`` must equal the
-    header's and the firmware's; an artifact without a hash is refused).
+    header's and the firmware's; an artifact without a hash is refused). ``can_log``: the
+    predictive run's CAN trace (path; the baseline's beside it, ``<stem>-baseline<suffix>``).
     """
     from host.target.flash import default_build_dir, read_header
     from host.control.reference import SineReference
@@ -192,7 +194,11 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
         return pressures(ref.feedforward(max(0.0, t - t0)))
 
     rc = RunConfig(robot=robot, link=link, duration_s=duration_s, program=hold, program_label="deepc-sine",
-                   seed=seed, progress=progress, fw_binary=str(exe), driver=drv)
+                   seed=seed, progress=progress, fw_binary=str(exe), driver=drv, can_log=can_log)
+    base_log = None
+    if can_log is not None:
+        can_log = Path(can_log)
+        base_log = can_log.with_name(f"{can_log.stem}-baseline{can_log.suffix}")
     res = run_hil(rc)
     tm = res.telemetry
     # steps within the run (not those of the ticks after it, which only collect LINK_STATUS)
@@ -214,7 +220,8 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
     logs = {"predictive": res.log}
     if baseline:
         rb = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, program=feedforward,
-                               program_label="open-loop feed-forward", seed=seed, progress=progress))
+                               program_label="open-loop feed-forward", seed=seed, progress=progress,
+                               can_log=base_log))
         eb = _errors_mm(rb.log, ref, t0, t_from, (xi, zi))
         m["baseline"] = {"controller": "pressure PID on the open-loop feed-forward u_ff(t) = g(z_ref(t))",
                          **_summary(eb), "final_state": rb.telemetry.state,
@@ -230,6 +237,10 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
             d = path.parent
             m["files"] = {**{f"log_{k}": str(d / f"log_{k}.csv") for k in logs},
                           "plot": str(d / "tracking.png"), "metrics": str(path)}
+            if can_log is not None:
+                m["files"]["can_log"] = str(can_log)
+                if baseline:
+                    m["files"]["can_log_baseline"] = str(base_log)
             write_json(m, path)
 
         writers = {f"log_{k}.csv": (lambda p, lg=lg: write_log_csv(lg, p)) for k, lg in logs.items()}

@@ -1,6 +1,10 @@
 """HIL runs: the firmware (fw_emu or a board) closes its loop against the simulated robot.
 
-In lockstep the simulator owns the clock. For each 1 kHz tick k:
+:func:`run_hil` is a program over a :class:`~host.loop.session.Session`: set-points from a
+function of time (or the firmware's own, with a predictive driver), scheduled events
+(:mod:`host.loop.events`), a log row every tick and samples at a chosen rate. The session owns
+the per-tick traffic and the clock; in lockstep (the default) the simulator owns the clock. For
+each 1 kHz tick k:
 
 1. the host's own traffic for this instant (heartbeat, set-points, measurements, commands)
 2. HIL_SENSOR frames with the simulated ADC counts for tick k
@@ -12,30 +16,27 @@ No wall-clock time enters the loop, so a run is reproducible for a given seed.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import can
-
-from host.errors import FirmwareRebooted, LinkError, SoftLoopError
+from host.errors import FirmwareRebooted, SoftLoopError
 from host.fileio import atomic_file, save_figure
-from host.protocol.bus import open_bus, parse_link
-from host.protocol.codec import Codec
-from host.target.emulator import Emulator
-from host.target.firmware import FirmwareLink
-
+from host.hil_sim.robot_config import ChainRobotConfig
 from host.hil_sim.errors import SimulationUnstableError
+from host.loop.events import EventSchedule
+from host.protocol.enums import State
+from host.loop.plant import SimPlant, quiet_c_output  # noqa: F401  (quiet_c_output: part of this module's API)
+from host.loop.session import (  # noqa: F401  (firmware_params, upload_params: part of this module's API)
+    HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS, Session, firmware_params, motor_firmware_params, upload_params)
 
-SETPOINT_PERIOD_TICKS = 10   # the host refreshes set-points at 100 Hz
-HEARTBEAT_PERIOD_TICKS = 100  # host heartbeat at 10 Hz
+#: FW_HEARTBEAT.STATE by name, the log's ``state`` column (the DBC's value table)
+STATE_CODES = {m.name: int(m) for m in State}
 
 
 @dataclass
@@ -44,7 +45,8 @@ class RunConfig:
 
     events : list of (t_s, action)
         scheduled actions: ``"heartbeat_off"``, ``"heartbeat_on"``, ``"mode:idle|vent|pressure|clear"``,
-        ``"corrupt"`` (a corrupted frame on the link: a MODE_CMD VENT whose CRC, or slcan hex, is broken)
+        ``"corrupt"`` (a corrupted frame on the link: a MODE_CMD VENT whose CRC, or slcan hex, is broken),
+        or the :mod:`host.loop.events` classes themselves
     """
 
     robot: str = "planar_arm"
@@ -61,6 +63,8 @@ class RunConfig:
     sim_factory: Callable | None = None  # (cfg, seed) -> simulator; default: the robot's own
     fw_binary: str | None = None  # fw_emu to start (default: build/host/fw_emu; a model image for predictive runs)
     driver: object | None = None  # host.loop.predictive.PredictiveDriver: the PREDICTIVE-mode schedule
+    can_log: str | None = None  # a CAN trace of every frame both ways (.asc / .blf / .log), simulated time stamps
+    clock: object | None = None  # host.loop.clock.LockstepClock (default) or WallClock
 
 
 @dataclass
@@ -78,204 +82,63 @@ class RunResult:
         return self.log[name]
 
 
-def firmware_params(cfg) -> dict:
-    """Firmware parameters for this robot, from its TOML (sent with PARAM_SET before a run)."""
-    if getattr(cfg.robot, "actuator", "pneumatic") == "motor":
-        return motor_firmware_params(cfg)
-    b, s = cfg.board, cfg.sensor
-    full = (1 << s.adc_bits) - 1
-    params = {
-        "N_CHAMBERS": len(cfg.chambers),
-        "PWM_PERIOD_S": b.pwm_period_s,
-        "PWM_MIN_PULSE_S": b.min_pulse_s,
-        "PWM_DEAD_BAND": b.dead_band,
-        "PID_KP": b.pid.kp,
-        "PID_KI": b.pid.ki,
-        "PID_KD": b.pid.kd,
-        "PID_D_TAU_S": b.pid.d_filter_tau_s,
-        "HEARTBEAT_TIMEOUT_MS": b.heartbeat_timeout_ms,
-        "SENSOR_P_MAX_PA": s.p_max_pa,
-        "SENSOR_ADC_BITS": s.adc_bits,
-        "SENSOR_V_MIN_FRAC": s.v_min_frac,
-        "SENSOR_V_MAX_FRAC": s.v_max_frac,
-        "ADC_MIN_COUNTS": math.floor(0.05 * full),
-        "ADC_MAX_COUNTS": math.ceil(0.95 * full),
-    }
-    for i, ch in enumerate(cfg.chambers):
-        # the set-point limit first: the firmware refuses a cap below the current limit
-        params[f"SETPOINT_MAX_PA_{i}"] = ch.setpoint_max_pa
-        params[f"CAP_PA_{i}"] = ch.cap_pa
-    return params
-
-
-def motor_firmware_params(cfg) -> dict:
-    """A motor robot's parameters: actuator kind MOTOR, encoder scale, travel limits, the
-    motor position PID ([board.pid], duty per m) and the H-bridge PWM."""
-    b, m = cfg.board, cfg.motor
-    params = {   # in an order the firmware accepts from its defaults (each set stays consistent)
-        "N_CHAMBERS": len(cfg.rods),
-        "ACTUATOR_KIND": 1,
-        "PWM_MIN_PULSE_S": b.min_pulse_s,
-        "PWM_PERIOD_S": b.pwm_period_s,
-        "PWM_DEAD_BAND": b.dead_band,
-        "MOTOR_KP": b.pid.kp,
-        "MOTOR_KI": b.pid.ki,
-        "MOTOR_KD": b.pid.kd,
-        "MOTOR_D_TAU_S": b.pid.d_filter_tau_s,
-        "HEARTBEAT_TIMEOUT_MS": b.heartbeat_timeout_ms,
-        "ENCODER_M_PER_COUNT": m.m_per_count,
-    }
-    for i in range(len(cfg.rods)):
-        params[f"POSITION_MAX_M_{i}"] = m.setpoint_max_m
-        params[f"TRAVEL_MAX_M_{i}"] = m.travel_m
-    return params
-
-
-def upload_params(fw: FirmwareLink, params: dict) -> None:
-    """PARAM_SET every parameter. The firmware refuses a value that would make the whole set
-    inconsistent (a cap below the current set-point limit, say), so a refused one is retried
-    after the others; what is still refused then is an error."""
-    pending = dict(params)
-    for _ in range(3):
-        refused = {}
-        for name, value in pending.items():
-            try:
-                fw.set_param(name, value)
-            except LinkError as exc:
-                if "OUT_OF_RANGE" not in str(exc):
-                    raise
-                refused[name] = (value, exc)
-        if not refused:
-            return
-        if len(refused) == len(pending):
-            break
-        pending = {k: v for k, (v, _) in refused.items()}
-    name, (value, exc) = next(iter(refused.items()))
-    raise exc
-
-
-def make_sim(cfg, seed: int = 0, camera: bool = False):
-    """The simulator of a robot config: the planar arm's or a chain robot's."""
-    from host.hil_sim.chain_config import ChainRobotConfig
-
-    with quiet_c_output():
-        if isinstance(cfg, ChainRobotConfig):
-            from host.hil_sim.chain import ChainSim
-
-            return ChainSim(cfg, seed=seed, camera=camera)
-        from host.hil_sim.planar_arm import PlanarArmSim
-
-        return PlanarArmSim(cfg, seed=seed)
-
-
-def _corrupt_frame(bus, codec: Codec, transport: str) -> None:
-    """Put one corrupted MODE_CMD VENT frame on the link (it must be counted and ignored)."""
-    msg = codec.encode("MODE_CMD", MODE=1)
-    if transport in ("serial", "serial-socket"):
-        from host.protocol.framing import cobs_encode, crc16_ccitt_false
-
-        raw = bytes([1, 0xEE, msg.arbitration_id >> 8, msg.arbitration_id & 0xFF, len(msg.data)]) + bytes(msg.data)
-        crc = crc16_ccitt_false(raw) ^ 0x5A5A  # wrong CRC
-        bus.send_raw(cobs_encode(raw + bytes([crc >> 8, crc & 0xFF])) + b"\x00")
-    elif transport == "slcan":
-        # a frame line with a non-hex data byte: malformed, counted by the firmware
-        bus.serialPortOrig.write(b"t0201Z1\r")
-        bus.serialPortOrig.flush()
-    else:
-        raise SoftLoopError(f"cannot inject a corrupted frame on a {transport} link")
-
-
-@contextlib.contextmanager
-def quiet_c_output():
-    """Keep pybullet's build banner (written by C code on connect) off the terminal."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        try:  # C stdio may still hold it in a buffer: flush into /dev/null before restoring
-            import ctypes
-
-            ctypes.CDLL(None).fflush(None)
-        except OSError:
-            pass
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
-
-
 def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
-    """Run one lockstep HIL pressure run and return its metrics and log."""
+    """Run one HIL pressure run (a program over a :class:`~host.loop.session.Session`) and
+    return its metrics and log."""
     with quiet_c_output():  # pybullet's banner: queued at import, written at connect
-        import host.hil_sim.planar_arm  # noqa: F401
+        import host.hil_sim.chain  # noqa: F401
     from host.hil_sim.robot_config import load_robot
 
     cfg = load_robot(rc.robot)
     if rc.images and getattr(cfg, "camera", None) is None:
         raise SoftLoopError(f"{cfg.robot.name} has no camera: it cannot record images")
-    spec = parse_link(rc.link)
-    emu = None
-    bus = None
-    sim = None
-    codec = Codec()
-    try:
-        if spec.emulated:
-            emu = Emulator(spec.transport, iface=spec.target, lockstep=True, binary=rc.fw_binary)
-            target = emu.path if spec.transport != "socketcan" else spec.target
-        else:
-            target = spec.target
-        bus = open_bus(spec.transport, target)
-        fw = FirmwareLink(bus, codec)
-        if rc.driver is not None:
-            rc.driver.check_firmware(fw)
-        upload_params(fw, firmware_params(cfg))
-        if rc.sim_factory is not None:
-            sim = rc.sim_factory(cfg, rc.seed)
-        else:
-            sim = make_sim(cfg, seed=rc.seed, camera=rc.images)
-        return _loop(rc, cfg, sim, fw, bus, codec, spec.transport, log_every)
-    except FirmwareRebooted:
-        # the board is back on its default parameters: no set-point reaches it any more
-        # (FirmwareLink refuses them); only a vent is sent, best effort, then the run stops
-        try:
-            fw.set_mode("vent")
-        except (LinkError, OSError, can.CanError):
-            pass
-        raise
-    finally:
-        if bus is not None:
-            bus.shutdown()
-        if sim is not None:
-            sim.close()
-        if emu is not None:
-            emu.stop()
-
-
-def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_every: int) -> RunResult:
-    n = sim.n_chambers
-    dt = sim.dt
-    n_ticks = int(round(rc.duration_s / dt))
-    chain = hasattr(sim, "state_names")
-    motor = getattr(sim, "actuator", "pneumatic") == "motor"
+    schedule = EventSchedule(rc.events, cfg.sim.dt_s)  # a bad event is refused before the run
+    if rc.sim_factory is not None:
+        def plant(c):
+            return SimPlant(c, seed=rc.seed, sim=rc.sim_factory(c, rc.seed))
+    else:
+        def plant(c):
+            return SimPlant(c, seed=rc.seed, camera=rc.images)
     program = rc.program
     if program is None:
-        if chain:
+        if isinstance(cfg, ChainRobotConfig):
             from host.hil_sim.actuation import DefaultProgram
 
             program = DefaultProgram(cfg)
         else:
             from host.loop.program import StepSine
 
-            program = StepSine(n)
-    mocap_every = max(1, int(round(1.0 / (cfg.mocap.rate_hz * dt))))
-    events = sorted(((int(round(t / dt)), a) for t, a in rc.events), key=lambda e: e[0])
-    ev_i = 0
-    heartbeat_on = True
+            program = StepSine(len(cfg.chambers))
+    driver = rc.driver
+    s = None
+    try:
+        s = Session(rc.robot, rc.link, seed=rc.seed, camera=rc.images, fw_binary=rc.fw_binary, plant=plant,
+                    clock=rc.clock, can_log=rc.can_log, spin_s=None, setpoints=program(0.0),
+                    check_firmware=driver.check_firmware if driver is not None else None)
+        return _program(rc, cfg, s, program, schedule, log_every)
+    except FirmwareRebooted:
+        # the board is back on its default parameters: no set-point reaches it any more
+        # (FirmwareLink refuses them); only a vent is sent, best effort, then the run stops
+        if s is not None:
+            s.vent_after_reboot()
+        raise
+    finally:
+        if s is not None:
+            s.close()
+
+
+def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, log_every: int) -> RunResult:
+    """The run: set-points from ``program`` (or a predictive driver), ``schedule``'s events, a
+    log row every ``log_every`` ticks, samples at ``rc.sample_hz``; then the metrics."""
+    sim = s.plant.sim
+    fw = s.fw
+    n = s.n
+    dt = s.dt
+    n_ticks = int(round(rc.duration_s / dt))
+    tip = sim.tip_position()
+    chain = len(tip) == 3  # a chain robot's tip (x, y, z); the planar arm's stays (x, z)
+    motor = s.motor
+    mocap_every = s.mocap_every
     if motor:
         caps = [cfg.motor.travel_m] * n
     else:
@@ -294,6 +157,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
     images: list = []
     inputs: list = []
     next_sample = math.inf   # samples at the tick nearest to each multiple of 1 / sample_hz
+    sample_period = n_sample = None
     if rc.sample_hz:
         if not 0 < rc.sample_hz <= 1.0 / dt:
             raise SoftLoopError(f"sample rate {rc.sample_hz} Hz must be in (0, {1 / dt:.0f}] Hz (the tick)")
@@ -311,107 +175,72 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         bar = tqdm(total=round(rc.duration_s, 3), unit="sim s", file=sys.stderr, leave=False,
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
 
-    fw.heartbeat()
-    fw.set_mode("pressure")  # confirmed by fw.keep_mode() after each heartbeat (lost on a noisy link)
-    sp = program(0.0)
-    send_sp = fw.set_positions if motor else fw.set_setpoints
-    send_sp(sp)
-    mocap = sim.mocap()
-    tip = sim.tip_position()
-    wall0 = time.perf_counter()
-    state_code = {"BOOT": 0, "IDLE": 1, "PRESSURE": 2, "VENT": 3, "FAULT": 4, "PREDICTIVE": 5}
+    sp = s.setpoints
     tm = fw.tm
-    sensor_counts = sim.sensor_counts
-    sim_step = sim.step
-    lockstep_tick = fw.lockstep_tick
-    encoders = sim.encoder_counts if motor else None
     pressures = sim.pressures_pa
-    inv_us = 1e-6
     driver = rc.driver
-    send_y = n_out <= 48
+    state_code = STATE_CODES
 
-    def tick(k):
-        if encoders is not None:
-            return lockstep_tick(k, sensor_counts(), encoders=encoders())
-        return lockstep_tick(k, sensor_counts())
+    def before(k, t):
+        nonlocal sp, tip
+        if driver is not None:
+            driver.before_tick(k, fw)
+        if k >= schedule.next_tick:
+            schedule.run_due(k, s)
+        if k % SETPOINT_PERIOD_TICKS == 0:
+            if driver is not None and driver.active:
+                s.send_setpoints = False
+                sp = driver.setpoints(fw, n)  # the firmware's own (PREDICT_INPUT), for the log
+            else:
+                s.send_setpoints = True
+                sp = s.setpoints = program(t)
+        if k % mocap_every == 0:
+            tip = sim.tip_position()
+
+    def after(k, t):
+        nonlocal cap_exceeded, fw_vals, next_sample, n_sample
+        p = pressures()
+        for c in range(n):
+            if abs(p[c]) > caps[c]:
+                cap_exceeded += 1
+                break
+        if k % 10 == 0:  # firmware telemetry and state arrive at 100 Hz / 10 Hz
+            fw_v = tm.position_m if motor else tm.pressure_pa
+            fw_vals = (tuple(fw_v.get(c, nan) for c in range(n)),
+                       tuple((tm.motor_duty_pct if motor else tm.duty_pct).get(c, 0.0) for c in range(n)),
+                       state_code.get(tm.state, -1))
+        if k % log_every == 0:
+            rows_append((t, sp, p, fw_vals, tip, s._mocap))
+        if t >= next_sample:
+            n_sample += 1
+            next_sample = n_sample * sample_period - 0.5 * dt
+            if chain:
+                samples.append((t, list(sp), sim.mocap(), sim.state(), []))
+                if rc.images:
+                    images.append(sim.render())
+            else:
+                q, qd = sim.joint_state()
+                samples.append((t, list(sp), sim.mocap(), list(q), list(qd)))
+            inputs.append(list(getattr(program, "last_inputs", sp)))
+        if bar is not None and k % 100 == 0:
+            bar.update(0.1)
 
     unstable = None
+    wall0 = time.perf_counter()
     try:
-        for k in range(1, n_ticks + 1):
-            t = k * dt
-            fw.now_s = t
-            if driver is not None:
-                driver.before_tick(k, fw)
-            while ev_i < len(events) and events[ev_i][0] <= k:
-                action = events[ev_i][1]
-                ev_i += 1
-                if action == "heartbeat_off":
-                    heartbeat_on = False
-                elif action == "heartbeat_on":
-                    heartbeat_on = True
-                elif action.startswith("mode:"):
-                    fw.set_mode(action[5:])
-                elif action == "corrupt":
-                    _corrupt_frame(bus, codec, transport)
-                else:
-                    raise SoftLoopError(f"unknown run event {action!r}")
-            if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
-                fw.heartbeat()
-                fw.keep_mode()
-            if k % SETPOINT_PERIOD_TICKS == 0:
-                if driver is not None and driver.active:
-                    sp = driver.setpoints(fw, n)  # the firmware's own (PREDICT_INPUT), for the log
-                else:
-                    sp = program(t)
-                    send_sp(sp)
-            if k % mocap_every == 0:
-                mocap = sim.mocap()
-                tip = sim.tip_position()
-                if send_y:
-                    fw.send_measurement(mocap)
-            inlet_us, exhaust_us = tick(k)
-            sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
-            p = pressures()
-            for c in range(n):
-                if abs(p[c]) > caps[c]:
-                    cap_exceeded += 1
-                    break
-            if k % 10 == 0:  # firmware telemetry and state arrive at 100 Hz / 10 Hz
-                fw_v = tm.position_m if motor else tm.pressure_pa
-                fw_vals = (tuple(fw_v.get(c, nan) for c in range(n)),
-                           tuple((tm.motor_duty_pct if motor else tm.duty_pct).get(c, 0.0) for c in range(n)),
-                           state_code.get(tm.state, -1))
-            if k % log_every == 0:
-                rows_append((t, sp, p, fw_vals, tip, mocap))
-            if t >= next_sample:
-                n_sample += 1
-                next_sample = n_sample * sample_period - 0.5 * dt
-                if chain:
-                    samples.append((t, list(sp), sim.mocap(), sim.state(), []))
-                    if rc.images:
-                        images.append(sim.render())
-                else:
-                    q, qd = sim.joint_state()
-                    samples.append((t, list(sp), sim.mocap(), list(q), list(qd)))
-                inputs.append(list(getattr(program, "last_inputs", sp)))
-            if bar is not None and k % 100 == 0:
-                bar.update(0.1)
+        s.run(n_ticks, before, after)
     except SimulationUnstableError as exc:  # stop, keep the log so far
         unstable = exc
     wall = time.perf_counter() - wall0
-    # The firmware reports its link counters once a second: keep ticking (not logged, not timed)
-    # until the next LINK_STATUS, so frames dropped in the run's last second are counted too.
-    seen = tm.link_status_count
-    k = n_ticks
-    while unstable is None and tm.link_status_count == seen and k < n_ticks + 1100:
-        k += 1
-        if heartbeat_on and k % HEARTBEAT_PERIOD_TICKS == 0:
-            fw.heartbeat()
-        if driver is not None and k % mocap_every == 0:
-            fw.send_measurement(sim.mocap())  # a predictive firmware keeps its measurements
-            driver.before_tick(k, fw)
-        inlet_us, exhaust_us = tick(k)
-        sim_step([u * inv_us for u in inlet_us], [u * inv_us for u in exhaust_us])
+    if unstable is None:
+        # The firmware reports its link counters once a second: keep ticking (not logged, not timed)
+        # until the next LINK_STATUS, so frames dropped in the run's last second are counted too.
+        # A predictive firmware keeps its measurements and its reference.
+        def tail(k, t):
+            if k % mocap_every == 0:
+                driver.before_tick(k, fw)
+
+        s.finish(before=tail if driver is not None else None, measurements=driver is not None)
     log = {c: [] for c in cols}
     n_tip = len(tip_axes)
     mcols = mocap_cols if chain else ["mocap_x", "mocap_z"]
@@ -430,6 +259,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
     fw.drain(0.05)
     if bar is not None:
         bar.close()
+    bus = s.bus
     host_rejected = sum(getattr(bus, "rejected", {}).values()) if hasattr(bus, "rejected") else 0
     if motor:
         metrics = compute_metrics(log, n, dt * log_every, rc.settle_band, value="x", scale=1e-3, unit="mm")
@@ -453,7 +283,7 @@ def _loop(rc: RunConfig, cfg, sim, fw: FirmwareLink, bus, codec, transport, log_
         "fw_resync": tm.resync,
         "host_resync": getattr(bus, "resync", 0),
         "bad_frames": tm.bad_frames,
-        "adc_saturated": codec.adc_saturated,
+        "adc_saturated": s.codec.adc_saturated,
         "measurements_skipped": fw.measurements_skipped,
         "real_time_factor": rc.duration_s / wall if wall > 0 else float("inf"),
         "wall_s": wall,
