@@ -66,7 +66,7 @@ DEFAULT_MODEL = DEFAULT_OUT / "models" / "deepc.npz"
 DEFAULT_CAN_LOG = "default"
 
 
-def _can_log_path(value, folder: Path, default_name: str = "can.asc") -> Path | None:
+def _can_log_path(value, folder: Path, default_name: str = "can.log") -> Path | None:
     """--can-log: ``none`` records nothing; the default is ``folder / default_name``; else the
     path given (.asc / .blf / .log: the suffix picks the format)."""
     if value is None or str(value).lower() == "none":
@@ -412,7 +412,7 @@ def cmd_collect(args) -> int:
 
         check_writable(DEFAULT_OUT / "datasets")
     target = out or DEFAULT_OUT / "datasets" / f"{load_robot(args.robot).robot.name}_babble.npz"
-    can_log = _can_log_path(args.can_log, target.parent, default_name=f"{target.stem}_can.asc")
+    can_log = _can_log_path(args.can_log, target.parent, default_name=f"{target.stem}_can.log")
     ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
                  sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
                  progress=not args.no_progress, images=args.images, full_state=not args.no_state, can_log=can_log)
@@ -806,7 +806,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--header", type=Path, default=DEFAULT_HEADER, metavar="HEADER",
                    help=f"the header the firmware image was flashed with (default {DEFAULT_HEADER})")
     r.add_argument("--no-baseline", action="store_true", help="skip the open-loop baseline run")
-    _add_can_log_arg(r, "can.asc in the run's --out folder; with --controller also can-baseline.asc for the baseline")
+    _add_can_log_arg(r, "can.log (candump format, for cantools decode) in the run's --out folder; with "
+                        "--controller also can-baseline.log for the baseline")
     r.set_defaults(fn=cmd_run)
 
     b = sub.add_parser("bench", help="benchmarks (JSON with --json)",
@@ -856,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset file (.npz; default out/datasets/ROBOT_babble.npz)")
     c.add_argument("--json", action="store_true", help="print a JSON summary")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_can_log_arg(c, "DATASET_can.asc beside the dataset, one file per trial: DATASET_can-trial0.asc, ...")
+    _add_can_log_arg(c, "DATASET_can.log beside the dataset, one file per trial: DATASET_can-trial0.log, ...")
     c.set_defaults(fn=cmd_collect)
 
     e = sub.add_parser("evaluate", help="open-loop prediction error of a learned model, beside persistence and ARX",

@@ -274,13 +274,13 @@ def test_softloop_run_leaves_a_can_trace_in_its_folder_by_default(tmp_path, caps
     out = tmp_path / "run"
     assert cli.main(["run", "--link", "serial-socket", "--duration", "0.3", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    trace = out / "can.asc"
+    trace = out / "can.log"
     assert trace.stat().st_size > 0 and f"can_log: {trace}" in printed
     assert json.loads((out / "metrics.json").read_text())["files"]["can_log"] == str(trace)
     out2 = tmp_path / "quiet"
     assert cli.main(["run", "--link", "serial-socket", "--duration", "0.3", "--out", str(out2), "--no-progress",
                      "--can-log", "none", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
-    assert "can_log" not in m["files"] and not list(out2.glob("*.asc"))
+    assert "can_log" not in m["files"] and not list(out2.glob("can*"))
     assert cli.main(["run", "--duration", "0.3", "--out", str(out2), "--can-log", str(tmp_path / "x.txt")]) != 0
     assert ".asc" in capsys.readouterr().err
