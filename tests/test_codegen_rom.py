@@ -23,9 +23,8 @@ from host.codegen.header import (ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, CodegenError
                                  parse_header_arrays, parse_header_macros, render_header, validate_artifact,
                                  write_header)
 from host.commands.train_rom import add_train_rom_args, cmd_train_rom
-from host.codegen.rom_artifact import (auto_cost_scale, parse_pairs,
-                                       rom_artifact, train_rom)
-from host.control.rom_mpc import antagonistic_map
+from host.codegen.rom_artifact import parse_pairs, rom_artifact, train_rom
+from host.control.rom_mpc import antagonistic_map, auto_cost_scale
 from host.learn.datasets import save_dataset
 from host.learn.errors import ModelError
 from host.learn.lti import DiscreteLTI

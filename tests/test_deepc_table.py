@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from host.codegen.deepc_artifact import train_deepc
-from host.experiments.planar_baselines import KoopmanMPC, PCCModel, PCCModelBased, chord_theta, identify_pcc
+from host.control.koopman_mpc import KoopmanMPC
+from host.control.pcc_model_based import PCCModel, PCCModelBased, chord_theta, identify_pcc
 from host.learn.datasets import Dataset, Trial
 from host.learn.deepc import deepc_data, truncate_columns
 from host.learn.edmd import fit_edmd

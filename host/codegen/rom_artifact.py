@@ -31,13 +31,13 @@ import numpy as np
 
 from host.codegen.header import INFTY, check_input_map, check_observer, model_hash, validate_artifact
 from host.control.observer import kalman_gain, place_gain
-from host.control.rom_mpc import ROMMPC, antagonistic_map
+from host.control.rom_mpc import ROMMPC, antagonistic_map, auto_cost_scale
 from host.learn.datasets import select_outputs
 from host.learn.errors import DataError, ModelError
 from host.learn.lti import DiscreteLTI
 from host.learn.model import ARTIFACT_VERSION
 
-__all__ = ["ROM_DEFAULTS", "auto_cost_scale", "rom_artifact", "train_rom", "parse_pairs"]
+__all__ = ["ROM_DEFAULTS", "rom_artifact", "train_rom", "parse_pairs"]
 
 #: defaults of ``softloop train rom-mpc``
 ROM_DEFAULTS = dict(method="era", r=6, horizon=10, Wy=1.0, Wu=0.0, Wdu=0.0)
@@ -54,14 +54,6 @@ def _per_channel(v, k: int, name: str, positive: bool = False) -> np.ndarray:
     if positive and np.any(a <= 0):
         raise ModelError(f"{name} must be > 0, got {a.tolist()}")
     return a
-
-
-def auto_cost_scale(H: np.ndarray) -> float:
-    """The power of ten s with s * mean(diag H) nearest to 1 (in decades)."""
-    d = float(np.mean(np.diag(H)))
-    if not (np.isfinite(d) and d > 0):
-        raise ModelError(f"the condensed Hessian's mean diagonal is {d}: cannot scale the cost")
-    return float(10.0 ** -round(np.log10(d)))
 
 
 def parse_pairs(text) -> list[tuple[int, int]]:

@@ -174,3 +174,11 @@ class ROMMPC:
         """Y (N, p) the model predicts for inputs U (N, m) from x0."""
         return (self.Phi @ np.asarray(x0, dtype=float) + self.Gamma @ np.asarray(U, dtype=float).ravel()).reshape(
             self.N, self.sys.p)
+
+
+def auto_cost_scale(H: np.ndarray) -> float:
+    """The power of ten s with s * mean(diag H) nearest to 1 (in decades)."""
+    d = float(np.mean(np.diag(H)))
+    if not (np.isfinite(d) and d > 0):
+        raise ModelError(f"the condensed Hessian's mean diagonal is {d}: cannot scale the cost")
+    return float(10.0 ** -round(np.log10(d)))

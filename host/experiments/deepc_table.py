@@ -29,7 +29,8 @@ same time origin, scored the same way (true tip against y_ref every 10 ms over o
      full matrix's range, the "r >= rank" case of the paper's remark);
 
 3. **KMPC** (EDMD + MPC, horizon 45) and the **PCC model-based controller with feedback
-   linearisation** (:mod:`host.experiments.planar_baselines`), on the host, pressure set-points to
+   linearisation** (:mod:`host.control.koopman_mpc`, :mod:`host.control.pcc_model_based`, run by
+   :mod:`host.experiments.planar_baselines`), on the host, pressure set-points to
    the firmware. The model-based controller runs twice: eq. 16 as printed (its integral from 0,
    the goal's denominator) and with a bumpless start (the integral preset so that its first
    command is the pressure the arm is held at), which shows how much of its error is the first
@@ -174,8 +175,9 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     from host.codegen.deepc_artifact import train_deepc
     from host.target.flash import flash
     from host.codegen.header import write_header
-    from host.experiments.planar_baselines import (KoopmanMPC, PCCModel, PCCModelBased, identify_pcc,
-                                               run_host_tracking)
+    from host.control.koopman_mpc import KoopmanMPC
+    from host.control.pcc_model_based import PCCModel, PCCModelBased, identify_pcc
+    from host.experiments.planar_baselines import run_host_tracking
     from host.control.reference import SineReference, with_static_curve, workspace_from_data
     from host.loop.sweep import static_sweep
     from host.loop.predictive import T_SWITCH_S, run_tracking
