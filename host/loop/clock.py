@@ -27,7 +27,6 @@ set-points, measurements -- is the session's schedule, the same on either clock)
 from __future__ import annotations
 
 import abc
-import math
 import time
 from typing import Callable
 
@@ -65,7 +64,7 @@ class LockstepClock(Clock):
         sensors, apply, step = plant.sensors, plant.apply, plant.step
         dt = session.dt
 
-        imu_frames = _imu_sender(session.fw)
+        imu_frames = session.fw.send_hil_imu
 
         def exchange(k: int, t: float) -> None:
             s = sensors(t)
@@ -92,42 +91,13 @@ def _send(bus, fid: int, data: bytes) -> None:
         bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 
 
-def _imu_sender(fw):
-    """``f(samples)``: each IMU sample as its two HIL_IMU frames (ACCEL, then GYRO, one COUNTER),
-    each axis clamped to the frame's range (an MPU6050's int16 registers saturate); a DBC
-    without HIL_IMU: the samples go nowhere (a firmware that could not read them)."""
-    codec, bus = fw.codec, fw.bus
-    if "HIL_IMU" not in codec.id:
-        return lambda samples: None
-    msg = codec.message("HIL_IMU")
-    fid = codec.id["HIL_IMU"]
-    rng = {s.name: (s.minimum, s.maximum) for s in msg.signals}
-
-    def clamp(name, v):
-        lo, hi = rng[name]
-        v = float(v)
-        if not math.isfinite(v):
-            v = 0.0
-        return lo if v < lo else hi if v > hi else v
-
-    def send(samples) -> None:
-        for i, counter, accel, gyro in samples:
-            for kind, prefix, xyz in ((0, "ACCEL", accel), (1, "GYRO", gyro)):
-                sig = {"KIND": kind, "IMU": i, "COUNTER": counter & 0xFF}
-                for axis, v in zip("XYZ", xyz):
-                    sig[f"{prefix}_{axis}"] = clamp(f"{prefix}_{axis}", v)
-                _send(bus, fid, bytes(msg.encode(sig, strict=False)))
-
-    return send
-
-
 def send_sensor_frames(fw, k: int, sensors) -> None:
     """The plant's readings as HIL_IMU, HIL_ENCODER then HIL_SENSOR frames, for tick ``k`` (a
     free-running firmware keeps the counts for its next tick; in lockstep the LAST frame would run
     it)."""
     codec, bus = fw.codec, fw.bus
     if sensors.imu:
-        _imu_sender(fw)(sensors.imu)
+        fw.send_hil_imu(sensors.imu)
     if sensors.encoders is not None:
         for d in codec.hil_encoder_payloads(k, sensors.encoders):
             _send(bus, codec.encoder_id, d)
