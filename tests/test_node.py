@@ -178,8 +178,9 @@ def test_unreachable_target_is_reported_not_chased():
 
 def test_closed_loop_static_target_on_the_simulated_tendon_arm():
     """25 camera points from a short demonstration record (through the firmware: fw_emu in
-    lockstep, the motor PID moving the rods), the NODE, and the kinematic loop (rods set directly
-    each 1/15 s, mocap feedback) reach a static target within 0.3 mm."""
+    lockstep, the motor PID moving the rods), the NODE, and the kinematic loop (through the
+    firmware too: each 1/15 s control step's rod set-points reached before the mocap tip is
+    measured) reach a static target within 0.3 mm."""
     pytest.importorskip("pybullet")
     pytest.importorskip("cv2")
     from host.loop.node_rig import NodeRig, collect_demonstrations
@@ -196,13 +197,13 @@ def test_closed_loop_static_target_on_the_simulated_tendon_arm():
     pts = training_points(demo, 25, tip="camera")
     node, _ = train_node(pts, FAST)
     fnn, _ = train_fnn(demo.subset(np.arange(n)), None)
-    loop = KinematicLoop(feedback="mocap", settle_ticks=800)
-    for model in (node, fnn):
-        r = run_task(model, "static", loop, offset=(5e-3, -4e-3, -1e-3), duration_s=6.0)
-        assert r["status"] == "ok", r
-        assert np.linalg.norm(r["final_error"]) < 0.3e-3, r
-        assert max(r["sse"]) < 0.3e-3, r
-    assert run_task(node, "static", loop, offset=(40e-3, 0, 0))["status"] == "unreachable"
+    with KinematicLoop(feedback="mocap") as loop:
+        for model in (node, fnn):
+            r = run_task(model, "static", loop, offset=(5e-3, -4e-3, -1e-3), duration_s=6.0)
+            assert r["status"] == "ok", r
+            assert np.linalg.norm(r["final_error"]) < 0.3e-3, r
+            assert max(r["sse"]) < 0.3e-3, r
+        assert run_task(node, "static", loop, offset=(40e-3, 0, 0))["status"] == "unreachable"
 
 
 def test_task_sizes_are_the_papers_scaled_and_the_square_helix():

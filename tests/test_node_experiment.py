@@ -1,5 +1,8 @@
 """The Neural-ODE paper's experiment tables (host/experiments/node_experiment.py), quick mode
-(the kinematic loop, mocap feedback): one thread, one quick run shared by the tests (< 40 s).
+(the kinematic loop, through the firmware: each control step's rod set-points reached before the
+mocap tip is measured): one thread, one quick run shared by the tests (~1076 control steps, ~390 s
+simulated in lockstep with fw_emu; most of it the rows that lose control on the unseen task, whose
+rods cross their range at every step).
 The firmware loop itself is tested in tests/test_node.py."""
 
 from __future__ import annotations

@@ -22,8 +22,9 @@ Plants (``loop``, passed in; this module runs none): anything with ``lo``, ``hi`
 errors are then scored on it), ``missed_frames`` and ``feedback``. The tendon arm's are in
 :mod:`host.loop.node_rig`: ``FirmwareLoop`` (through the firmware: fw_emu in lockstep with the
 simulator, the firmware's motor position PID driving the rods, the tip from the camera's ArUco
-marker or the mocap), ``KinematicLoop`` (the arm at the kinematic level: rods set directly each
-control step) and ``AnalyticPlant`` (a known function, for tests).
+marker or the mocap, measured every control period), ``KinematicLoop`` (the arm at the
+quasi-static level, through the firmware too: each control step's rod set-points reached before
+the tip is measured) and ``AnalyticPlant`` (a known function, for tests).
 
 Tasks (``run_task``): ``"static"`` (SSE, its deviation and settling time per axis) and the
 trajectories ``"circle"``, ``"square"``, ``"eight"``, ``"triangle"``, ``"helix"`` and

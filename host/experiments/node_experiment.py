@@ -14,8 +14,11 @@ period_s=None) -> dict``:
 3. each model in the same Jacobian controller and loop, at 15 Hz: by default (``loop =
    "firmware"``) :class:`~host.loop.node_rig.FirmwareLoop`, HIL through the firmware
    (fw_emu in lockstep with the simulator; the firmware's motor position PID drives the rods);
-   ``loop="kinematic"`` (quick's default) the :class:`~host.loop.node_rig.KinematicLoop` (rods
-   set directly in the simulator: the reference without the firmware).
+   ``loop="kinematic"`` (quick's default) the :class:`~host.loop.node_rig.KinematicLoop`, the
+   quasi-static reference, through the firmware too: each control step's rod set-points are
+   sent, the motor PID moves the rods and the rig waits until the reported rod positions have
+   settled before the tip is measured (the lockstep clock runs as long as that takes; the mean
+   and longest settle per step are in the config, ``kinematic_settle_s``).
    Feedback (``feedback``): ``"split"`` by default (``FEEDBACK_SPLIT``): the camera's ArUco tip
    for Table II (static targets) and Table IV (seen / unseen), the mocap for Table III and
    III-b: a frame costs ~0.13-0.2 s to render, ~2-3 s per simulated second at 15 Hz (one
@@ -236,9 +239,14 @@ def _markdown(res: dict) -> str:
     rows = res["rows"]
     cfg = res["config"]
     plan = cfg["feedback_per_table"]
+    st = cfg.get("kinematic_settle_s")
     loop_txt = ("firmware loop (HIL: fw_emu in lockstep with the simulator, the firmware's motor position "
                 "PID driving the rods)" if cfg["loop"] == "firmware" else
-                "kinematic loop (rods set directly, not through the firmware)")
+                "kinematic (quasi-static) loop through the firmware (fw_emu in lockstep with the simulator: "
+                "each step's rod set-points sent, the motor position PID moving the rods, the tip measured "
+                "once the reported rod positions settled"
+                + (f"; {st['steps']} steps, settle {st['mean']:.3f} s mean, {st['max']:.2f} s longest, "
+                   f"{st['simulated_s']:.0f} s simulated" if st else "") + ")")
     sizes = cfg["task_sizes_m"]
 
     def mm(v):
@@ -398,7 +406,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
             print(f"[node-exp {time.perf_counter() - t_all:6.1f}s] {msg}", file=sys.stderr, flush=True)
 
     if quick:
-        n_demo, tip, settle = 240, "mocap", 600
+        n_demo, tip = 240, "mocap"
         ncfg = NodeConfig(iterations=250, step_size=0.5, lr=3e-3, seed=seed)
         mcfg = dict(iterations=600, seed=seed)
         static_offsets = [STATIC_TARGETS[5]]
@@ -407,7 +415,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
         loads = (25,)
         period, lead = (6.0 if period_s is None else float(period_s)), 1.5
     else:
-        n_demo, tip, settle = 3000, "camera", 1500
+        n_demo, tip = 3000, "camera"
         ncfg = NodeConfig(seed=seed)
         mcfg = dict(iterations=4000, seed=seed)
         static_offsets = list(STATIC_TARGETS)
@@ -437,8 +445,8 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
         say("starting the firmware (fw_emu) in lockstep with the simulator")
         ctl_loop = FirmwareLoop("tendon_arm", rate_hz=RATE_HZ, feedback="mocap", seed=seed, camera=use_camera)
     else:
-        ctl_loop = KinematicLoop("tendon_arm", rate_hz=RATE_HZ, feedback="mocap", settle_ticks=settle, seed=seed,
-                                 camera=use_camera)
+        say("starting the firmware (fw_emu) in lockstep with the simulator (quasi-static loop)")
+        ctl_loop = KinematicLoop("tendon_arm", rate_hz=RATE_HZ, feedback="mocap", seed=seed, camera=use_camera)
 
     def tkw(task, **extra):
         kw = dict(lead_s=lead, period_s=period, **extra)
@@ -510,6 +518,9 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
         timings["table_IV"] = time.perf_counter() - t0
         frames0 = getattr(ctl_loop, "frames", 0)
         missed = getattr(ctl_loop, "missed_frames", 0)
+        settle_stats = ({"mean": ctl_loop.settle_s_total / ctl_loop.steps, "max": ctl_loop.settle_s_max,
+                         "steps": ctl_loop.steps, "simulated_s": ctl_loop.t}
+                        if loop_kind == "kinematic" and ctl_loop.steps else None)
     finally:
         ctl_loop.close()
     timings["total"] = time.perf_counter() - t_all
@@ -524,7 +535,8 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
               "task_sizes_m": {t: {k: v for k, v in TASK_DEFAULTS[t].items() if k != "period_s"} for t in tasks},
               "z_offset_m": dict(Z_OFFSET_M), "scale_xy": SCALE_XY, "scale_z": SCALE_Z,
               "seen": [SEEN[0], SEEN[1]], "unseen": [UNSEEN[0], UNSEEN[1]], "lost_rmse_m": LOST_RMSE_M,
-              "lost_max_m": LOST_MAX_M, "camera_frames": int(frames0), "camera_missed_frames": int(missed)}
+              "lost_max_m": LOST_MAX_M, "camera_frames": int(frames0), "camera_missed_frames": int(missed),
+              "kinematic_settle_s": settle_stats}
     info = {"node": {k: _fin(v) if isinstance(v, float) else v for k, v in ninfo.items()},
             "fnn": {k: _fin(v) if isinstance(v, float) else v for k, v in finfo.items()},
             "narx": {k: _fin(v) if isinstance(v, float) else v for k, v in rinfo.items()}}

@@ -38,8 +38,10 @@ Plants of the control loops (``lo``, ``hi``, ``dt``, ``reset() -> x``, ``apply(u
 
 - :class:`FirmwareLoop`: the arm through the firmware (the session; the motor PID drives the
   rods);
-- :class:`KinematicLoop`: the arm at the kinematic level, rods set directly in the simulator each
-  control step (no firmware: the quick experiment's reference loop);
+- :class:`KinematicLoop`: the arm at the kinematic (quasi-static) level, through the firmware
+  too (a :class:`NodeRig`): each control step's rod set-points are reached (the settle rule, with
+  a shorter window from the PID's measured step response) before the tip is measured (the quick
+  experiment's loop);
 - :class:`AnalyticPlant`: a known function (tests).
 """
 
@@ -56,13 +58,25 @@ from host.learn.node import DEMO_HALF_RANGE_M, Demonstrations
 from host.loop.session import Session
 
 __all__ = ["NodeRig", "collect_demonstrations", "collect_static", "FirmwareLoop", "KinematicLoop",
-           "AnalyticPlant", "SETTLE_MIN_S", "SETTLE_WINDOW_S", "SETTLE_TOL_M", "SETTLE_MAX_S"]
+           "AnalyticPlant", "SETTLE_MIN_S", "SETTLE_WINDOW_S", "SETTLE_TOL_M", "SETTLE_MAX_S",
+           "STEP_SETTLE_MIN_S", "STEP_SETTLE_WINDOW_S", "STEP_SETTLE_MAX_S", "RESET_MIN_S"]
 
 SETTLE_MIN_S = 0.1        # the arm follows its rods within ~0.1 s (measured)
 SETTLE_WINDOW_S = 0.1     # the reported rod positions stay within SETTLE_TOL_M this long ...
 SETTLE_TOL_M = 2e-6       # ... (two 1 um telemetry steps)
 SETTLE_MAX_S = 8.0        # a 10 mm rod move at the motors' ~2.5 mm/s takes ~4 s
-_SETTLE_STEP_S = 0.02     # how often the settle rule looks at the reported positions
+_SETTLE_STEP_S = 0.02     # how often the settle rule looks at the reported positions (at most)
+#: a control step's settle in :class:`KinematicLoop` (from the motor PID's measured step
+#: response, see there): the rods have started moving 30 ms after a set-point ...
+STEP_SETTLE_MIN_S = 0.05
+#: ... and the error decays with ~29 ms: still within SETTLE_TOL_M over 30 ms (4 reports) = arrived
+STEP_SETTLE_WINDOW_S = 0.03
+#: ... and may take as long as a rod's whole set-point range needs: -10 -> +10 mm at the motors'
+#: ~2.55 mm/s is 7.8 s, plus the ~0.2 s tail (a lost-control run asks for it: 7.96 s measured)
+STEP_SETTLE_MAX_S = 10.0
+#: :meth:`KinematicLoop.reset` runs at least this long before the settle rule (the arm's ring-down
+#: after a tip load is applied while the rods are still)
+RESET_MIN_S = 0.5
 
 
 def _positive(name: str, v) -> float:
@@ -190,25 +204,34 @@ class NodeRig:
         return np.asarray(self.session.tip_position(), float)
 
     # ------------------------------------------------------------------ settle rule
-    def settle(self) -> float:
+    def settle(self, *, min_s: float | None = None, window_s: float | None = None, tol_m: float | None = None,
+               max_s: float | None = None) -> float:
         """Advance until settled (the module's settle rule); return the seconds it took. Raises
         :class:`SoftLoopError` if the reported rod positions are not still after
-        ``settle_max_s``."""
+        ``settle_max_s``. ``min_s`` / ``window_s`` / ``tol_m`` / ``max_s``: this call's rule
+        instead of the rig's ``settle_min_s`` / ``settle_window_s`` / ``settle_tol_m`` /
+        ``settle_max_s``. The positions are looked at every ``min(0.02 s, window / 3)`` (at
+        least one tick)."""
+        min_s = self.settle_min_s if min_s is None else _positive("min_s", min_s)
+        window = self.settle_window_s if window_s is None else _positive("window_s", window_s)
+        tol = self.settle_tol_m if tol_m is None else _positive("tol_m", tol_m)
+        max_s = self.settle_max_s if max_s is None else _positive("max_s", max_s)
+        step = max(self.dt, min(_SETTLE_STEP_S, window / 3.0))
         t0 = self.t
-        self.advance(self.settle_min_s)
+        self.advance(min_s)
         hist: deque = deque()
         while True:
             hist.append((self.t, self.rod_positions()))
-            while hist and hist[0][0] < self.t - self.settle_window_s - 1e-9:
+            while hist and hist[0][0] < self.t - window - 1e-9:
                 hist.popleft()
-            if self.t - hist[0][0] >= self.settle_window_s - 1e-9:
+            if self.t - hist[0][0] >= window - 1e-9:
                 P = np.array([p for _, p in hist])
-                if np.all(np.isfinite(P)) and float((P.max(axis=0) - P.min(axis=0)).max()) <= self.settle_tol_m:
+                if np.all(np.isfinite(P)) and float((P.max(axis=0) - P.min(axis=0)).max()) <= tol:
                     return self.t - t0
-            if self.t - t0 >= self.settle_max_s:
-                raise SoftLoopError(f"the rods did not settle within {self.settle_max_s:g} s (set-points "
+            if self.t - t0 >= max_s:
+                raise SoftLoopError(f"the rods did not settle within {max_s:g} s (set-points "
                                     f"{self.session.setpoints}, reported {self.rod_positions().tolist()})")
-            self.advance(_SETTLE_STEP_S)
+            self.advance(step)
 
     # ------------------------------------------------------------------ teardown
     def close(self) -> None:
@@ -403,58 +426,138 @@ class _TipFeedback:
 
 
 class KinematicLoop(_TipFeedback):
-    """The simulated tendon arm at the kinematic level: ``apply(u)`` sets the rods to
-    ``input_map . u`` (the unpowered lead screws hold them) and runs the arm ``1/rate`` s;
-    ``measure()`` is the mocap tip or (``feedback="camera"``) the ArUco tip (the last one
-    when a frame misses the marker). Not the firmware path: see :class:`FirmwareLoop`.
+    """The simulated tendon arm at the kinematic (quasi-static) level, through the firmware: each
+    control step's inputs are reached before the tip is measured. A :class:`NodeRig` (fw_emu in
+    lockstep with the simulator): ``apply(u)`` sends the rod set-points ``input_map . u``
+    (clipped to the input box), lets the firmware's motor position PID move the rods and waits
+    for them to settle (:meth:`NodeRig.settle`, on the reported rod positions); ``measure()`` is
+    then the mocap tip or (``feedback="camera"``) the ArUco tip of a camera frame (the last one
+    when a frame misses the marker); ``truth()`` the simulator's true tip (scoring only). ``dt``
+    is the controller's step (``1/rate``), not the simulated time a step takes (the settle's):
+    the lockstep clock runs as long as the rods need (``t``; ``settle_s_total`` /
+    ``settle_s_max`` / ``steps`` count it). Compare :class:`FirmwareLoop`, which measures every
+    ``1/rate`` s whether the rods have arrived or not.
+
+    A control step's settle (``settle_min_s``, ``settle_window_s``, ``settle_tol_m``,
+    ``settle_max_s``) is shorter than the rig's default (0.1 s + a 0.1 s window), from the motor
+    PID's measured step response (P only, kp 8000 duty/m; rod 67 um and 270 um steps, reported
+    positions every 10 ms): the first report after the set-point still shows the rod where it
+    was, the one 30 ms after it has moved (67 -> 50 um), so ``settle_min_s`` = 0.05 s; the error
+    then decays with a time constant of ~29 ms (67 um -> 1 um in 0.12 s, no overshoot beyond
+    the 1 um resolution, no steady-state error), so reports that stay within 2 um over
+    ``settle_window_s`` = 0.03 s (four reports, looked at every 10 ms) mean the rod is within
+    ~2 um of its end position; the true tip is then within ~3 um of its final position (the arm
+    rings for ~0.1 s more at that level: 1.5-3 um measured 0.13-0.19 s after those steps,
+    < 0.1 um by 0.3 s). A step of 0.1 mm of input settles in ~0.16 s (measured). ``settle_max_s``
+    (10 s) covers a rod's whole set-point range (-10 -> +10 mm at ~2.55 mm/s: 7.8 s), which a
+    loop that lost control asks for. ``reset()`` sends ``u = 0``, runs at least
+    ``reset_min_s`` (the arm's ring-down after a tip load is applied, with the rods already
+    still) and settles with the rig's default rule (``NodeRig``'s 0.1 s window).
+    After each settle the loop runs on to the next mocap sample (at most 10 ms) and ``truth()``
+    is the true tip at that sample's instant (mocap feedback), so that the mocap's own error is
+    its noise only (none here), not the creep of a just-settled tip over its age.
+
     ``camera``: build the simulator with its camera even for mocap feedback (to switch with
-    ``set_feedback`` later); default: only for camera feedback. ``seed``: the simulator's
-    (when none is passed in)."""
+    ``set_feedback`` later); default: only for camera feedback. ``seed``, ``link``,
+    ``fw_binary``, ``spin_s``: the session's. Close it (``close()`` or a ``with`` block): it
+    owns an fw_emu process."""
 
-    def __init__(self, robot: str = "tendon_arm", sim=None, rate_hz: float = 15.0,
-                 feedback: str = "mocap", settle_ticks: int = 1500, camera: bool | None = None,
-                 seed: int = 0):
-        from host.hil_sim.actuation import InputSpace
-        from host.hil_sim.chain import ChainSim
-
+    def __init__(self, robot: str = "tendon_arm", rate_hz: float = 15.0, feedback: str = "mocap",
+                 camera: bool | None = None, seed: int = 0, link: str = "serial-socket",
+                 fw_binary: str | None = None, spin_s: float | None = 0.0,
+                 settle_min_s: float = STEP_SETTLE_MIN_S, settle_window_s: float = STEP_SETTLE_WINDOW_S,
+                 settle_tol_m: float = SETTLE_TOL_M, settle_max_s: float = STEP_SETTLE_MAX_S,
+                 reset_min_s: float = RESET_MIN_S):
         _check_feedback(feedback)
+        rate_hz = _positive("rate_hz", rate_hz)
+        self.reset_min_s = _positive("reset_min_s", reset_min_s)
         cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
-        self.sim = sim if sim is not None else ChainSim(robot, seed=seed, camera=cam)
-        self.space = InputSpace(self.sim.cfg)
-        self.lo = np.array(self.space.lo)
-        self.hi = np.array(self.space.hi)
-        self.ticks = max(1, int(round(1.0 / (rate_hz * self.sim.dt))))
-        self.dt = self.ticks * self.sim.dt
-        self.settle_ticks = settle_ticks
-        self._init_feedback(feedback)
-        self._z = [0.0] * self.sim.n_channels
+        self._closed = False
+        self.rig = NodeRig(robot, seed=seed, camera=cam, link=link, fw_binary=fw_binary, spin_s=spin_s,
+                           settle_min_s=settle_min_s, settle_window_s=settle_window_s,
+                           settle_tol_m=settle_tol_m, settle_max_s=settle_max_s)
+        try:
+            self.session = self.rig.session
+            self.space = self.rig.space
+            self.lo = self.rig.lo.copy()
+            self.hi = self.rig.hi.copy()
+            self.ticks = max(1, int(round(1.0 / (rate_hz * self.rig.dt))))
+            self.dt = self.ticks * self.rig.dt
+            self._init_feedback(feedback)
+        except BaseException:
+            self.close()
+            raise
+        self._truth_sample = None
+        self.steps = 0
+        self.settle_s_total = 0.0
+        self.settle_s_max = 0.0
 
-    def _set(self, u):
-        self.sim._x = np.asarray(self.space.to_channels(list(map(float, u))), float)
-        self.sim._xd = np.zeros_like(self.sim._x)
+    @property
+    def sim(self):
+        """The simulated plant's simulator (rendering, tip loads, scoring); None once closed."""
+        return self.rig.sim
+
+    @property
+    def t(self) -> float:
+        """The lockstep clock (simulated s)."""
+        return self.rig.t
+
+    def _take_sample(self) -> None:
+        """Run on to the next mocap sample: the ticks before it, the true tip there (the state the
+        sample is taken of: the session samples a tick's measurements before it steps the
+        plant), then the sample's tick."""
+        rig = self.rig
+        ahead = (-(rig.k + 1)) % rig.mocap_every      # ticks until the next one is a mocap tick
+        if ahead:
+            rig.advance(ahead * rig.dt)
+        self._truth_sample = rig.truth()
+        rig.advance(rig.dt)
 
     def reset(self):
-        self._set(np.zeros(len(self.lo)))
-        for _ in range(self.settle_ticks):
-            self.sim.step(self._z, self._z)
+        rig = self.rig
+        rig.set_inputs(np.zeros(len(self.lo)))
+        rig.advance(self.reset_min_s)
+        rig.settle(min_s=SETTLE_MIN_S, window_s=SETTLE_WINDOW_S)
+        self._take_sample()
         return self.measure()
 
     def apply(self, u):
-        self._set(np.clip(np.asarray(u, float), self.lo, self.hi))
-        for _ in range(self.ticks):
-            self.sim.step(self._z, self._z)
+        self.rig.set_inputs(np.clip(np.asarray(u, float), self.lo, self.hi))
+        s = self.rig.settle()
+        self._take_sample()
+        self.steps += 1
+        self.settle_s_total += s
+        self.settle_s_max = max(self.settle_s_max, s)
 
     def measure(self):
         if self.feedback == "mocap":
-            return np.asarray(self.sim.tip_position(), float)
+            return self.rig.mocap_tip()
         return self._camera_tip()
 
     def truth(self):
-        return np.asarray(self.sim.tip_position(), float)
+        """The true tip at the measurement's instant: for the mocap, its sample's (taken after the
+        settle, on the session's mocap tick); for the camera, now (a frame renders the current
+        state)."""
+        if self.feedback == "mocap" and self._truth_sample is not None:
+            return self._truth_sample.copy()
+        return self.rig.truth()
 
     def close(self) -> None:
-        """Close the simulator (also one passed in)."""
-        self.sim.close()
+        self._closed = True
+        rig = getattr(self, "rig", None)
+        if rig is not None:
+            rig.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 class FirmwareLoop(_TipFeedback):
