@@ -970,7 +970,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "node: the Neural-ODE paper's tables (static targets, trajectories, tip loads, "
                                    "seen/unseen) for the Neural-ODE, FNN and NARX controllers on the tendon arm "
                                    "through the firmware (HIL: fw_emu in lockstep with the simulator; --loop "
-                                   "kinematic sets the rods directly), the camera's ArUco tip as feedback for the "
+                                   "kinematic: quasi-static, each step's rods settled before the tip is measured), the "
+                                   "camera's ArUco tip as feedback for the "
                                    "static targets and seen/unseen (--feedback), errors scored on the true tip; the "
                                    "paper's tasks scaled to this arm (x-y 0.5, z 0.4), 30 s periods (--period); a full "
                                    "run takes ~35-40 min. deepc-table: the DeePC paper's Table I and Fig. 7 on the planar "
@@ -1000,7 +1001,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--no-progress", action="store_true", help="no progress bars")
     nx = x.add_argument_group("node")
     nx.add_argument("--loop", choices=["firmware", "kinematic"], default=None,
-                    help="node: the control loop (default firmware: HIL through fw_emu; --quick: kinematic)")
+                    help="node: the control loop, both through fw_emu (default firmware: the rods moving while the "
+                         "controller runs; --quick: kinematic, each step settled before the tip is measured)")
     nx.add_argument("--feedback", choices=["split", "camera", "mocap"], default=None,
                     help="node: tip feedback (default split: camera for Tables II and IV, mocap for III and III-b; "
                          "--quick: mocap)")
