@@ -188,7 +188,7 @@ def cmd_run(args) -> int:
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty(),
                    can_log=can_log)
-    from host.loop.runner import SimulationUnstableError
+    from host.hil_sim.errors import SimulationUnstableError
 
     fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
     try:
@@ -484,7 +484,7 @@ def cmd_evaluate(args) -> int:
 def _import_pybullet_quietly() -> None:
     """Import PyBullet (through the chain simulator) with its build banner kept off stdout, where
     it would precede a table or the JSON."""
-    from host.loop.runner import quiet_c_output
+    from host.loop.plant import quiet_c_output
 
     with quiet_c_output():
         import host.hil_sim.chain  # noqa: F401

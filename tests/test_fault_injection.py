@@ -23,7 +23,9 @@ import pytest
 from host.cli import _print_run
 from host.hil_sim.chain import make_simulator
 from host.hil_sim.robot_config import load_robot
-from host.loop.runner import HEARTBEAT_PERIOD_TICKS, RunConfig, quiet_c_output, run_hil
+from host.loop.plant import quiet_c_output
+from host.loop.runner import RunConfig, run_hil
+from host.loop.session import HEARTBEAT_PERIOD_TICKS
 from host.protocol.bus import open_bus
 from host.protocol.dbc import REPO_ROOT
 from host.target.emulator import Emulator
@@ -34,7 +36,7 @@ DT = 1e-3                                   # the 1 kHz tick
 TICK_US = 1000                              # a valve open for the whole tick
 TIMEOUT_MS = CFG.board.heartbeat_timeout_ms
 FULL = (1 << CFG.sensor.adc_bits) - 1       # 4095
-ADC_MIN, ADC_MAX = math.floor(0.05 * FULL), math.ceil(0.95 * FULL)   # runner.firmware_params' band
+ADC_MIN, ADC_MAX = math.floor(0.05 * FULL), math.ceil(0.95 * FULL)   # host.loop.session.firmware_params' band
 FAULT_STATE = 4                             # FW_HEARTBEAT.STATE value table
 BIT = {"HEARTBEAT_LOST": 1 << 1, "SENSOR_RANGE": 1 << 2}   # FAULT_BITS: bit (CODE - 1)
 VENT_BOUND_S = 1.0   # the project's band (tests/test_hil_e2e.py): every chamber below 5 kPa within 1 s

@@ -330,12 +330,12 @@ def _emu_handles_sigusr1() -> bool:
 @pytest.mark.parametrize("transport", ["serial", "slcan"])
 def test_firmware_reboot_stops_the_run_with_a_clear_error(transport, monkeypatch):
     assert _emu_handles_sigusr1(), "fw_emu has no soft reboot on SIGUSR1"
-    import host.loop.session as runner  # the session opens the bus
+    import host.loop.session as session_mod  # the session opens the bus
 
     sent: list = []  # (id, rebooted already seen)
     seen = {}
 
-    real_open = runner.open_bus
+    real_open = session_mod.open_bus
 
     def recording_open(tr, target):
         bus = real_open(tr, target)
@@ -355,7 +355,7 @@ def test_firmware_reboot_stops_the_run_with_a_clear_error(transport, monkeypatch
             seen["fw"] = self
             raise
 
-    monkeypatch.setattr(runner, "open_bus", recording_open)
+    monkeypatch.setattr(session_mod, "open_bus", recording_open)
     monkeypatch.setattr(FirmwareLink, "_check_reboot", check)
     with Emulator(transport, lockstep=True) as emu:
         kicked = {}

@@ -42,7 +42,7 @@ def test_step_settles_within_band(link):
     assert m["final_state"] == "PRESSURE" and m["faults"] == []
     # lockstep: one logged row per 1 kHz tick of the 2 s, and the firmware's own clock (UPTIME_MS of
     # its last heartbeat, 1 ms per tick it ran) has run every one of them and no more than the host
-    # sent: after the run the host ticks on until the next LINK_STATUS (at most 1100, runner._loop)
+    # sent: after the run the host ticks on until the next LINK_STATUS (at most 1100, Session.finish)
     assert len(r.log["t"]) == 2000 and r.log["t"][0] == pytest.approx(1e-3) and r.log["t"][-1] == pytest.approx(2.0)
     assert 2000 <= r.telemetry.uptime_ms <= 2000 + 1100
     # a FW_HEARTBEAT every 100 ms of firmware time, every one received (none lost, none extra)

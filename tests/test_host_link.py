@@ -218,7 +218,7 @@ def test_params_and_lockstep_without_simulator(transport):
 def test_firmware_defaults_are_the_planar_arm_toml():
     """The image's compiled-in parameters equal planar_arm.toml's [board], caps and sensor."""
     from host.hil_sim.robot_config import load_robot
-    from host.loop.runner import firmware_params
+    from host.loop.session import firmware_params
 
     want = firmware_params(load_robot("planar_arm"))
     with Emulator("serial", lockstep=True) as emu:

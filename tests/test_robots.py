@@ -23,7 +23,7 @@ pytest.importorskip("pybullet")
 
 from host.hil_sim.chain import ChainSim, SimulationUnstableError  # noqa: E402
 from host.hil_sim.robot_config import ChainRobotConfig  # noqa: E402
-from host.loop.runner import quiet_c_output  # noqa: E402
+from host.loop.plant import quiet_c_output  # noqa: E402
 
 ALL = ["planar_arm", "swimmer", "six_input_arm", "tendon_arm", "eight_chamber_arm"]
 

@@ -31,9 +31,8 @@ from host.hil_sim.robot_config import ChainRobotConfig
 from host.hil_sim.errors import SimulationUnstableError
 from host.loop.events import EventSchedule
 from host.protocol.enums import State
-from host.loop.plant import SimPlant, quiet_c_output  # noqa: F401  (quiet_c_output: part of this module's API)
-from host.loop.session import (  # noqa: F401  (firmware_params, upload_params: part of this module's API)
-    HEARTBEAT_PERIOD_TICKS, SETPOINT_PERIOD_TICKS, Session, firmware_params, motor_firmware_params, upload_params)
+from host.loop.plant import SimPlant, quiet_c_output
+from host.loop.session import SETPOINT_PERIOD_TICKS, Session
 
 #: FW_HEARTBEAT.STATE by name, the log's ``state`` column (the DBC's value table)
 STATE_CODES = {m.name: int(m) for m in State}
