@@ -20,7 +20,7 @@ import time
 
 import pytest
 
-from host.cli import _print_run
+from host.commands.common import print_run
 from host.hil_sim.chain import make_simulator
 from host.hil_sim.robot_config import load_robot
 from host.loop.plant import quiet_c_output
@@ -113,7 +113,7 @@ def vent_time(r, k_fault) -> float:
 
 def summary(capsys, m) -> str:
     capsys.readouterr()
-    _print_run({**m, "files": {}})
+    print_run({**m, "files": {}})
     return capsys.readouterr().out
 
 

@@ -28,12 +28,14 @@ ALLOWED = {
     "loop": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target"},
     "experiments": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop"},
     "commands": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop",
-                 "experiments"},
+                 "experiments"},                    # the command handlers, host.bench
     "top": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop",
-            "experiments", "commands"},               # host.cli, host.bench
+            "experiments", "commands"},               # host.cli: argument parsing and dispatch
 }
 CORE = {"host", "host.errors", "host.fileio"}
-TOP = {"host.cli", "host.bench"}
+TOP = {"host.cli"}
+#: modules outside a layer's folder: the benchmarks serve the bench command
+OTHER = {"host.bench": "commands"}
 
 
 def layer_of(module: str) -> str:
@@ -41,6 +43,8 @@ def layer_of(module: str) -> str:
         return "core"
     if module in TOP:
         return "top"
+    if module in OTHER:
+        return OTHER[module]
     parts = module.split(".")
     if len(parts) >= 2 and parts[1] in ALLOWED:
         return parts[1]
