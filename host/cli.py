@@ -50,7 +50,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", default="slcan",
                    help="slcan | serial | serial-socket | socketcan:IFACE start fw_emu on that link "
                         "(default slcan; slcan and serial are ptys, serial-socket a Unix socket); "
-                        "can:slcan:PATH | can:socketcan:IFACE | serial:PATH use an existing device")
+                        "serial:PATH | can:INTERFACE:CHANNEL use an existing device (any python-can interface: "
+                        "can:pcan:PCAN_USBBUS1, can:kvaser:0, can:gs_usb:0, can:socketcan:can0, "
+                        "can:slcan:/dev/ttyACM0, can:virtual:NAME; options as ,KEY=VALUE, e.g. ,bitrate=500000)")
     p.add_argument("--duration", type=POS_FLOAT, default=None, metavar="S",
                    help="simulated seconds (default 10; with --controller: pre-roll + warm-up + one reference period)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed (default 0)")
