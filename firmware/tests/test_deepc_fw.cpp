@@ -1,5 +1,5 @@
 // DeePC in the firmware (firmware/src/predict/deepc.c) on a small hand-made model header
-// (tests/models/test_deepc_small.h: NU 1, NY 2, T_INI 3, HORIZON 4, made with host/learn/deepc.py
+// (tests/models/test_deepc_small.h: NU 1, NY 2, T_INI 3, HORIZON 4, made with host/control/deepc.py
 // from an LTI given below), against double-precision Eigen references: the linear term, the QP's
 // solution (exact active-set enumeration), ring order, error paths, the held safe input, and a
 // closed loop on that LTI. The model-independent double oracle (DoubleQp with its box and rate

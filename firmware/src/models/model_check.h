@@ -40,7 +40,7 @@
 #error "model header: SL_QP_N must be >= 1"
 #endif
 
-/* --- DeePC: the condensed QP's shape (host/learn/deepc.py) -------------------------------- */
+/* --- DeePC: the condensed QP's shape (host/control/deepc.py) ------------------------------- */
 #if SL_MODEL_KIND == SL_MODEL_KIND_DEEPC
 #if !defined(SL_MODEL_T_INI) || !defined(SL_MODEL_HORIZON) || !defined(SL_MODEL_NZ_INI)
 #error "model header: SL_MODEL_T_INI, SL_MODEL_HORIZON or SL_MODEL_NZ_INI is not defined"

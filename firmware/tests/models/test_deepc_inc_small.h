@@ -39,7 +39,7 @@
 #else
 #define SL_MODEL_CONST const
 #endif
-/* QP solved every predictive step (offset-free DeePC condensed; see host/learn/deepc.py,
+/* QP solved every predictive step (offset-free DeePC condensed; see host/control/deepc.py,
  * IncrementalDeePC): the paper's DeePC on the increments du(k) = u(k) - u(k-1), dy(k) = y(k) - y(k-1),
  * posed in the absolute inputs U:
  *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref (y_ref - y(t-1) tiled) + F_prev u_prev

@@ -30,7 +30,7 @@
 #else
 #define SL_MODEL_CONST const
 #endif
-/* QP solved every predictive step (DeePC condensed; see host/learn/deepc.py):
+/* QP solved every predictive step (DeePC condensed; see host/control/deepc.py):
  *   minimise 1/2 U^T H U + q^T U,  q = F_ini z_ini + F_ref y_ref
  *   z_ini = [u_ini; y_ini]: u_ini = u(t-T_ini) .. u(t-1) stacked time-major (T_ini*NU), then
  *           y_ini = y(t-T_ini) .. y(t-1) stacked time-major (T_ini*NY)
