@@ -263,14 +263,10 @@ def test_the_imus_reach_the_firmware_as_board_sensors():
 
 
 def test_softloop_run_leaves_a_can_trace_in_its_folder_by_default(tmp_path, capsys):
-    import inspect
     import json
 
     from host import cli
-    from host.protocol.bus import open_bus
 
-    if "can_log" not in inspect.signature(open_bus).parameters:
-        pytest.skip("this host's open_bus records no CAN trace")
     out = tmp_path / "run"
     assert cli.main(["run", "--link", "serial-socket", "--duration", "0.3", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out

@@ -31,7 +31,6 @@ second), so frames dropped in the run's last second are counted too.
 
 from __future__ import annotations
 
-import inspect
 import math
 
 import can
@@ -131,18 +130,11 @@ def upload_params(fw: FirmwareLink, params: dict) -> None:
 
 
 def _bus_options(can_log, clock) -> dict:
-    """``can_log`` / ``clock`` for :func:`open_bus` (a CAN trace of every frame both ways), as far
-    as this host's open_bus takes them (one without ``can_log`` records nothing)."""
-    try:
-        accepted = inspect.signature(open_bus).parameters
-    except (TypeError, ValueError):
-        accepted = {}
-    opts = {}
-    if can_log is not None and "can_log" in accepted:
-        opts["can_log"] = can_log
-        if clock is not None and "clock" in accepted:
-            opts["clock"] = clock
-    return opts
+    """``can_log`` / ``clock`` for :func:`open_bus` (a CAN trace of every frame both ways); none
+    when there is no trace to write, so the bus is opened exactly as without one."""
+    if can_log is None:
+        return {}
+    return {"can_log": can_log, "clock": clock}
 
 
 class Session:
