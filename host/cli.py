@@ -15,6 +15,7 @@ from host.commands.common import DEFAULT_CAN_LOG, DEFAULT_HEADER, DEFAULT_MODEL,
 from host.commands.experiment import cmd_experiment
 from host.commands.learn import cmd_codegen, cmd_evaluate, cmd_flash, cmd_train
 from host.commands.run import cmd_bench, cmd_collect, cmd_robots, cmd_run
+from host.commands.static_curve import cmd_static_curve
 
 
 def _number(kind=float, low=None, low_open=True, high=None):
@@ -82,28 +83,63 @@ def cmd_demo(args) -> int:
     from host.codegen.deepc_artifact import DEMO_DEEPC
 
     d = DEMO_DEEPC
-    data, model, header = out / "deepc" / "babble_8hz.npz", out / "deepc" / "deepc.npz", out / "deepc" / "deepc.h"
+    dd = out / "deepc"
+    data, curve = dd / "babble_8hz.npz", dd / "static_curve.json"
+    progress = ["--no-progress"] if args.no_progress else []
     print(f"\nDeePC in the firmware: babbling data ({d['trials']} x {d['duration_s']:.0f} s at {d['sample_hz']:.0f} Hz), "
-          f"softloop train deepc, codegen, flash --target emu, run --controller deepc --reference sine", flush=True)
+          f"the curve the arm settles on (static-curve), then two DeePC models (the paper's form and the offset-free "
+          f"one), each through train, codegen, flash --target emu, run --controller deepc --reference sine on that "
+          f"curve, beside the open-loop feed-forward", flush=True)
     steps = [
         ["collect", "--robot", "planar_arm", "--duration", str(d["duration_s"]), "--trials", str(d["trials"]),
-         "--sample-hz", str(d["sample_hz"]), "--out", str(data)] + (["--no-progress"] if args.no_progress else []),
-        ["train", "deepc", "--dataset", str(data), "--t-ini", str(d["t_ini"]), "--horizon", str(d["horizon"]),
-         "--r", str(d["r"]), "--q", d["q"], "--r-weight", d["r_weight"], "--lambda-y", str(d["lambda_y"]),
-         "--lambda-g", str(d["lambda_g"]), "--u-min", d["u_min"], "--u-max", d["u_max"], "--out", str(model)],
-        ["codegen", str(model), "--out", str(header)],
-        ["flash", "--target", "emu", "--header", str(header)],
-        ["run", "--robot", "planar_arm", "--controller", "deepc", "--reference", "sine", "--model", str(model),
-         "--header", str(header), "--link", args.link, "--out", str(out / "deepc" / "run")]
-        + (["--no-progress"] if args.no_progress else []),
+         "--sample-hz", str(d["sample_hz"]), "--out", str(data)] + progress,
+        ["static-curve", "--dataset", str(data), "--out", str(curve), "--link", args.link] + progress,
     ]
+    runs = {}
+    for tag, extra, label in (("paper", [], "DeePC, the paper's form (SVD r 200)"),
+                              ("offset_free", ["--offset-free"], "offset-free DeePC (SVD r 200)")):
+        model, header, run = dd / f"deepc_{tag}.npz", dd / f"deepc_{tag}.h", dd / f"run_{tag}"
+        steps += [
+            ["train", "deepc", "--dataset", str(data), "--t-ini", str(d["t_ini"]), "--horizon", str(d["horizon"]),
+             "--r", str(d["r"]), "--q", d["q"], "--r-weight", d["r_weight"], "--lambda-y", str(d["lambda_y"]),
+             "--lambda-g", str(d["lambda_g"]), "--u-min", d["u_min"], "--u-max", d["u_max"],
+             "--static-curve", str(curve), "--out", str(model)] + extra,
+            ["codegen", str(model), "--out", str(header)],
+            ["flash", "--target", "emu", "--header", str(header)],
+            ["run", "--robot", "planar_arm", "--controller", "deepc", "--reference", "sine", "--model", str(model),
+             "--header", str(header), "--link", args.link, "--out", str(run)]
+            + ([] if tag == "paper" else ["--no-baseline"]) + progress,
+        ]
+        runs[tag] = (label, run)
     for argv in steps:
         print("$ softloop " + " ".join(argv), flush=True)
         rc = main(argv)
         if rc != 0:
             return rc
-    print(f"demo done: {out / 'pressure'} (pressure run) and {out / 'deepc' / 'run'} (DeePC tracking)")
+    print(demo_summary(runs))
+    print(f"demo done: {out / 'pressure'} (pressure run), {runs['paper'][1]} and {runs['offset_free'][1]} "
+          f"(DeePC tracking, plots and metrics)")
     return 0
+
+
+def demo_summary(runs: dict) -> str:
+    """The demo's table: tracking error on the settled curve of the feed-forward and both DeePC forms,
+    read back from the runs' metrics.json."""
+    import json
+
+    ms = {tag: json.loads((run / "metrics.json").read_text()) for tag, (_, run) in runs.items()}
+    rows = [("open-loop feed-forward (pressure PID)", ms["paper"]["baseline"], None)]
+    rows += [(label, ms[tag], ms[tag]) for tag, (label, _) in runs.items()]
+    lines = ["", "tracking the sine on the curve the arm settles on (100 s period, planar arm in lockstep):",
+             f"  {'controller':<40} {'mean mm':>8} {'max mm':>8}  steps solved"]
+    for label, m, pm in rows:
+        if pm is None:
+            solved = ""
+        else:  # the warm-up steps (the past window filling) are not solves
+            c = pm["solver_status_counts"]
+            solved = f"{c.get('SOLVED', 0)} of {pm['predictive_steps'] - c.get('WARMUP', 0)}"
+        lines.append(f"  {label:<40} {m['mean_tracking_error_mm']:8.2f} {m['max_tracking_error_mm']:8.2f}  {solved}")
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -228,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deepc: the offset-free DeePC, the same problem on the input and output increments (no "
                         "steady offset where the plant's static map is curved; R then weighs the input steps); "
                         "the firmware needs one more past sample (T_ini + 1)")
+    t.add_argument("--static-curve", type=Path, default=None, metavar="JSON",
+                   help="deepc: the sine reference's X = f(Z) from the curve the arm settles on (softloop "
+                        "static-curve) instead of the cubic fit of the training data's Z-X coupling")
     t.add_argument("--lambda-y", type=NONNEG_FLOAT, default=1000.0, help="slack weight lambda_y (default 1000)")
     t.add_argument("--lambda-g", type=NONNEG_FLOAT, default=300.0, help="g regularisation lambda_g (default 300)")
     t.add_argument("--q", default="0.1", help="output weight Q: one value or one per output (default 0.1)")
@@ -257,6 +296,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_rom_args(t)
     t.set_defaults(fn=cmd_train)
+
+    sc = sub.add_parser("static-curve", help="the quasi-static curve a one-input arm settles on, through the firmware",
+                        description="Step the input of a one-input arm up and down over the range of a dataset's "
+                                    "inputs in lockstep through fw_emu, hold each level, average the motion capture; "
+                                    "writes the settled points as JSON for softloop train deepc --static-curve.")
+    sc.add_argument("--dataset", required=True, type=Path, help="the babbling dataset whose input range is swept (.npz)")
+    sc.add_argument("--out", required=True, type=Path, metavar="JSON", help="the static curve to write (.json)")
+    sc.add_argument("--levels", type=POS_INT, default=24, help="levels up (and back down) (default 24)")
+    sc.add_argument("--settle", type=POS_FLOAT, default=4.0, metavar="S", help="seconds held before averaging (default 4)")
+    sc.add_argument("--average", type=POS_FLOAT, default=1.0, metavar="S", help="seconds averaged per level (default 1)")
+    sc.add_argument("--link", default="serial-socket", help="fw_emu's link (default serial-socket)")
+    sc.add_argument("--seed", type=int, default=11, help="simulator noise seed (default 11: deepc-table's sweep)")
+    sc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sc.set_defaults(fn=cmd_static_curve)
 
     g = sub.add_parser("codegen", help="model artifact -> firmware model header (C99, fixed sizes, hash)",
                        description="Write the model header the firmware's predict/ code includes: dimension macros, "
@@ -360,9 +413,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
                        description="Planar arm, fw_emu in lockstep: a HIL pressure run, then the firmware's own "
-                                   "DeePC (babbling data, train, codegen, flash, run --controller deepc "
-                                   "--reference sine against the open-loop baseline); prints where the "
-                                   "plots, logs and metrics are.")
+                                   "DeePC: babbling data, the curve the arm settles on (static-curve), and two "
+                                   "models, the paper's form and the offset-free one (train, codegen, flash, run "
+                                   "--controller deepc --reference sine on that curve), beside the open-loop "
+                                   "feed-forward; prints their tracking errors and where the plots, logs and "
+                                   "metrics are.")
     d.add_argument("--out", type=Path, default=DEFAULT_OUT / "demo", metavar="DIR", help="output folder (default out/demo)")
     d.add_argument("--link", default="slcan", help="slcan, serial or serial-socket (default slcan)")
     d.add_argument("--duration", type=POS_FLOAT, default=10.0, metavar="S", help="simulated seconds (default 10)")

@@ -192,3 +192,36 @@ def test_demo_pressure_part_runs_as_the_readme_says(tmp_path):
     assert "pressure run done" in r.stdout
     for f in ("pressure.png", "log.csv", "metrics.json"):
         assert (tmp_path / "pressure" / f).exists()
+
+
+def test_static_curve_then_train_deepc_on_it(tmp_path):
+    """`softloop static-curve` measures the settled curve through fw_emu; `train deepc
+    --static-curve` puts it in the artifact's reference (not in its hash); a file that is not a
+    curve is refused in one line."""
+    ds, curve = tmp_path / "babble.npz", tmp_path / "curve.json"
+    p = run(["collect", "--robot", "planar_arm", "--duration", "6", "--trials", "3", "--sample-hz", "8",
+             "--out", str(ds), "--no-progress"])
+    assert p.returncode == 0, p.stderr
+    p = run(["static-curve", "--dataset", str(ds), "--out", str(curve), "--levels", "4", "--settle", "0.5",
+             "--average", "0.2", "--no-progress"])
+    assert p.returncode == 0, p.stderr
+    sweep = json.loads(curve.read_text())
+    assert sweep["direction"] == ["up"] * 4 + ["down"] * 3 and len(sweep["y"]) == 7
+    base = ["train", "deepc", "--dataset", str(ds), "--t-ini", "4", "--horizon", "4", "--r", "0", "--json"]
+    p = run(base + ["--out", str(tmp_path / "plain.npz")])
+    assert p.returncode == 0, p.stderr
+    plain = json.loads(p.stdout)
+    p = run(base + ["--static-curve", str(curve), "--out", str(tmp_path / "settled.npz")])
+    assert p.returncode == 0, p.stderr
+    settled = json.loads(p.stdout)
+    assert (plain["reference_curve"], settled["reference_curve"]) == ("cubic fit", "static")
+    assert settled["hash"] == plain["hash"]  # the same model; only its reference differs
+    from host.learn.model import load_artifact
+
+    ws = load_artifact(tmp_path / "settled.npz")["meta"]["workspace"]
+    assert ws["curve"]["source"] == "static sweep" and len(ws["curve"]["z"]) == 4  # up and down averaged per level
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"levels": 3}')
+    p = run(base + ["--static-curve", str(bad), "--out", str(tmp_path / "x.npz")])
+    assert p.returncode == 1 and "not a static curve" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "x.npz").exists()

@@ -76,6 +76,16 @@ def cmd_train(args) -> int:
                            u_min=parse_floats(args.u_min, "u-min"), u_max=parse_floats(args.u_max, "u-max"),
                            du_max=parse_floats(args.du_max, "du-max"), outputs=outputs, n=args.n,
                            truncate=args.truncate, incremental=args.offset_free)
+    if getattr(args, "static_curve", None) is not None:
+        from host.commands.static_curve import read_static_curve
+        from host.control.reference import with_static_curve
+
+        if "workspace" not in art["meta"]:
+            raise SoftLoopError("--static-curve needs a one-input arm with x and z outputs (the sine reference's "
+                                "workspace); this model has none")
+        # the reference's x = f(z) from the settled curve (not part of the model's hash: the same
+        # model tracks whichever reference it is given)
+        art["meta"]["workspace"] = with_static_curve(art["meta"]["workspace"], read_static_curve(args.static_curve))
     path = write_results(args.out.parent, {args.out.name: lambda p: save_artifact(art, p)}, "model")[args.out.name]
     meta = art["meta"]
     info = {"model": str(path), "kind": "deepc", "dataset": str(args.dataset), "hash": meta["hash"],
@@ -83,7 +93,8 @@ def cmd_train(args) -> int:
             "qp_n": meta["qp_n"], "qp_m": meta["qp_m"], "columns": meta["columns"],
             "hankel_columns": meta["hankel_columns"], "train_trials": meta["train_trials"],
             "outputs": meta["output_names"], "units": meta["units"], "settings": meta["settings"],
-            "eig_H": meta["eig_H"], "cond_H": meta["cond_H"]}
+            "eig_H": meta["eig_H"], "cond_H": meta["cond_H"],
+            "reference_curve": "static" if "curve" in meta.get("workspace", {}) else "cubic fit"}
     if args.json:
         print(json.dumps(info))
     else:
