@@ -411,6 +411,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "deepc-table: T_ini 10, N 15, a 30 s period, one variant per family (minutes)")
     x.set_defaults(fn=cmd_experiment)
 
+    from host.commands.sensors import add_sensor_args  # calibrate-camera, sensor-check
+
+    add_sensor_args(sub, POS_FLOAT)
+
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
                        description="Planar arm, fw_emu in lockstep: a HIL pressure run, then the firmware's own "
                                    "DeePC: babbling data, the curve the arm settles on (static-curve), and two "
