@@ -214,3 +214,29 @@ def test_atmega2560_refuses_a_deepc_model_explaining_why(capsys):
     assert rc == 1 and out == ""
     assert ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM); "
             "use stm32f405 or a ROM-MPC model") in err
+
+
+def test_two_builds_of_one_build_dir_run_one_after_the_other(tmp_path):
+    """flash() holds an exclusive flock beside the build dir while it configures and builds: two
+    flashes of the same model (two shells, tests in parallel) never run cmake in one folder at once
+    (flock excludes separate open file descriptions, so threads show it as processes would)."""
+    import threading
+    import time
+
+    from host.target import flash as fl
+
+    order = []
+
+    def build(i):
+        with fl._build_lock(tmp_path / "emu-0000abcd"):
+            order.append(("in", i))
+            time.sleep(0.2)
+            order.append(("out", i))
+
+    ts = [threading.Thread(target=build, args=(i,)) for i in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert [e for e, _ in order] == ["in", "out", "in", "out"]
+    assert order[0][1] == order[1][1] and order[2][1] == order[3][1]

@@ -26,6 +26,7 @@ firmware/src/models/model_check.h checks the macros and sizes again at compile t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import os
 import re
@@ -409,6 +410,26 @@ def flash(target: str, header: str | os.PathLike, build_dir: str | os.PathLike |
     if not bdir.is_absolute():
         bdir = Path.cwd() / bdir
     _check_build_dir(bdir)
+    with _build_lock(bdir):  # two flashes of the same model (two shells, parallel tests) build one after the other
+        return _flash_in(target, hdr, bdir)
+
+
+@contextlib.contextmanager
+def _build_lock(bdir: Path):
+    """An exclusive lock on ``bdir`` for a build (fcntl.flock on a file beside it; released when
+    the process ends, whatever the way)."""
+    import fcntl
+
+    bdir.parent.mkdir(parents=True, exist_ok=True)
+    with open(bdir.parent / f".{bdir.name}.lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _flash_in(target: str, hdr: ModelHeader, bdir: Path) -> dict:
     if target == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
         # fails by design (targets.cmake stops the configure; deepc.c #errors on the AVR): build
         # anyway, so that the refusal is the build's own, and explain it
