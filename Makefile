@@ -122,6 +122,8 @@ targets: bootstrap
 	  cmake --build build/$$tgt -j $(JOBS) >/dev/null && \
 	  cmake --build build/$$tgt --target size | grep -v '^\[' || exit 1; \
 	done
+	@cmake -S firmware/pil -B build/simavr_pil -G Ninja >/dev/null && cmake --build build/simavr_pil >/dev/null
+	@echo "processor in the loop: build/<target>/softloop_<target>_hil.elf, build/simavr_pil/simavr_pil"
 
 clean:
 	rm -rf build out

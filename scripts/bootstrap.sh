@@ -9,7 +9,7 @@ APT_PACKAGES=(
   googletest libgtest-dev libeigen3-dev
   gcc-avr avr-libc binutils-avr
   gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
-  valgrind simavr qemu-system-arm
+  valgrind simavr qemu-system-arm libsimavr-dev libsimavrparts1
   clang libclang-rt-dev
   python3 python3-venv python3-dev
 )

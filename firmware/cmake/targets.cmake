@@ -1,10 +1,13 @@
 # Board images, included from CMakeLists.txt when SL_TARGET is set (cross builds only):
 #   cmake -S firmware -B build/atmega2560 -DCMAKE_TOOLCHAIN_FILE=firmware/cmake/toolchain-avr.cmake -DSL_TARGET=atmega2560
 #   cmake -S firmware -B build/stm32f405  -DCMAKE_TOOLCHAIN_FILE=firmware/cmake/toolchain-stm32f405.cmake -DSL_TARGET=stm32f405
-# Each build dir gets two images from the same portable sources (sl_core, sl_dbc):
+# Each build dir gets three images (four on the STM32F405) from the same portable sources (sl_core, sl_dbc):
 #   softloop_<target>.elf/.hex(/.bin)   the firmware
 #   softloop_<target>_bench.elf         -DSL_BENCH_TICKS=N: N ticks in pressure mode, one JSON line
 #                                       (AVR: USART0, run in simavr; STM32: semihosting, run in QEMU)
+#   softloop_<target>_hil.elf           -DSL_BOARD_HIL: lockstep with the HIL simulator over the
+#                                       framed serial link (processor in the loop; SL_HIL_IMAGE)
+#   softloop_stm32f405_motor.elf        the STM32F405's motor pin map (four encoders)
 # and a size report after each link (target `size` prints it again).
 # With -DSL_MODEL_HEADER=HEADER.h (a softloop codegen header; CMakeLists.txt adds it to sl_core)
 # the image carries that model; `softloop flash --target <target> --header HEADER.h` builds it in
@@ -97,6 +100,20 @@ endfunction()
 
 sl_add_image(softloop_${SL_TARGET})
 sl_add_image(softloop_${SL_TARGET}_bench DEFINES SL_BENCH_TICKS=${SL_BENCH_TICKS})
+# Processor in the loop: the same image built with -DSL_BOARD_HIL starts fw_init(SL_CLOCK_LOCKSTEP)
+# (HIL_SENSOR frames with LAST=1 run the tick and carry the sensor counts, HIL_ACTUATOR answers
+# with fw_emu's PWM model, hal/hil/hil_pwm.c); `softloop run --target qemu-stm32f405 |
+# simavr-atmega2560` runs it (host/target/pil.py). A model build dir gets it too (with the model).
+option(SL_HIL_IMAGE "also build softloop_<target>_hil.elf, the image for the loop (-DSL_BOARD_HIL)" ON)
+if(SL_HIL_IMAGE)
+  sl_add_image(softloop_${SL_TARGET}_hil DEFINES SL_BOARD_HIL=1)
+  target_sources(softloop_${SL_TARGET}_hil PRIVATE "${SL_HAL_DIR}/hil/hil_pwm.c")
+endif()
+# The STM32F405's motor pin map (-DSL_STM32_MOTOR_PINMAP=1, hal_stm32f4.c): four motors with four
+# hardware quadrature encoders (the tendon arm) instead of eight chambers with one encoder.
+if(SL_TARGET STREQUAL "stm32f405")
+  sl_add_image(softloop_stm32f405_motor DEFINES SL_STM32_MOTOR_PINMAP=1)
+endif()
 
 set(size_avr)
 if(SL_SIZE_AVR)

@@ -40,6 +40,9 @@
 #include "../../core/sl_assert.h"
 #include "../../core/sl_config.h"
 #include "../hal.h"
+#ifdef SL_BOARD_HIL
+#include "../hil/hil_pwm.h"
+#endif
 
 /* ------------------------------------------------------------------ tick and cycle counter */
 
@@ -99,7 +102,11 @@ uint32_t hal_cycle_count(void)
 
 void hal_tick_begin(uint32_t tick)
 {
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_tick_begin(tick); /* the HIL image's PWM model (hal/hil/hil_pwm.h) */
+#else
     (void)tick; /* the PWM runs in hardware timers: nothing to advance */
+#endif
 }
 
 /* ------------------------------------------------------------------ ADC scan */
@@ -367,8 +374,14 @@ void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     if (chamber >= AVR_PWM_CHAMBERS) {
         g_duty[chamber][0] = 0.0f; /* no PWM channel: the valves stay closed */
         g_duty[chamber][1] = 0.0f;
+#ifdef SL_BOARD_HIL
+        sl_hil_pwm_set(chamber, 0.0f, 0.0f, period_s); /* and say so in HIL_ACTUATOR */
+#endif
         return;
     }
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_set(chamber, inlet_duty, exhaust_duty, period_s);
+#endif
     g_duty[chamber][0] = pwm_set_duty(&k_valves[chamber][0], inlet_duty);
     g_duty[chamber][1] = pwm_set_duty(&k_valves[chamber][1], exhaust_duty);
 }
@@ -380,6 +393,9 @@ void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
     }
     g_duty[chamber][0] = 0.0f;
     g_duty[chamber][1] = (exhaust_open && chamber < AVR_PWM_CHAMBERS) ? 1.0f : 0.0f;
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_force_safe(chamber, exhaust_open && chamber < AVR_PWM_CHAMBERS);
+#endif
     if (chamber >= AVR_PWM_CHAMBERS) {
         return; /* no PWM channel: the valves are closed already */
     }
@@ -391,9 +407,14 @@ void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
 }
 
 /* The hardware does not report per-tick on-times: this is the commanded duty's share of one
- * tick (exact on average; the emulator's hal_host.c models the phase within the period). */
+ * tick (exact on average; the emulator's hal_host.c models the phase within the period). The
+ * HIL image (SL_BOARD_HIL) reports fw_emu's PWM model instead (hal/hil/hil_pwm.h). */
 void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaust_us)
 {
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_on_time_us(chamber, inlet_us, exhaust_us);
+    return;
+#endif
     if (inlet_us == NULL || exhaust_us == NULL) {
         return;
     }
@@ -451,8 +472,10 @@ ISR(USART0_UDRE_vect)
 static void uart_init(void)
 {
     const uint16_t ubrr = (uint16_t)((F_CPU + 4UL * SL_UART_BAUD) / (8UL * SL_UART_BAUD) - 1UL);
-    UBRR0 = ubrr;
+    /* U2X before UBRR (the same on the part): simavr computes the byte time when UBRR is
+     * written, with the U2X of that moment, and would otherwise run the link at half the rate */
     UCSR0A = (uint8_t)(1u << U2X0);
+    UBRR0 = ubrr;
     UCSR0C = (uint8_t)((1u << UCSZ01) | (1u << UCSZ00)); /* 8N1 */
     UCSR0B = (uint8_t)((1u << RXEN0) | (1u << TXEN0) | (1u << RXCIE0));
     sl_frame_stream_init(&g_stream);
@@ -556,13 +579,19 @@ void hal_avr_init(void)
     TCCR0B = (uint8_t)((1u << CS01) | (1u << CS00)); /* clk / 64 */
     TIMSK0 = (uint8_t)(1u << OCIE0A);
     pwm_init();
+#ifndef SL_BOARD_HIL
     adc_init();
+#else
+    (void)adc_init; /* not started: the HIL image reads the simulator's HIL_SENSOR counts */
+#endif
     encoder_init();
     uart_init();
     sei();
+#ifndef SL_BOARD_HIL
     /* the first tick must not see a channel that was never converted (SENSOR_RANGE fault) */
     while (g_adc_done != (uint8_t)((1u << SL_MAX_CHAMBERS) - 1u) && g_ms < 20u) {
     }
+#endif
     const uint8_t sreg = SREG;
     cli();
     g_tick_pending = 0u;

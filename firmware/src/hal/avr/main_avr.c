@@ -11,7 +11,11 @@
  * PARAM_SET like a host would (sl_params_set, which refuses an inconsistent set).
  *
  * With -DSL_BENCH_TICKS=N the image instead runs N ticks in pressure mode with synthetic sensor
- * readings, prints one JSON line on USART0 and stops (cli; sleep: simavr exits there). */
+ * readings, prints one JSON line on USART0 and stops (cli; sleep: simavr exits there).
+ *
+ * With -DSL_BOARD_HIL (the softloop_atmega2560_hil image) it runs in lockstep with the HIL
+ * simulator over USART0 (processor in the loop): the HIL_SENSOR frames run the ticks and carry
+ * the sensor counts (the ADC is not started), HIL_ACTUATOR answers them, Timer0 only counts. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
@@ -82,7 +86,11 @@ static void run_bench(void)
 int main(void)
 {
     hal_avr_init();
+#ifdef SL_BOARD_HIL
+    fw_init(SL_CLOCK_LOCKSTEP); /* processor in the loop: HIL_SENSOR (LAST=1) runs the tick */
+#else
     fw_init(SL_CLOCK_REALTIME);
+#endif
     ensure_adc_bits();
 #ifdef SL_BENCH_TICKS
     run_bench();
@@ -92,6 +100,14 @@ int main(void)
     SMCR = (uint8_t)(SLEEP_MODE_PWR_DOWN | (1u << SE)); /* set_sleep_mode + sleep_enable */
     sleep_cpu();
     for (;;) {
+    }
+#elif defined(SL_BOARD_HIL)
+    for (;;) {
+        hal_avr_poll_link();
+        (void)hal_avr_take_tick(); /* the 1 kHz flag is not the clock here */
+        /* no SLEEP between frames: simavr 1.6 simulates an idle-sleeping ATmega2560 about 2.5x
+         * slower than this polling loop (measured: 5.8 vs 15 M cycles per wall second; a cycle
+         * timer fires every cycle while it sleeps), and that time is the loop's latency */
     }
 #else
     for (;;) {

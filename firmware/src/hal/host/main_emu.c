@@ -4,6 +4,10 @@
  *   fw_emu --serial pty [--lockstep]           framed serial link on a new pty
  *   fw_emu --can socketcan:IFACE [--lockstep]  a SocketCAN interface (e.g. vcan0)
  *   fw_emu --bench-ticks N                     run N control ticks with no link (for callgrind)
+ *   fw_emu ... --wire PATH                     real time: the board's ADC / encoder counts read
+ *                                              from the wiring file PATH at each tick, its valve
+ *                                              outputs written there (wire.h; softloop robot-sim)
+ *   fw_emu --wire-layout                       print the wiring file's layout (JSON) and exit
  *
  * The first line printed is the pty path (or socketcan:IFACE). With --lockstep the HIL
  * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick. Otherwise a 1 kHz
@@ -26,6 +30,7 @@
 #include "../../core/firmware.h"
 #include "hal_host.h"
 #include "link.h"
+#include "wire.h"
 #include "softloop_dbc.h"
 
 static volatile sig_atomic_t g_stop;
@@ -46,7 +51,8 @@ static void on_reboot_signal(int sig)
 static void usage(FILE *out)
 {
     fprintf(out,
-            "usage: fw_emu (--can slcan-pty | --can socketcan:IFACE | --serial pty|socket) [--lockstep]\n"
+            "usage: fw_emu (--can slcan-pty | --can socketcan:IFACE | --serial pty|socket) [--lockstep | --wire PATH]\n"
+            "       fw_emu --wire-layout\n"
             "       fw_emu --bench-ticks N\n"
             "\n"
             "The SoftLoop firmware, built for the host.\n"
@@ -58,6 +64,11 @@ static void usage(FILE *out)
             "  --lockstep             HIL lockstep: HIL_SENSOR frames (LAST=1) run the 1 kHz tick\n"
             "                         (default: a real-time 1 kHz timer)\n"
             "  --bench-ticks N        no link: run N ticks in pressure mode and exit (instruction counts)\n"
+            "  --wire PATH            (real time only) the board's wires: ADC and encoder counts are read\n"
+            "                         from the shared-memory file PATH at each tick and the valve / H-bridge\n"
+            "                         on-times written there after it (softloop robot-sim --wire PATH is the\n"
+            "                         robot on the other side; created if it does not exist)\n"
+            "  --wire-layout          print the wiring file's layout (size, field offsets) as JSON and exit\n"
             "  -h, --help             this text\n"
             "\n"
             "Signals: SIGINT, SIGTERM exit. SIGUSR1 reboots the firmware in place, as a watchdog reset\n"
@@ -88,11 +99,15 @@ int main(int argc, char **argv)
     const char *serial_spec = NULL;
     int lockstep = 0;
     long bench_ticks = -1;
+    const char *wire_path = NULL;
+    int wire_layout = 0;
     static const struct option opts[] = {
         { "can", required_argument, NULL, 'c' },
         { "serial", required_argument, NULL, 's' },
         { "lockstep", no_argument, NULL, 'l' },
         { "bench-ticks", required_argument, NULL, 'b' },
+        { "wire", required_argument, NULL, 'w' },
+        { "wire-layout", no_argument, NULL, 'W' },
         { "help", no_argument, NULL, 'h' },
         { NULL, 0, NULL, 0 },
     };
@@ -102,6 +117,8 @@ int main(int argc, char **argv)
         case 'c': can_spec = optarg; break;
         case 's': serial_spec = optarg; break;
         case 'l': lockstep = 1; break;
+        case 'w': wire_path = optarg; break;
+        case 'W': wire_layout = 1; break;
         case 'b': {
             char *end = NULL;
             bench_ticks = strtol(optarg, &end, 10);
@@ -120,8 +137,16 @@ int main(int argc, char **argv)
         usage(stderr);
         return 2;
     }
+    if (wire_layout) {
+        sl_wire_print_layout();
+        return 0;
+    }
     if (bench_ticks > 0) {
         return run_bench(bench_ticks);
+    }
+    if (wire_path != NULL && lockstep) {
+        fprintf(stderr, "fw_emu: --wire is the real-time board's wiring; in --lockstep the sensors come in HIL frames\n");
+        return 2;
     }
     if ((can_spec == NULL) == (serial_spec == NULL)) {
         fprintf(stderr, "fw_emu: give exactly one link: --can slcan-pty, --can socketcan:IFACE, --serial pty or --serial socket\n");
@@ -163,6 +188,14 @@ int main(int argc, char **argv)
 
     static sl_link_t link; /* large tx buffer: static storage, not the stack */
     char err[256] = "";
+    sl_wire_t *wire = NULL;
+    if (wire_path != NULL) {
+        wire = sl_wire_open(wire_path, err, sizeof err);
+        if (wire == NULL) {
+            fprintf(stderr, "fw_emu: %s\n", err);
+            return 1;
+        }
+    }
     if (sl_link_open(&link, kind, iface, err, sizeof err) != SL_OK) {
         fprintf(stderr, "fw_emu: %s\n", err);
         return 1;
@@ -246,11 +279,16 @@ int main(int argc, char **argv)
             uint64_t expirations = 0;
             if (read(tfd, &expirations, sizeof expirations) == (ssize_t)sizeof expirations) {
                 if (expirations > 50u) expirations = 50u; /* after a stall, do not spin to catch up */
-                for (uint64_t k = 0; k < expirations; ++k) fw_tick();
+                for (uint64_t k = 0; k < expirations; ++k) {
+                    if (wire != NULL) (void)sl_wire_read_sensors(wire); /* the board's ADC at its tick */
+                    fw_tick();
+                    if (wire != NULL) sl_wire_write_outputs(wire);
+                }
             }
         }
         (void)sl_link_flush(&link);
     }
     sl_link_close(&link);
+    sl_wire_close(wire);
     return rc;
 }

@@ -15,12 +15,33 @@
  *            chambers 4,5 TIM2 CH1..4 PA0 PA1 PB10 PB11   chambers 6,7 TIM1 CH1..4 PA8..PA11
  *            (inlet = odd channel, exhaust = the next one; in ACTUATOR_KIND MOTOR the pair is
  *            a motor's H-bridge: inlet = forward, exhaust = reverse)
- *   TIM4     encoder interface mode 3 (x4) on PB6 (CH1, A) / PB7 (CH2, B), AF2: motor channel 0's
- *            quadrature encoder; the 16-bit counter is extended to 32 bits in hal_encoder_read
- *            (called every tick: at most 32767 counts per ms). Channels 1..7 have no encoder
- *            on this pin map (TIM5's PA0/PA1 carry TIM2's PWM of chambers 4, 5; TIM1..3, TIM8
- *            drive the valves): hal_encoder_read returns SL_ERR_IO and a MOTOR image latches
- *            SENSOR_RANGE on them
+ *   encoders quadrature encoders in the timers' encoder interface mode 3 (x4: both edges of A
+ *            and B count), CH1 = A, CH2 = B, both inputs filtered (IC1F = IC2F = 0011: 8 samples
+ *            at the timer clock against bounce) and pulled up (open-collector encoders). The
+ *            counters are read as 16 bits (ARR 0xFFFF, TIM2/TIM5 too) and extended to 32 bits in
+ *            hal_encoder_read, called every tick: at most 32767 counts per 1 ms tick per channel.
+ *            The faster limit is the input filter: an edge must hold 8 timer clocks, so about
+ *            10 M counts/s (TIM2..5, 84 MHz) / 21 M counts/s (TIM1, 168 MHz); a 1000-line encoder
+ *            at 10 000 rpm makes 0.67 M counts/s. Two pin maps (the build option
+ *            SL_STM32_MOTOR_PINMAP):
+ *     0 (default, the pneumatic image): the valves above, and one encoder, motor channel 0 on
+ *            TIM4 PB6 (A) / PB7 (B), AF2. Channels 1..7 have none (every other encoder-capable
+ *            timer -- TIM1, TIM2, TIM3, TIM8 -- drives valves, and TIM5's only pins on the
+ *            64-pin part, PA0/PA1, carry TIM2's PWM of chambers 4, 5): hal_encoder_read returns
+ *            SL_ERR_IO and a MOTOR image latches SENSOR_RANGE on them.
+ *     1 (the motor image, the tendon arm: 4 motors, 4 encoders): motors 0..3's H-bridges on the
+ *            pins of chambers 0..3 above (TIM8 PC6..PC9, TIM3 PA6 PA7 PB0 PB1: forward, reverse,
+ *            forward, reverse); TIM1 and TIM2 drive no valves, so four timers count encoders:
+ *              motor 0  TIM4 CH1 PB6  / CH2 PB7   AF2
+ *              motor 1  TIM1 CH1 PA8  / CH2 PA9   AF1
+ *              motor 2  TIM2 CH1 PA15 / CH2 PB3   AF1  (JTDI / JTDO-SWO: flash and debug over
+ *                                                      SWD, PA13 / PA14, not JTAG)
+ *              motor 3  TIM5 CH1 PA0  / CH2 PA1   AF2
+ *            Channels 4..7 have no outputs (hal_valves_set ignores them, their on-times read 0)
+ *            and no encoder (SL_ERR_IO). The ADC pins are the same in both maps. TIM9 / TIM12
+ *            (the other timers with CH1 / CH2 and a slave mode controller) cannot count a
+ *            quadrature: their SMS codes 001..011, the encoder modes, are reserved (RM0090,
+ *            TIM9..14 TIMx_SMCR), and TIM9's pins here are USART2's PA2 / PA3.
  *   RNG      hal_boot_id: one 32-bit draw at init, folded to 8 bits (bounded wait; no PLL48CLK,
  *            as without the crystal, or a part/emulator without it: the cycle counter and ADC
  *            noise instead)
@@ -40,8 +61,20 @@
 #include "../../core/sl_config.h"
 #include "../hal.h"
 #include "stm32f405_regs.h"
+#ifdef SL_BOARD_HIL
+#include "../hil/hil_pwm.h"
+#endif
 
 #define WAIT_LOOPS 100000u /* bound on every busy wait (~ms at 16..168 MHz) */
+
+#ifndef SL_STM32_MOTOR_PINMAP
+#define SL_STM32_MOTOR_PINMAP 0 /* 0: pneumatic pin map (8 chambers, 1 encoder); 1: motor map (header) */
+#endif
+#if SL_STM32_MOTOR_PINMAP != 0 && SL_STM32_MOTOR_PINMAP != 1
+#error "SL_STM32_MOTOR_PINMAP must be 0 (pneumatic pin map) or 1 (motor pin map: 4 motors, 4 encoders)"
+#endif
+#define PWM_TIMERS (SL_STM32_MOTOR_PINMAP ? 2u : 4u) /* valve / H-bridge timers, 2 channels each */
+#define PWM_CHANNELS (2u * PWM_TIMERS)               /* chambers (or motors) with outputs */
 
 static hal_stm32_clocks_t g_clk = { 16000000u, 16000000u, 16000000u, false, false };
 
@@ -159,7 +192,11 @@ uint32_t hal_cycle_count(void) { return DWT_CYCCNT; }
 
 void hal_tick_begin(uint32_t tick)
 {
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_tick_begin(tick); /* the HIL image's PWM model (hal/hil/hil_pwm.h) */
+#else
     (void)tick; /* PWM runs in the timers */
+#endif
 }
 
 /* ------------------------------------------------------------------ ADC1 */
@@ -211,26 +248,61 @@ sl_err_t hal_adc_read(uint8_t chamber, uint16_t *counts)
 #endif
 }
 
-/* ------------------------------------------------------------------ motor encoders (TIM4) */
+/* ------------------------------------------------------------------ motor encoders */
 
-static uint16_t g_enc_last;  /* TIM4 CNT at the last read */
-static int32_t g_enc_count;  /* 32-bit extension of TIM4 CNT */
+typedef struct {
+    uint32_t base;            /* timer in encoder interface mode 3 */
+    uint32_t port_a, port_b;  /* CH1 (A), CH2 (B) */
+    uint8_t pin_a, pin_b, af;
+} encoder_t;
+
+/* motor channel c's encoder is k_encoders[c] (the header's pin maps) */
+static const encoder_t k_encoders[] = {
+    { TIM4_BASE, GPIOB_BASE, GPIOB_BASE, 6u, 7u, 2u },
+#if SL_STM32_MOTOR_PINMAP
+    { TIM1_BASE, GPIOA_BASE, GPIOA_BASE, 8u, 9u, 1u },
+    { TIM2_BASE, GPIOA_BASE, GPIOB_BASE, 15u, 3u, 1u },
+    { TIM5_BASE, GPIOA_BASE, GPIOA_BASE, 0u, 1u, 2u },
+#endif
+};
+#define N_ENCODERS ((uint8_t)(sizeof k_encoders / sizeof k_encoders[0]))
+SL_STATIC_ASSERT(N_ENCODERS <= SL_MAX_CHAMBERS, encoders_fit);
+
+static uint16_t g_enc_last[N_ENCODERS]; /* CNT at the last read */
+static int32_t g_enc_count[N_ENCODERS]; /* 32-bit extension of CNT */
+
+static void gpio_pull_up(uint32_t port, uint8_t pin)
+{
+    GPIO_PUPDR(port) = (GPIO_PUPDR(port) & ~(3u << (2u * pin))) | (GPIO_PUPD_UP << (2u * pin));
+}
 
 static void encoder_init(void)
 {
-    gpio_mode(GPIOB_BASE, 6u, GPIO_MODE_AF, 2u); /* TIM4_CH1 */
-    gpio_mode(GPIOB_BASE, 7u, GPIO_MODE_AF, 2u); /* TIM4_CH2 */
-    TIM_CR1(TIM4_BASE) = 0u;
-    TIM_SMCR(TIM4_BASE) = TIM_SMCR_SMS_ENCODER3;
-    /* inputs on TI1/TI2, filter fDTS/1 N=8 (IC1F = IC2F = 0011) against contact bounce */
-    TIM_CCMR1(TIM4_BASE) = TIM_CCMR_CC1S_TI1 | (3u << 4) | TIM_CCMR_CC2S_TI2 | (3u << 12);
-    TIM_CCER(TIM4_BASE) = 0u; /* both non-inverted */
-    TIM_PSC(TIM4_BASE) = 0u;
-    TIM_ARR(TIM4_BASE) = 0xFFFFu;
-    TIM_CNT(TIM4_BASE) = 0u;
-    TIM_CR1(TIM4_BASE) = TIM_CR1_CEN;
-    g_enc_last = 0u;
-    g_enc_count = 0;
+    /* TIM1, TIM2 and TIM4 are clocked by hal_stm32_init; TIM5 only here (the motor map) */
+    if (SL_STM32_MOTOR_PINMAP) {
+        RCC_APB1ENR |= RCC_APB1ENR_TIM5;
+        (void)RCC_APB1ENR;
+    }
+    for (uint8_t c = 0; c < N_ENCODERS; ++c) {
+        const encoder_t *e = &k_encoders[c];
+        gpio_pull_up(e->port_a, e->pin_a);
+        gpio_pull_up(e->port_b, e->pin_b);
+        gpio_mode(e->port_a, e->pin_a, GPIO_MODE_AF, e->af);
+        gpio_mode(e->port_b, e->pin_b, GPIO_MODE_AF, e->af);
+        const uint32_t b = e->base;
+        TIM_CR1(b) = 0u;
+        TIM_SMCR(b) = TIM_SMCR_SMS_ENCODER3;
+        /* inputs on TI1/TI2, filter fCK_INT N=8 (IC1F = IC2F = 0011) against contact bounce */
+        TIM_CCMR1(b) = TIM_CCMR_CC1S_TI1 | (3u << 4) | TIM_CCMR_CC2S_TI2 | (3u << 12);
+        TIM_CCMR2(b) = 0u;
+        TIM_CCER(b) = 0u; /* both non-inverted */
+        TIM_PSC(b) = 0u;
+        TIM_ARR(b) = 0xFFFFu; /* 16 bits on every timer (TIM2/TIM5 have 32): one extension */
+        TIM_CNT(b) = 0u;
+        TIM_CR1(b) = TIM_CR1_CEN;
+        g_enc_last[c] = 0u;
+        g_enc_count[c] = 0;
+    }
 }
 
 sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts)
@@ -241,13 +313,13 @@ sl_err_t hal_encoder_read(uint8_t channel, int32_t *counts)
     if (channel >= SL_MAX_CHAMBERS) {
         return SL_ERR_RANGE;
     }
-    if (channel != 0u) {
+    if (channel >= N_ENCODERS) {
         return SL_ERR_IO; /* no encoder wired on this pin map */
     }
-    const uint16_t cnt = (uint16_t)(TIM_CNT(TIM4_BASE) & 0xFFFFu);
-    g_enc_count += (int32_t)(int16_t)(uint16_t)(cnt - g_enc_last); /* wraps: signed 16-bit delta */
-    g_enc_last = cnt;
-    *counts = g_enc_count;
+    const uint16_t cnt = (uint16_t)(TIM_CNT(k_encoders[channel].base) & 0xFFFFu);
+    g_enc_count[channel] += (int32_t)(int16_t)(uint16_t)(cnt - g_enc_last[channel]); /* signed 16-bit delta */
+    g_enc_last[channel] = cnt;
+    *counts = g_enc_count[channel];
     return SL_OK;
 }
 
@@ -258,12 +330,17 @@ typedef struct {
     bool apb2;     /* TIM1/TIM8: APB2 clock, advanced (MOE) */
 } pwm_timer_t;
 
-/* chambers 2k, 2k+1 share timer k: inlet CH1/CH3, exhaust CH2/CH4 */
-static const pwm_timer_t k_timers[SL_MAX_CHAMBERS / 2u] = {
-    { TIM8_BASE, true }, { TIM3_BASE, false }, { TIM2_BASE, false }, { TIM1_BASE, true },
+/* chambers 2k, 2k+1 share timer k: inlet CH1/CH3, exhaust CH2/CH4 (the motor pin map: motors
+ * 0..3 on the first two; TIM2 and TIM1 count encoders there) */
+static const pwm_timer_t k_timers[PWM_TIMERS] = {
+    { TIM8_BASE, true }, { TIM3_BASE, false },
+#if !SL_STM32_MOTOR_PINMAP
+    { TIM2_BASE, false }, { TIM1_BASE, true },
+#endif
 };
+SL_STATIC_ASSERT(PWM_CHANNELS <= SL_MAX_CHAMBERS, pwm_channels_fit);
 static float g_period_s;
-static float g_arr1[SL_MAX_CHAMBERS / 2u]; /* ARR + 1 of each timer */
+static float g_arr1[PWM_TIMERS]; /* ARR + 1 of each timer */
 static float g_duty[SL_MAX_CHAMBERS][2];
 static uint8_t g_forced; /* bit c: chamber c's two channels are in forced output mode */
 
@@ -277,13 +354,15 @@ static volatile uint32_t *ccmr_of(uint8_t chamber)
 
 static void pwm_init(void)
 {
-    static const struct { uint32_t port; uint8_t pin; uint8_t af; } k_pins[16] = {
+    static const struct { uint32_t port; uint8_t pin; uint8_t af; } k_pins[2u * PWM_CHANNELS] = {
         { GPIOC_BASE, 6, 3 }, { GPIOC_BASE, 7, 3 }, { GPIOC_BASE, 8, 3 }, { GPIOC_BASE, 9, 3 },    /* TIM8 */
         { GPIOA_BASE, 6, 2 }, { GPIOA_BASE, 7, 2 }, { GPIOB_BASE, 0, 2 }, { GPIOB_BASE, 1, 2 },    /* TIM3 */
+#if !SL_STM32_MOTOR_PINMAP
         { GPIOA_BASE, 0, 1 }, { GPIOA_BASE, 1, 1 }, { GPIOB_BASE, 10, 1 }, { GPIOB_BASE, 11, 1 },  /* TIM2 */
         { GPIOA_BASE, 8, 1 }, { GPIOA_BASE, 9, 1 }, { GPIOA_BASE, 10, 1 }, { GPIOA_BASE, 11, 1 },  /* TIM1 */
+#endif
     };
-    for (uint8_t t = 0; t < SL_MAX_CHAMBERS / 2u; ++t) {
+    for (uint8_t t = 0; t < PWM_TIMERS; ++t) {
         const uint32_t b = k_timers[t].base;
         TIM_CR1(b) = TIM_CR1_ARPE;
         TIM_CCMR1(b) = TIM_CCMR_PWM1_PRELOAD | (TIM_CCMR_PWM1_PRELOAD << 8);
@@ -292,7 +371,7 @@ static void pwm_init(void)
         TIM_CCER(b) = (1u << 0) | (1u << 4) | (1u << 8) | (1u << 12); /* CC1E..CC4E, active high */
         if (k_timers[t].apb2) TIM_BDTR(b) = TIM_BDTR_MOE;
     }
-    for (uint8_t i = 0; i < 16u; ++i) gpio_mode(k_pins[i].port, k_pins[i].pin, GPIO_MODE_AF, k_pins[i].af);
+    for (uint8_t i = 0; i < 2u * PWM_CHANNELS; ++i) gpio_mode(k_pins[i].port, k_pins[i].pin, GPIO_MODE_AF, k_pins[i].af);
 }
 
 /* PSC and ARR for the period; UG loads them at once and restarts every timer (as the
@@ -302,7 +381,7 @@ static void pwm_set_period(float period_s)
     if (!(period_s >= 0.001f)) period_s = 0.001f; /* PWM_PERIOD_S range: 1 ms .. 0.1 s */
     if (period_s > SL_PWM_PERIOD_MAX_S) period_s = SL_PWM_PERIOD_MAX_S;
     const uint32_t period_us = (uint32_t)(period_s * 1.0e6f + 0.5f);
-    for (uint8_t t = 0; t < SL_MAX_CHAMBERS / 2u; ++t) {
+    for (uint8_t t = 0; t < PWM_TIMERS; ++t) {
         const uint32_t b = k_timers[t].base;
         const uint32_t counts = (timer_clock(k_timers[t].apb2) / 1000000u) * period_us;
         const uint32_t psc = (counts - 1u) / 65536u; /* 16-bit ARR for every timer (TIM2 too) */
@@ -328,9 +407,15 @@ void hal_valves_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     if (chamber >= SL_MAX_CHAMBERS) {
         return;
     }
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_set(chamber, inlet_duty, exhaust_duty, period_s);
+#endif
     if (period_s != g_period_s) {
         g_period_s = period_s;
         pwm_set_period(period_s);
+    }
+    if (chamber >= PWM_CHANNELS) {
+        return; /* no outputs on this pin map (the motor map's channels 4..7) */
     }
     const uint8_t t = (uint8_t)(chamber / 2u);
     const uint32_t ch = (chamber & 1u) ? 3u : 1u;
@@ -358,6 +443,12 @@ void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
     if (chamber >= SL_MAX_CHAMBERS) {
         return;
     }
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_force_safe(chamber, exhaust_open);
+#endif
+    if (chamber >= PWM_CHANNELS) {
+        return; /* no outputs on this pin map (the motor map's channels 4..7) */
+    }
     /* the pins first (one write, both channels, at once), then the compare values of the same
      * levels (CCR = 0 / ARR + 1, latched at the next update) for a later return to PWM mode */
     *ccmr_of(chamber) = TIM_CCMR_FORCE_LOW | ((exhaust_open ? TIM_CCMR_FORCE_HIGH : TIM_CCMR_FORCE_LOW) << 8);
@@ -371,13 +462,19 @@ void hal_valves_force_safe(uint8_t chamber, bool exhaust_open)
 }
 
 /* The timers do not report per-tick on-times: the commanded duty's share of one tick (exact on
- * average; the emulator's hal_host.c models the phase within the period). */
+ * average; the emulator's hal_host.c models the phase within the period). The HIL image
+ * (SL_BOARD_HIL) reports fw_emu's PWM model instead (hal/hil/hil_pwm.h): HIL_ACTUATOR then says
+ * what fw_emu says for the same duties. */
 void hal_valves_on_time_us(uint8_t chamber, uint16_t *inlet_us, uint16_t *exhaust_us)
 {
+#ifdef SL_BOARD_HIL
+    sl_hil_pwm_on_time_us(chamber, inlet_us, exhaust_us);
+    return;
+#endif
     if (inlet_us == NULL || exhaust_us == NULL) {
         return;
     }
-    if (chamber >= SL_MAX_CHAMBERS) {
+    if (chamber >= PWM_CHANNELS) { /* beyond SL_MAX_CHAMBERS, or no outputs on this pin map */
         *inlet_us = 0u;
         *exhaust_us = 0u;
         return;
@@ -441,6 +538,22 @@ static void uart_init(void)
     NVIC_ISER(IRQ_USART2 / 32u) = 1u << (IRQ_USART2 % 32u);
 }
 
+#ifdef SL_BOARD_HIL
+/* The HIL image drains its TX ring from the main loop (hal_stm32_poll_links) and from
+ * serial_send, writing DR while TXE is set, instead of from the TXE interrupt: QEMU 7.2's
+ * stm32f2xx_usart (netduinoplus2) never raises TXE or TC interrupts -- it sends each DR write
+ * at once and only RXNE interrupts -- so TXEIE would leave the ring full forever. On a real
+ * F405 this is the same byte stream, sent one byte per TXE as the interrupt would. Only the
+ * TXE interrupt's work moves: the RX interrupt is the production image's. */
+static void serial_tx_pump(void)
+{
+    while (g_tx_head != g_tx_tail && (USART_SR(USART2_BASE) & USART_SR_TXE)) {
+        USART_DR(USART2_BASE) = g_tx[g_tx_tail];
+        g_tx_tail = (g_tx_tail + 1u) & (TX_SIZE - 1u);
+    }
+}
+#endif
+
 static sl_err_t serial_send(const sl_msg_t *msg)
 {
     uint8_t wire[SL_FRAME_WIRE_MAX];
@@ -460,7 +573,11 @@ static sl_err_t serial_send(const sl_msg_t *msg)
         head = (head + 1u) & (TX_SIZE - 1u);
     }
     g_tx_head = head;
+#ifdef SL_BOARD_HIL
+    serial_tx_pump();
+#else
     USART_CR1(USART2_BASE) |= USART_CR1_TXEIE;
+#endif
     return SL_OK;
 }
 
@@ -571,8 +688,21 @@ static sl_err_t can_send(const sl_msg_t *msg)
 }
 #endif
 
+bool hal_stm32_io_pending(void)
+{
+    if (g_rx_tail != g_rx_head || g_rx_lost != 0u) return true;
+    if (g_tx_head != g_tx_tail && !(USART_CR1(USART2_BASE) & USART_CR1_TXEIE)) return true; /* polled TX */
+#if SL_STM32_CAN
+    if (g_clk.can_ok && (CAN_RF0R & CAN_RF0R_FMP0)) return true;
+#endif
+    return false;
+}
+
 void hal_stm32_poll_links(void)
 {
+#ifdef SL_BOARD_HIL
+    serial_tx_pump();
+#endif
     serial_poll();
 #if SL_STM32_CAN
     can_poll();

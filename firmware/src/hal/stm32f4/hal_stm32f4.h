@@ -33,6 +33,9 @@ bool hal_stm32_take_tick(void);
 /* Serial ring and CAN FIFO 0 -> fw_on_message(). */
 void hal_stm32_poll_links(void);
 uint32_t hal_stm32_overruns(void);
+/* Work for hal_stm32_poll_links: received bytes (or CAN frames) to decode, or bytes of a
+ * polled TX ring to send (the HIL image sleeps in WFI only while there is none). */
+bool hal_stm32_io_pending(void);
 /* SysTick input clocks since SysTick started (bench timing: QEMU has no DWT). */
 uint64_t hal_stm32_systick_count(void);
 

@@ -4,7 +4,10 @@
  *
  * With -DSL_BENCH_TICKS=N the image runs N ticks in pressure mode with synthetic sensor
  * readings (fw_emu --bench-ticks' workload), prints one JSON line over semihosting and exits
- * with SYS_EXIT (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native). */
+ * with SYS_EXIT (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native).
+ *
+ * With -DSL_BOARD_HIL (the softloop_stm32f405_hil image) it runs in lockstep with the HIL
+ * simulator over USART2 (processor in the loop; see hil_wait_for_input below). */
 #include <stdint.h>
 
 #include "../../core/bench.h"
@@ -97,9 +100,35 @@ static void run_bench(void)
 }
 #endif
 
+#ifdef SL_BOARD_HIL
+/* The HIL image (softloop_stm32f405_hil.elf, cmake/targets.cmake): processor in the loop. The
+ * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick (fw_init
+ * SL_CLOCK_LOCKSTEP; the portable firmware reads its counts instead of the ADC and answers with
+ * HIL_ACTUATOR), so SysTick only counts. Between frames the core sleeps in WFI until an
+ * interrupt (USART2 RX, SysTick: a CAN frame waits up to one SysTick period, CAN is polled);
+ * PRIMASK is set around the check so that a byte that arrives
+ * between the check and the WFI still wakes it (WFI wakes on a pending interrupt while masked). */
+static void hil_wait_for_input(void)
+{
+    __asm__ volatile("cpsid i" ::: "memory");
+    if (!hal_stm32_io_pending()) {
+        __asm__ volatile("dsb\n\twfi" ::: "memory");
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
+}
+#endif
+
 int main(void)
 {
     hal_stm32_init();
+#ifdef SL_BOARD_HIL
+    fw_init(SL_CLOCK_LOCKSTEP);
+    for (;;) {
+        hal_stm32_poll_links();
+        (void)hal_stm32_take_tick(); /* the 1 kHz flag is not the clock here */
+        hil_wait_for_input();
+    }
+#else
     fw_init(SL_CLOCK_REALTIME);
 #ifdef SL_BENCH_TICKS
     run_bench();
@@ -110,4 +139,5 @@ int main(void)
             fw_tick();
         }
     }
+#endif
 }

@@ -57,6 +57,7 @@
 #define RCC_APB1ENR_TIM2 (1u << 0)
 #define RCC_APB1ENR_TIM3 (1u << 1)
 #define RCC_APB1ENR_TIM4 (1u << 2)
+#define RCC_APB1ENR_TIM5 (1u << 3)
 #define RCC_APB1ENR_USART2 (1u << 17)
 #define RCC_APB1ENR_CAN1 (1u << 25)
 #define RCC_APB2ENR_TIM1 (1u << 0)
@@ -80,6 +81,7 @@
 #define GPIO_AFR(b, n) REG32((b) + 0x20u + 4u * (n)) /* n = 0: AFRL (pins 0-7), 1: AFRH */
 #define GPIO_MODE_AF 2u
 #define GPIO_MODE_ANALOG 3u
+#define GPIO_PUPD_UP 1u /* PUPDR: pull-up */
 
 /* ---- USART2 0x40004400 (RM0090 30.6) ---- */
 #define USART2_BASE 0x40004400u
@@ -122,6 +124,7 @@
 #define TIM2_BASE 0x40000000u
 #define TIM3_BASE 0x40000400u
 #define TIM4_BASE 0x40000800u /* encoder interface (ACTUATOR_KIND MOTOR, channel 0) */
+#define TIM5_BASE 0x40000C00u /* encoder interface, motor pin map: channel 3 (PA0/PA1) */
 #define TIM_SMCR(b) REG32((b) + 0x08u)
 #define TIM_SMCR_SMS_ENCODER3 3u    /* SMS = 011: count on TI1 and TI2 edges (x4) */
 #define TIM_CCMR_CC1S_TI1 (1u << 0) /* IC1 mapped on TI1 */
