@@ -15,6 +15,7 @@ from host.commands.common import DEFAULT_CAN_LOG, DEFAULT_HEADER, DEFAULT_MODEL,
 from host.commands.experiment import cmd_experiment
 from host.commands.learn import cmd_codegen, cmd_evaluate, cmd_flash, cmd_train
 from host.commands.run import cmd_bench, cmd_collect, cmd_robots, cmd_run
+from host.commands.robot_sim import add_robot_sim_parser
 from host.commands.static_curve import cmd_static_curve
 
 
@@ -117,6 +118,11 @@ def cmd_demo(args) -> int:
         if rc != 0:
             return rc
     print(demo_summary(runs))
+    from host.loop.pil_check import pil_demo_lines
+
+    print("\nprocessor in the loop: the board images in their emulators against fw_emu, in lockstep", flush=True)
+    for line in pil_demo_lines(out):
+        print(line, flush=True)
     print(f"demo done: {out / 'pressure'} (pressure run), {runs['paper'][1]} and {runs['offset_free'][1]} "
           f"(DeePC tracking, plots and metrics)")
     return 0
@@ -149,10 +155,24 @@ def build_parser() -> argparse.ArgumentParser:
                     "measure it, and benchmark it.")
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND", required=True)
 
-    r = sub.add_parser("run", help="closed-loop HIL run: fw_emu (or a board) against the simulated robot",
-                       description="Start fw_emu, run a pressure set-point sequence in lockstep with the "
-                                   "simulator, write a log (CSV), a plot (PNG) and metrics (JSON).")
+    r = sub.add_parser("run", help="closed-loop HIL run: fw_emu (or a board image in its emulator) against the "
+                                   "simulated robot, or a real robot",
+                       description="Start fw_emu (or, with --target, a board's image in QEMU / simavr), run a "
+                                   "pressure set-point sequence in lockstep with the simulator, write a log (CSV), "
+                                   "a plot (PNG) and metrics (JSON). With --link serial:PATH | can:... and --sensor "
+                                   "SPEC: a board on a real robot, in real time, no simulator.")
     _add_run_args(r)
+    r.add_argument("--sensor", default=None, metavar="SPEC",
+                   help="a real robot (no simulator): with --link serial:PATH | can:..., the board runs on its own "
+                        "clock and the host on the wall clock; SPEC is where the measurements come from: "
+                        "mocap:TYPE:HOST:BODY, camera:DEVICE_OR_FILE or wire:PATH (softloop robot-sim's wiring "
+                        "file); scoring is then on the measured tip (there is no true tip)")
+    r.add_argument("--baud", type=POS_INT, default=None, metavar="N",
+                   help="serial line rate of --link serial:PATH (default 1000000; a pty ignores it; a CAN link takes none)")
+    r.add_argument("--target", choices=["fw_emu", "qemu-stm32f405", "simavr-atmega2560"], default=None,
+                   help="the firmware in the loop: fw_emu (default), or the board's HIL image (make targets) in "
+                        "qemu-system-arm (STM32F405, netduinoplus2) or simavr (ATmega2560), in lockstep on its "
+                        "framed serial link whichever emulated --link is named")
     r.add_argument("--mode", choices=["pressure", "position"], default=None,
                    help="pressure: the firmware's pressure PID follows set-points (pneumatic robots); position: "
                         "its motor position PID follows rod set-points (the tendon arm); default: the robot's kind")
@@ -206,9 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Lockstep HIL runs whose inputs babble (random targets over random 1-5 s "
                                    "ramps, the visuo-dynamic paper's procedure; antagonistic pairs move together, "
                                    "motors in the input space); writes a dataset (.npz) with u, y, the full state "
-                                   "and, with --images, camera frames.")
+                                   "and, with --images, camera frames. With --link serial:PATH | can:... and "
+                                   "--sensor SPEC: a real robot in real time through its board (no state x; the "
+                                   "sensor's jitter in the dataset's meta).")
     c.add_argument("--robot", default="planar_arm", help="robot (default planar_arm)")
-    c.add_argument("--duration", type=POS_FLOAT, default=30.0, metavar="S", help="simulated seconds per trial (default 30)")
+    c.add_argument("--duration", type=POS_FLOAT, default=30.0, metavar="S", help="seconds per trial, simulated (wall seconds on a real robot) (default 30)")
     c.add_argument("--trials", type=POS_INT, default=4, help="trials (default 4)")
     c.add_argument("--val-trials", type=POS_INT, default=1, help="of which the last N are validation (default 1)")
     c.add_argument("--sample-hz", type=POS_FLOAT, default=None,
@@ -218,7 +240,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-state", action="store_true", help="leave the simulator's full state x out of the dataset")
     c.add_argument("--max-fraction", type=FRACTION, default=1.0,
                    help="babble up to this fraction of each chamber's set-point limit (default 1)")
-    c.add_argument("--link", default="serial-socket", help="emulator link (default serial-socket)")
+    c.add_argument("--link", default="serial-socket",
+                   help="emulator link (default serial-socket: lockstep against the simulator), or a board: "
+                        "serial:PATH or can:INTERFACE:CHANNEL (a real robot, in real time; needs --sensor)")
+    c.add_argument("--sensor", default=None, metavar="SPEC",
+                   help="a real robot: the board on --link runs on its own clock, the host babbles in real time "
+                        "(--duration in wall seconds, 1 s at rest before each trial) and y comes from SPEC: "
+                        "mocap:TYPE:HOST:BODY, camera:DEVICE_OR_FILE or wire:PATH (softloop robot-sim), resampled "
+                        "to --sample-hz; no state x; the sensor's measured jitter goes into the dataset's meta "
+                        "(default --out out/datasets/ROBOT_real_babble.npz; a collect that stops keeps its finished "
+                        "trials in DATASET.partial.npz)")
+    c.add_argument("--baud", type=POS_INT, default=None, metavar="N",
+                   help="serial line rate of --link serial:PATH (default 1000000; a pty ignores it; a CAN link takes none)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="dataset file (.npz; default out/datasets/ROBOT_babble.npz)")
@@ -414,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     from host.commands.sensors import add_sensor_args  # calibrate-camera, sensor-check
 
     add_sensor_args(sub, POS_FLOAT)
+
+    add_robot_sim_parser(sub, POS_FLOAT)
 
     d = sub.add_parser("demo", help="the whole loop on the emulated target and the simulator",
                        description="Planar arm, fw_emu in lockstep: a HIL pressure run, then the firmware's own "

@@ -37,3 +37,8 @@ class OutputError(SoftLoopError):
         super().__init__(message)
         self.path = path
         self.rescued = rescued
+
+
+class BoardSilent(LinkError):
+    """On the wall clock the board sent nothing for longer than the silence limit (or its link
+    failed): the run was stopped and a vent sent where the board is still reachable."""

@@ -97,6 +97,19 @@ def test_image_fits(target):
     assert flash > 4096, f"{target}: a {flash}-byte image cannot hold the firmware"
 
 
+@pytest.mark.parametrize("image", ["hil", "motor"])
+def test_the_other_stm32_images_fit(image):
+    """The processor-in-the-loop image and the motor pin map's (four encoders) fit as the
+    firmware does: the same sources with one define."""
+    bdir = build("stm32f405")
+    r = subprocess.run(["arm-none-eabi-size", str(bdir / f"softloop_stm32f405_{image}.elf")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    text, data, bss = (int(v) for v in r.stdout.splitlines()[1].split()[:3])
+    spec = TARGETS["stm32f405"]
+    assert data + bss < spec["ram_max"] and 4096 < text + data < spec["flash_max"], r.stdout
+
+
 def test_stm32_bench_in_qemu():
     qemu = shutil.which("qemu-system-arm")
     if qemu is None:

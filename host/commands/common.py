@@ -75,7 +75,8 @@ def fmt_value(v, spec=".3f"):
 
 
 def print_run(m: dict) -> None:
-    print(f"robot {m['robot']}  link {m['link']}  {m['duration_s']} simulated s  program {m['program']}")
+    print(f"robot {m['robot']}  link {m['link']}  {m['duration_s']} {'wall' if m.get('live') else 'simulated'} s  "
+          f"program {m['program']}")
     st = m["settle_step"]
     motor = m.get("actuator") == "motor"
     unit = "mm" if motor else "kpa"

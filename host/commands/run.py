@@ -1,5 +1,9 @@
 """``softloop run`` (pressure / position runs and the firmware's predictive runs), ``collect``,
-``bench`` and ``robots``."""
+``bench`` and ``robots``.
+
+``softloop run --link serial:PATH|can:... --sensor SPEC [--baud N]`` runs a real robot: no
+simulator, the board on its own clock, the host on the wall clock (:mod:`host.loop.runner`);
+the output says that the scoring is on the measured tip and gives the live runtime's counts."""
 
 from __future__ import annotations
 
@@ -12,6 +16,30 @@ from host.errors import SoftLoopError
 from host.commands.common import DEFAULT_CAN_LOG, DEFAULT_OUT, can_log_path, fmt_value, print_run, load_model
 
 __all__ = ["cmd_run_predictive", "cmd_run", "cmd_bench", "robots_table", "cmd_robots", "cmd_collect"]
+
+
+def print_live(m: dict) -> None:
+    """A real robot's run: what the scoring is on, late ticks, telemetry, the measurement stream."""
+    if not m.get("live"):
+        return
+    print(f"  real robot: scored on {m['scored_on']}; channel values from {m['channel_values_from']}")
+    tel = m.get("telemetry") or {}
+    late = ", ".join(f"{k} {v} late / {tel['missing'][k]} missing of {tel['received'][k]}"
+                     for k, v in tel.get("late", {}).items())
+    print(f"  host ticks late {m['late_ticks']} (max {fmt_value((m['max_late_s'] or 0.0) * 1e3, '.1f')} ms); "
+          f"telemetry: {late or 'none watched'}; longest board silence "
+          f"{fmt_value(tel.get('max_silence_s', 0.0) * 1e3, '.1f')} ms (limit {tel.get('silent_limit_s', 0):g} s)")
+    ms = m.get("measurement_stream")
+    if ms:
+        iv, lat, src = ms["forward_interval"], ms["latency"], ms["source"]
+        print(f"  measurement stream: {ms['samples']} samples to the firmware, interval mean "
+              f"{fmt_value(_ms(iv['mean_s']), '.2f')} ms std {fmt_value(_ms(iv['std_s']), '.2f')} ms max "
+              f"{fmt_value(_ms(iv['max_s']), '.2f')} ms; latency mean {fmt_value(_ms(lat['mean_s']), '.2f')} ms max "
+              f"{fmt_value(_ms(lat['max_s']), '.2f')} ms; stale {src.get('stale')}, dropouts {src.get('dropouts')}")
+
+
+def _ms(v):
+    return None if v is None else v * 1e3
 
 
 def cmd_run_predictive(args) -> int:
@@ -34,13 +62,15 @@ def cmd_run_predictive(args) -> int:
     m = run_tracking(args.robot, args.link, args.header, art["meta"], duration_s=args.duration,
                      period_s=args.period, seed=args.seed, baseline=not args.no_baseline,
                      progress=not args.no_progress and sys.stderr.isatty(), out=out,
-                     can_log=can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out))
+                     can_log=can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out),
+                     sensor=getattr(args, "sensor", None), baud=getattr(args, "baud", None),
+                     **({"target": args.target} if getattr(args, "target", None) not in (None, "fw_emu") else {}))
     if args.json:
         print(json.dumps(m))
         return 0
     print(f"robot {m['robot']}  link {m['link']}  {m['controller']} in the firmware (model {m['model_hash']}, "
           f"{m['model_dt_s'] * 1e3:.0f} ms steps), sine reference period {args.period:g} s, "
-          f"{m['duration_s']:.1f} simulated s")
+          f"{m['duration_s']:.1f} {'wall' if getattr(args, 'sensor', None) else 'simulated'} s")
     print(f"  tracking error from {m['tracking_from_s']:.2f} s: mean {fmt_value(m['mean_tracking_error_mm'], '.2f')} mm, "
           f"max {fmt_value(m['max_tracking_error_mm'], '.2f')} mm")
     if "baseline" in m:
@@ -51,6 +81,8 @@ def cmd_run_predictive(args) -> int:
           f"{fmt_value(m['solve_iterations_mean'], '.1f')}; held {m['held_steps']}")
     print(f"  final state {m['final_state']}; faults: {[f['name'] for f in m['faults']] or 'none'}; "
           f"real-time factor {m['real_time_factor']:.1f}")
+    if getattr(args, "sensor", None):
+        print_live({**m, "channel_values_from": "the board's telemetry (its own sensors)"})
     for k, v in m.get("files", {}).items():
         print(f"  {k}: {v}")
     return 0
@@ -63,6 +95,8 @@ def cmd_run(args) -> int:
     from host.hil_sim.robot_config import load_robot
     from host.loop.runner import RunConfig, plot_run, write_json, write_log_csv
 
+    if getattr(args, "baud", None) is not None and not args.link.startswith("serial:"):
+        raise SoftLoopError(f"--baud is the line rate of a serial board (--link serial:PATH), not of {args.link}")
     if getattr(args, "controller", "pressure") != "pressure":
         return cmd_run_predictive(args)
     if args.duration is None:
@@ -83,9 +117,11 @@ def cmd_run(args) -> int:
         label = str(args.setpoints)
     out = args.out or DEFAULT_OUT / f"run-{cfg.robot.name}-{args.link.replace(':', '_').replace('/', '_')}"
     can_log = can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out)
+    sensor = getattr(args, "sensor", None)
+    baud = getattr(args, "baud", None)
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty(),
-                   can_log=can_log)
+                   can_log=can_log, sensor=sensor, baud=baud, target=getattr(args, "target", None))
     from host.hil_sim.errors import SimulationUnstableError
 
     fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
@@ -111,12 +147,14 @@ def cmd_run(args) -> int:
         write_json(m, path)
 
     fileio.write_results(out, {"log.csv": lambda p: write_log_csv(res.log, p),
-                               png: lambda p: plot_run(res.log, n, p, f"{cfg.robot.name}: HIL {kind} run over {args.link}"),
+                               png: lambda p: plot_run(res.log, n, p, f"{cfg.robot.name}: "
+                                                       f"{'live' if sensor else 'HIL'} {kind} run over {args.link}"),
                                "metrics.json": metrics}, "run's log, plot and metrics")
     if args.json:
         print(json.dumps(m))
     else:
         print_run(m)
+        print_live(m)
     return 0
 
 
@@ -227,6 +265,15 @@ def cmd_collect(args) -> int:
 
         check_writable(DEFAULT_OUT / "datasets")
     target = out or DEFAULT_OUT / "datasets" / f"{load_robot(args.robot).robot.name}_babble.npz"
+    from host.protocol.bus import parse_link
+
+    if getattr(args, "sensor", None) is not None or not parse_link(args.link).emulated:
+        if out is None:  # beside, not over, a simulated robot's dataset
+            target = target.with_name(f"{target.stem.removesuffix('_babble')}_real_babble.npz")
+        return _collect_real(args, target)
+    if getattr(args, "baud", None) is not None:
+        raise SoftLoopError(f"--baud is the line rate of a board's serial link (--link serial:PATH), not of "
+                            f"--link {args.link}")
     can_log = can_log_path(args.can_log, target.parent, default_name=f"{target.stem}_can.log")
     ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=args.val_trials,
                  sample_hz=args.sample_hz, link=args.link, seed=args.seed, max_fraction=args.max_fraction,
@@ -246,4 +293,56 @@ def cmd_collect(args) -> int:
           + (f", images {ds.trials[0].images.shape[1:]}" if ds.has_images else ""))
     if can_log is not None and not args.json:
         print(f"CAN traces (one per trial): {', '.join(info['can_logs'])}")
+    return 0
+
+
+def _collect_real(args, target: Path) -> int:
+    """``softloop collect --link serial:PATH|can:... --sensor SPEC``: babbling on a real robot in
+    real time (:func:`host.loop.collect.collect_real`), the dataset with its measured timing."""
+    from host.fileio import write_results
+    from host.loop.collect import RealCollectError, collect_real, save_real_dataset
+
+    if args.sensor is None:
+        raise SoftLoopError(f"--link {args.link} is a board: a real robot's outputs come from --sensor SPEC "
+                            "(mocap:TYPE:HOST:BODY, camera:DEVICE_OR_FILE, or wire:PATH for softloop robot-sim)")
+    if args.images:
+        raise SoftLoopError("--images records the simulator's camera; on a real robot the camera is a sensor "
+                            "(--sensor camera:DEVICE_OR_FILE tracks the tip), and no frames are stored")
+    can_log = can_log_path(args.can_log, target.parent, default_name=f"{target.stem}_can.log")
+    partial = target.with_name(f"{target.stem}.partial.npz")
+    try:
+        ds, timing = collect_real(robot=args.robot, link=args.link, sensor=args.sensor, duration_s=args.duration,
+                                  trials=args.trials, val_trials=args.val_trials, sample_hz=args.sample_hz,
+                                  seed=args.seed, max_fraction=args.max_fraction, progress=not args.no_progress,
+                                  baud=args.baud, can_log=can_log, partial_path=partial)
+    except RealCollectError as exc:
+        if args.json and exc.partial is not None:
+            print(json.dumps({"partial": str(exc.partial), "trials": exc.trials_done, "error": str(exc)}))
+        raise
+    path = write_results(target.parent, {target.name: lambda p: save_real_dataset(ds, p, timing)},
+                         "dataset")[target.name]
+    n = sum(len(tr) for tr in ds.trials)
+    iv, lat = timing["sensor_intervals"], timing["latency"]
+    st = timing["sensor_stats"]
+    info = {"dataset": str(path), "robot": ds.robot, "trials": len(ds.trials), "train": len(ds.train),
+            "val": len(ds.val), "samples": n, "dt": ds.dt, "inputs": ds.input_names, "outputs": ds.output_names,
+            "states": 0, "images": None, "can_log": str(can_log) if can_log is not None else None,
+            "timing": timing}
+    if args.json:
+        print(json.dumps(info))
+        return 0
+
+    def ms(v):
+        return "n/a" if v is None else f"{v * 1e3:.2f}"
+
+    print(f"wrote {path}: {len(ds.train)} train + {len(ds.val)} val trials, {n} samples at {1 / ds.dt:.0f} Hz "
+          f"(real time over {args.link}), inputs {ds.input_names}, outputs "
+          f"{ds.output_names if len(ds.output_names) <= 6 else str(len(ds.output_names)) + ' outputs'}, no state")
+    print(f"  sensor {args.sensor}: {iv['samples']} samples, interval mean {ms(iv['interval_mean_s'])} ms, "
+          f"std {ms(iv['interval_std_s'])} ms, max {ms(iv['interval_max_s'])} ms (nominal "
+          f"{iv['nominal_interval_s'] * 1e3:.2f} ms), {iv['gaps']} gaps; dropouts {st.get('dropouts')}, "
+          f"stale {st.get('stale')}; latency mean {ms(lat['latency_mean_s'])} ms, max {ms(lat['latency_max_s'])} ms; "
+          f"late host ticks {timing['wall_clock']['late_ticks']}")
+    if can_log is not None:
+        print(f"CAN trace: {can_log}")
     return 0

@@ -22,6 +22,10 @@ set-points, measurements -- is the session's schedule, the same on either clock)
     steps (a real robot: returns at once); then the host sleeps until the tick's wall time.
     A host that falls behind runs the late ticks back to back (counted in
     :attr:`WallClock.late_ticks`) rather than skip the schedule's traffic.
+    The session's :class:`~host.loop.watchdog.TelemetryWatch` stamps every frame the board
+    sends; a board silent for longer than :attr:`WallClock.board_silent_s`, or whose link fails
+    while it is read, stops the run with :class:`~host.errors.BoardSilent` (the session then
+    sends a vent, where the board is still reachable).
 """
 
 from __future__ import annotations
@@ -32,10 +36,16 @@ from typing import Callable
 
 import can
 
-from host.errors import SoftLoopError
+from host.errors import BoardSilent, LinkError, SoftLoopError
 from host.loop.plant import Actuators
 
-__all__ = ["Clock", "LockstepClock", "WallClock", "send_sensor_frames"]
+__all__ = ["Clock", "LockstepClock", "WallClock", "send_sensor_frames", "MIN_BOARD_SILENT_S"]
+
+#: the shortest silence of the board that stops a wall-clock run (s): the firmware sends its
+#: FW_HEARTBEAT at 10 Hz and its telemetry at 100 Hz, so this is ten missed heartbeats; the
+#: board keeps its own watchdog (a silent host: it vents), so the host's need not be tighter
+#: than what a loaded host machine can keep without false alarms
+MIN_BOARD_SILENT_S = 1.0
 
 
 class Clock(abc.ABC):
@@ -113,6 +123,9 @@ class WallClock(Clock):
     ----------
     now, sleep : the wall clock and the way to wait (default ``time.monotonic`` and
         ``time.sleep``; tests give a fake pair)
+    board_silent_s : a board that sends nothing for this long stops the run (default: the
+        robot file's ``[board] heartbeat_timeout_ms``, the time the board itself gives a silent
+        host before it vents, and at least :data:`MIN_BOARD_SILENT_S`)
 
     After a run: :attr:`late_ticks` (ticks that started more than one tick after their time)
     and :attr:`max_late_s`.
@@ -120,9 +133,11 @@ class WallClock(Clock):
 
     lockstep = False
 
-    def __init__(self, now: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(self, now: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 board_silent_s: float | None = None):
         self.now = now
         self.sleep = sleep
+        self.board_silent_s = board_silent_s
         self.t0: float | None = None  # wall time of the session's t = 0
         self.late_ticks = 0
         self.max_late_s = 0.0
@@ -136,6 +151,17 @@ class WallClock(Clock):
         sensors, apply, step = plant.sensors, plant.apply, plant.step
         drain = fw.drain
         now, sleep = self.now, self.sleep
+        watch = getattr(session, "watch", None)
+        link = getattr(session, "link", "the link")
+
+        def read_board() -> None:
+            try:
+                drain()
+            except LinkError as exc:  # a board unplugged, a pty whose emulator died
+                raise BoardSilent(f"the board on {link} stopped answering: {exc}; the run was stopped "
+                                  "(a vent was tried); check the board's power and cable") from None
+            if watch is not None:
+                watch.check()
 
         def outputs() -> Actuators:
             duty = tm.motor_duty_pct if motor else tm.duty_pct  # signed %: + inlet / forward
@@ -152,6 +178,8 @@ class WallClock(Clock):
         def exchange(k: int, t: float) -> None:
             if self.t0 is None:
                 self.t0 = now() - (t - dt)  # tick k ends at t0 + t
+                if watch is not None:
+                    watch.start()
             late = now() - (self.t0 + t - dt)
             if late > dt:
                 self.late_ticks += 1
@@ -160,7 +188,7 @@ class WallClock(Clock):
             s = sensors(t)
             if s is not None:
                 send_sensor_frames(fw, k, s)
-            drain()
+            read_board()
             apply(outputs())
             step(dt)
             wait = self.t0 + t - now()

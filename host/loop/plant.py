@@ -30,7 +30,8 @@ from typing import NamedTuple, Sequence
 
 from host.errors import SoftLoopError
 
-__all__ = ["Sensors", "Actuators", "Measurement", "Plant", "SimPlant", "make_simulator", "quiet_c_output"]
+__all__ = ["Sensors", "Actuators", "Measurement", "Plant", "SimPlant", "RobotPlant", "make_simulator",
+           "quiet_c_output"]
 
 
 class Sensors(NamedTuple):
@@ -253,3 +254,92 @@ class SimPlant(Plant):
 
     def tip_position(self):
         return self.sim.tip_position()
+
+
+class RobotPlant(Plant):
+    """A real robot as the plant (not steppable: a :class:`~host.loop.clock.WallClock` session).
+
+    Parameters
+    ----------
+    cfg : the robot config (its channels, tick and mocap rate)
+    source : the :class:`~host.sense.source.MeasurementSource` its measurements come from (a
+        motion-capture system, a camera tracker, or ``wire:PATH``: the simulated robot of
+        ``softloop robot-sim``); the plant closes it
+
+    Its sensors are wired to the board, which reads them on its own clock (:meth:`sensors` is
+    None), the board drives its valves (:meth:`apply` records the outputs the firmware reported,
+    nothing else), time passes by itself (:meth:`step` returns at once), and
+    :meth:`measurements` turns the fresh samples of ``source.poll()`` into
+    :class:`Measurement`\\ s (the source never returns a stale or repeated sample). There is
+    no true tip: scoring is on the measured one.
+
+    :meth:`stream_stats` is the jitter of the measurement stream the host forwarded to the
+    firmware: intervals between samples (capture stamps and forwarding times) and their latency
+    (forwarded less captured).
+    """
+
+    steppable = False
+
+    def __init__(self, cfg, source):
+        self.cfg = cfg
+        self.source = source
+        self.actuator = getattr(cfg.robot, "actuator", "pneumatic")
+        self.n = len(cfg.rods) if self.actuator == "motor" else len(cfg.chambers)
+        self.dt = float(cfg.sim.dt_s)
+        self.applied: Actuators | None = None
+        self._t0 = None   # host monotonic time of the session's t = 0
+        self._cap: list = []    # capture stamps (host monotonic s) of the samples forwarded
+        self._fwd: list = []    # when each was handed to the session (host monotonic s)
+
+    def reset(self) -> None:
+        self.source.poll()  # forget what arrived meanwhile
+        self._cap.clear()
+        self._fwd.clear()
+
+    def sensors(self, t: float) -> None:
+        return None
+
+    def apply(self, actuators: Actuators) -> None:
+        self.applied = actuators
+
+    def step(self, dt: float) -> None:
+        return None
+
+    def measurements(self, t: float) -> Sequence[Measurement]:
+        import time
+
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now - t
+        samples = self.source.poll(now)
+        if not samples:
+            return ()
+        kind = getattr(self.source, "kind", "mocap")
+        out = []
+        for smp in samples:
+            self._cap.append(smp.t_capture)
+            self._fwd.append(now)
+            out.append(Measurement(kind, smp.t_capture - self._t0, tuple(smp.value)))
+        return out
+
+    def stream_stats(self) -> dict:
+        """Jitter and latency of the measurements forwarded so far (s), with the source's stats."""
+        import math
+
+        def spread(xs):
+            if not xs:
+                return {"mean_s": None, "std_s": None, "max_s": None}
+            m = sum(xs) / len(xs)
+            return {"mean_s": m, "std_s": math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs)), "max_s": max(xs)}
+
+        cap, fwd = self._cap, self._fwd
+        return {"samples": len(cap),
+                "capture_interval": spread([b - a for a, b in zip(cap, cap[1:])]),
+                "forward_interval": spread([b - a for a, b in zip(fwd, fwd[1:])]),
+                "latency": spread([f - c for c, f in zip(cap, fwd)]),
+                "source": self.source.stats()}
+
+    def close(self) -> None:
+        src, self.source = self.source, None
+        if src is not None:
+            src.close()

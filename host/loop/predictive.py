@@ -126,13 +126,18 @@ def _summary(err: list) -> dict:
 
 def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_s: float | None = None,
                  period_s: float = 100.0, seed: int = 0, baseline: bool = True, progress: bool = False,
-                 out: Path | None = None, fw_binary=None, can_log=None) -> dict:
+                 out: Path | None = None, fw_binary=None, can_log=None, sensor=None, baud=None,
+                 target=None) -> dict:
     """Predictive run (+ the open-loop baseline) on ``robot``; returns the metrics dict.
 
     header_path: the model header the image was flashed with; model_meta: the artifact's meta
     (its ``workspace`` gives the reference and the feed-forward; its ``hash`` must equal the
     header's and the firmware's; an artifact without a hash is refused). ``can_log``: the
     predictive run's CAN trace (path; the baseline's beside it, ``<stem>-baseline<suffix>``).
+    ``sensor``, ``baud``: a real robot (:class:`~host.loop.runner.RunConfig`'s: a board on
+    ``link``, the tip measured by the sensor, scored on that measurement). ``target``: a board
+    image in the loop (``qemu-stm32f405``: the HIL image of ``build/stm32f405-<hash>/``; None or
+    ``fw_emu``: fw_emu).
     """
     from host.target.flash import default_build_dir, read_header
     from host.control.reference import SineReference
@@ -148,10 +153,19 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
     if not ws:
         raise SoftLoopError("the model artifact has no workspace description (a one-input arm with x and z "
                             "outputs, trained with this version of softloop train): no sine reference for it")
-    exe = Path(fw_binary) if fw_binary else default_build_dir("emu", hdr) / "fw_emu"
-    if not exe.is_file():
-        raise SoftLoopError(f"no firmware image for model {summ['hash']} at {exe}: run "
-                            f"`softloop flash --target emu --header {header_path}` first")
+    board = target not in (None, "fw_emu")
+    if board:
+        from host.target.pil import default_image
+
+        exe = Path(fw_binary) if fw_binary else default_image(target, header_path)  # refuses a DeePC header for the AVR
+        if not exe.is_file():
+            raise SoftLoopError(f"no {target} image for model {summ['hash']} at {exe}: run "
+                                f"`softloop flash --target {target.split('-', 1)[1]} --header {header_path}` first")
+    else:
+        exe = Path(fw_binary) if fw_binary else default_build_dir("emu", hdr) / "fw_emu"
+        if sensor is None and not exe.is_file():  # a real robot's board holds its own image
+            raise SoftLoopError(f"no firmware image for model {summ['hash']} at {exe}: run "
+                                f"`softloop flash --target emu --header {header_path}` first")
     cfg = load_robot(robot)
     ref = SineReference(ws, period_s=period_s)
     dims = summ.get("dims", {})
@@ -194,7 +208,8 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
         return pressures(ref.feedforward(max(0.0, t - t0)))
 
     rc = RunConfig(robot=robot, link=link, duration_s=duration_s, program=hold, program_label="deepc-sine",
-                   seed=seed, progress=progress, fw_binary=str(exe), driver=drv, can_log=can_log)
+                   seed=seed, progress=progress, fw_binary=str(exe), driver=drv, can_log=can_log,
+                   sensor=sensor, baud=baud, target=target)
     base_log = None
     if can_log is not None:
         can_log = Path(can_log)
@@ -217,11 +232,15 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
          "final_state": tm.state, "faults": tm.faults, "cap_exceeded_samples": res.metrics["cap_exceeded_samples"],
          "frames_dropped": res.metrics["frames_dropped"], "real_time_factor": res.metrics["real_time_factor"],
          "wall_s": res.metrics["wall_s"], "seed": seed}
+    for k in ("live", "scored_on", "late_ticks", "max_late_s", "telemetry", "measurement_stream"):
+        if k in res.metrics:  # a real robot's run (sensor): the live runtime's counts
+            m[k] = res.metrics[k]
     logs = {"predictive": res.log}
     if baseline:
         rb = run_hil(RunConfig(robot=robot, link=link, duration_s=duration_s, program=feedforward,
                                program_label="open-loop feed-forward", seed=seed, progress=progress,
-                               can_log=base_log))
+                               can_log=base_log, sensor=sensor, baud=baud, target=target,
+                               fw_binary=str(exe) if board else None))
         eb = _errors_mm(rb.log, ref, t0, t_from, (xi, zi))
         m["baseline"] = {"controller": "pressure PID on the open-loop feed-forward u_ff(t) = g(z_ref(t))",
                          **_summary(eb), "final_state": rb.telemetry.state,

@@ -12,10 +12,20 @@ each 1 kHz tick k:
 4. the simulator steps pneumatics and physics by one tick with those valve timings
 
 No wall-clock time enters the loop, so a run is reproducible for a given seed.
+
+A real robot (``RunConfig.sensor``; ``softloop run --link serial:PATH --sensor SPEC``): no
+simulator. The board ticks on its own clock and reads its own sensors, the host runs a
+:class:`~host.loop.clock.WallClock` session on a :class:`~host.loop.plant.RobotPlant` whose
+measurements come from the sensor (``host.sense.source.open_sensor``: motion capture, a camera,
+or ``wire:PATH``, the simulated robot of ``softloop robot-sim``). The log's channel values are
+then the board's own readings (its telemetry), the tip is the measured one (there is no true
+tip: scoring is on the measurement), and the metrics add the live runtime's counts: late host
+ticks, late or missing telemetry per kind, and the jitter and latency of the measurement stream.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -64,6 +74,10 @@ class RunConfig:
     driver: object | None = None  # host.loop.predictive.PredictiveDriver: the PREDICTIVE-mode schedule
     can_log: str | None = None  # a CAN trace of every frame both ways (.asc / .blf / .log), simulated time stamps
     clock: object | None = None  # host.loop.clock.LockstepClock (default) or WallClock
+    sensor: str | None = None  # a real robot: the measurement source's spec (no simulator; a WallClock)
+    baud: int | None = None  # a real robot on serial:PATH: the line rate
+    probe_timeout_s: float = 2.0  # a real robot: wait this long for the board's first valid frame
+    target: str | None = None  # None / "fw_emu", or a board's HIL image in its emulator (host.target.pil.PIL_TARGETS)
 
 
 @dataclass
@@ -92,7 +106,18 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
     if rc.images and getattr(cfg, "camera", None) is None:
         raise SoftLoopError(f"{cfg.robot.name} has no camera: it cannot record images")
     schedule = EventSchedule(rc.events, cfg.sim.dt_s)  # a bad event is refused before the run
-    if rc.sim_factory is not None:
+    live = rc.sensor is not None
+    clock = rc.clock
+    if live:
+        if rc.images or rc.sim_factory is not None:
+            raise SoftLoopError("a real robot (--sensor) has no simulator: no camera images or simulator to record")
+        from host.loop.clock import WallClock
+        from host.loop.plant import RobotPlant
+
+        check_link(rc.link)
+        clock = clock if clock is not None else WallClock()
+        plant = RobotPlant(cfg, open_sensor(rc.sensor, cfg))  # before the board is touched
+    elif rc.sim_factory is not None:
         def plant(c):
             return SimPlant(c, seed=rc.seed, sim=rc.sim_factory(c, rc.seed))
     else:
@@ -111,9 +136,16 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
     driver = rc.driver
     s = None
     try:
+        check = driver.check_firmware if driver is not None else None
+        if live:
+            check = board_check(rc.link, rc.baud, rc.probe_timeout_s, check)
         s = Session(rc.robot, rc.link, seed=rc.seed, camera=rc.images, fw_binary=rc.fw_binary, plant=plant,
-                    clock=rc.clock, can_log=rc.can_log, spin_s=None, setpoints=program(0.0),
-                    check_firmware=driver.check_firmware if driver is not None else None)
+                    clock=clock, can_log=rc.can_log, spin_s=None, setpoints=program(0.0),
+                    check_firmware=check, baud=rc.baud, target=rc.target)
+        if s.watch is not None and driver is not None:
+            s.watch.expect("SOLVER_STATUS", driver.dt_model)  # one per model step while PREDICTIVE
+        if live and driver is not None:
+            first_measurement_follows_mode(s, driver)
         return _program(rc, cfg, s, program, schedule, log_every)
     except FirmwareRebooted:
         # the board is back on its default parameters: no set-point reaches it any more
@@ -123,20 +155,42 @@ def run_hil(rc: RunConfig, log_every: int = 1) -> RunResult:
         raise
     finally:
         if s is not None:
+            if live:
+                s.vent()  # a real robot is left venting, not holding the run's last set-points
             s.close()
+        elif live and isinstance(plant, RobotPlant):
+            plant.close()  # the session never took it
 
 
 def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, log_every: int) -> RunResult:
     """The run: set-points from ``program`` (or a predictive driver), ``schedule``'s events, a
     log row every ``log_every`` ticks, samples at ``rc.sample_hz``; then the metrics."""
-    sim = s.plant.sim
+    sim = s.sim  # None: a real robot (its measured tip and its board's readings instead)
     fw = s.fw
     n = s.n
     dt = s.dt
     n_ticks = int(round(rc.duration_s / dt))
-    tip = sim.tip_position()
-    chain = len(tip) == 3  # a chain robot's tip (x, y, z); the planar arm's stays (x, z)
     motor = s.motor
+    nan = float("nan")
+    n_out = len(cfg.robot.outputs)
+    if sim is not None:
+        tip = sim.tip_position()
+        chain = len(tip) == 3  # a chain robot's tip (x, y, z); the planar arm's stays (x, z)
+        tip_now = sim.tip_position
+        pressures = sim.pressures_pa
+    else:
+        chain = isinstance(cfg, ChainRobotConfig)
+        n_tip_m = 3 if chain else 2
+
+        def tip_now():  # the measured tip: the mocap sample's values when they are the tip's
+            y = s._mocap
+            return tuple(y) if y is not None and len(y) == n_tip_m else (nan,) * n_tip_m
+
+        tip = tip_now()
+        fw_chan = fw.tm.position_m if motor else fw.tm.pressure_pa
+
+        def pressures():  # the board's own readings (its telemetry, 100 Hz)
+            return [fw_chan.get(c, nan) for c in range(n)]
     mocap_every = s.mocap_every
     if motor:
         caps = [cfg.motor.travel_m] * n
@@ -144,7 +198,6 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
         caps = [ch.cap_pa for ch in cfg.chambers]
     v = "x" if motor else "p"           # channel value: rod position (m) or pressure (Pa)
     tip_axes = ("x", "y", "z") if chain else ("x", "z")
-    n_out = len(cfg.robot.outputs)
     mocap_cols = [f"mocap_{nm}" for nm in cfg.robot.outputs] if n_out <= 3 else []
 
     cols = ["t", *[f"sp_{c}" for c in range(n)], *[f"{v}_{c}" for c in range(n)],
@@ -164,7 +217,6 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
         sample_period = 1.0 / rc.sample_hz
         n_sample = 1
         next_sample = sample_period - 0.5 * dt
-    nan = float("nan")
     fw_vals = ((nan,) * n, (0.0,) * n, -1)
     cap_exceeded = 0
     bar = None
@@ -176,7 +228,6 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
 
     sp = s.setpoints
     tm = fw.tm
-    pressures = sim.pressures_pa
     driver = rc.driver
     state_code = STATE_CODES
 
@@ -194,7 +245,7 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
                 s.send_setpoints = True
                 sp = s.setpoints = program(t)
         if k % mocap_every == 0:
-            tip = sim.tip_position()
+            tip = tip_now()
 
     def after(k, t):
         nonlocal cap_exceeded, fw_vals, next_sample, n_sample
@@ -213,7 +264,9 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
         if t >= next_sample:
             n_sample += 1
             next_sample = n_sample * sample_period - 0.5 * dt
-            if chain:
+            if sim is None:
+                samples.append((t, list(sp), list(s._mocap or ()), [], []))
+            elif chain:
                 samples.append((t, list(sp), sim.mocap(), sim.state(), []))
                 if rc.images:
                     images.append(sim.render())
@@ -291,10 +344,12 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
         "fw_heartbeats": tm.heartbeats,
         "fw_heartbeat_gaps": tm.heartbeat_gaps,
     })
-    if chain and hasattr(sim, "base_position") and not cfg.base.fixed:
+    if sim is None:
+        metrics.update(live_metrics(s))
+    if chain and sim is not None and hasattr(sim, "base_position") and not cfg.base.fixed:
         metrics["base_displacement_m"] = [b - a for a, b in zip(cfg.base.position_m, sim.base_position())]
     result = RunResult(metrics=metrics, log=log, telemetry=tm, samples=samples, images=images, inputs=inputs,
-                       state_names=sim.state_names() if chain else [])
+                       state_names=sim.state_names() if chain and sim is not None else [])
     if unstable is not None:
         metrics["aborted"] = str(unstable)
         metrics["duration_s"] = log["t"][-1] if log["t"] else 0.0
@@ -303,13 +358,155 @@ def _program(rc: RunConfig, cfg, s: Session, program, schedule: EventSchedule, l
     return result
 
 
+def check_link(link: str) -> None:
+    """A real robot's link: a device (serial:PATH, can:...), and a serial device that exists."""
+    import os
+
+    from host.errors import LinkError
+    from host.protocol.bus import parse_link
+
+    spec = parse_link(link)
+    if spec.emulated:
+        raise SoftLoopError(f"--sensor runs a real robot: give its board's link (serial:PATH or can:INTERFACE:CHANNEL), "
+                            f"not {link} (which starts fw_emu against the simulator)")
+    if spec.transport in ("serial", "slcan") and not os.path.exists(spec.target):
+        raise LinkError(f"no board at {spec.target}: the device does not exist (is the board plugged in? "
+                        "`ls /dev/ttyACM* /dev/ttyUSB*` lists the serial devices)")
+
+
+def board_check(link: str, baud, timeout_s: float, then=None):
+    """The ``check_firmware`` of a real robot's session: a valid frame from the board within
+    ``timeout_s`` (else the baud rate or the cable is wrong), then ``then(fw)`` (a predictive
+    run's model check, its message made a board's); the board is sent a vent when a check fails
+    after it answered."""
+    from host.errors import LinkError
+
+    def check(fw) -> None:
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        fw.heartbeat()  # the first heartbeat makes a firmware send MODEL_INFO too
+        while fw.tm.heartbeats == 0 and not fw.tm.model and fw.tm.link_status_count == 0:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                what = f"{baud or 1_000_000} baud from {link.split(':', 1)[1]}" if link.startswith("serial:") else link
+                raise LinkError(f"no telemetry at {what}: check --baud and the cable" if link.startswith("serial:")
+                                else f"no telemetry from {what} within {timeout_s:g} s: check the bit rate and the cable")
+            fw.drain(min(left, 0.05))
+        if then is None:
+            return
+        try:
+            then(fw)
+        except LinkError as exc:
+            try:
+                fw.set_mode("vent")
+            except (LinkError, OSError):
+                pass
+            raise LinkError(f"the board on {link} {board_model_message(str(exc))}") from None
+
+    return check
+
+
+def board_model_message(msg: str) -> str:
+    """A predictive run's model check, said of a board (flash it with the model's image)."""
+    fix = ("build and flash the board's image with the model's header: softloop flash --target stm32f405 "
+           "--header HEADER (the board was left venting)")
+    if "no MODEL_INFO" in msg:
+        return f"sent no MODEL_INFO (its image predates models, or it is not a SoftLoop board): {fix}"
+    if "no model" in msg:
+        return f"has no model built in (MODEL_INFO KIND NONE): {fix}"
+    return f"runs another model: {msg.split(': flash', 1)[0].replace('the firmware runs ', '')}: {fix}"
+
+
+def first_measurement_follows_mode(s: Session, driver) -> None:
+    """On the wall clock, the MODE_CMD PREDICTIVE is followed at once by the latest measurement.
+
+    The firmware runs predictive step 0 at its first tick after the command and wants a
+    measurement received since the command; in lockstep the tick's mocap sample follows the
+    command within the same tick, on the wall clock the next sample may come up to a mocap
+    period later (step 0 then has none, and its NaN stays in DeePC's past window until it leaves
+    it). So the newest sample (no older than the source's ``max_age_s``) is sent right after the
+    command, and the board's next tick finds it. On a byte-stream link (the framed serial link)
+    the tick's frames -- the references, the command and the measurement -- go out in one write,
+    so that the board (fw_emu reads what has arrived before it runs a tick) sees them together.
+
+    The race is the firmware's: it empties its fresh-measurement mask on entering PREDICTIVE and
+    runs step 0 at the next tick, so on a UART the measurement may still be on the wire then;
+    keeping the mask on entry (a measurement of the last model period counts) would close it."""
+    inner = driver.before_tick
+    max_age = getattr(getattr(s.plant, "source", None), "max_age_s", 0.1)
+
+    def before_tick(k, fw):
+        was = driver.active
+        if was or k != driver.k_switch:
+            inner(k, fw)
+            return
+        with _one_write(fw.bus):
+            inner(k, fw)
+            m = s.latest.get("mocap")
+            if driver.active and m is not None and s.t - m.t <= max_age:
+                fw.send_measurement(m.value)
+
+    driver.before_tick = before_tick
+
+
+@contextlib.contextmanager
+def _one_write(bus):
+    """The frames a byte-stream bus sends meanwhile, written at once at the end (a bus without
+    ``send_raw``, CAN: sent as they come)."""
+    raw = getattr(bus, "send_raw", None)
+    if raw is None:
+        yield
+        return
+    own = "send_raw" in vars(bus)
+    chunks: list = []
+    bus.send_raw = chunks.append
+    try:
+        yield
+    finally:
+        if own:
+            bus.send_raw = raw
+        else:
+            del bus.send_raw  # the class's own again
+        if chunks:
+            raw(b"".join(chunks))
+
+
+def open_sensor(spec: str, cfg):
+    """:func:`host.sense.source.open_sensor` (mocap:..., camera:..., wire:PATH)."""
+    from host.sense.source import open_sensor as _open
+
+    return _open(spec, cfg)
+
+
+def live_metrics(s: Session) -> dict:
+    """A real robot's run: the live runtime's counts (late host ticks, late / missing telemetry,
+    the measurement stream's jitter and latency) and what the scoring is on."""
+    clock = s.clock
+    out = {"live": True, "scored_on": "the measured tip (the sensor's samples): a real robot has no true tip",
+           "channel_values_from": "the board's telemetry (its own sensors)",
+           "late_ticks": getattr(clock, "late_ticks", None), "max_late_s": getattr(clock, "max_late_s", None)}
+    if s.watch is not None:
+        out["telemetry"] = s.watch.report()
+    stats = getattr(s.plant, "stream_stats", None)
+    if stats is not None:
+        out["measurement_stream"] = stats()
+    return out
+
+
 def _moving_mean(x: list, w: int) -> list:
-    out, acc = [], 0.0
+    """Trailing mean over ``w`` samples; a value that is not finite (a board's reading before
+    its first telemetry: NaN) is left out of its windows (a window of none: NaN)."""
+    out, acc, cnt = [], 0.0, 0
+    isfinite = math.isfinite
     for i, v in enumerate(x):
-        acc += v
-        if i >= w:
+        if isfinite(v):
+            acc += v
+            cnt += 1
+        if i >= w and isfinite(x[i - w]):
             acc -= x[i - w]
-        out.append(acc / min(i + 1, w))
+            cnt -= 1
+        out.append(acc / cnt if cnt else math.nan)
     return out
 
 

@@ -35,7 +35,7 @@ import math
 
 import can
 
-from host.errors import FirmwareRebooted, LinkError, SoftLoopError
+from host.errors import BoardSilent, FirmwareRebooted, LinkError, SoftLoopError
 from host.protocol.bus import open_bus, parse_link
 from host.protocol.codec import Codec
 from host.target.emulator import Emulator
@@ -165,6 +165,12 @@ class Session:
     setpoints : the set-points sent with the first MODE_CMD (default zeros)
     check_firmware : called with the :class:`~host.target.firmware.FirmwareLink` before the
         parameters are uploaded (a predictive run checks the firmware's model)
+    baud : the line rate of a ``serial:PATH`` link (default the serial bus's 1 Mbaud; ptys
+        ignore it)
+    target : None or ``fw_emu`` (default), or a board's HIL image in its emulator in lockstep
+        (processor in the loop, :class:`host.target.pil.PilEmulator`: ``qemu-stm32f405``,
+        ``simavr-atmega2560``) on its framed serial link, whichever emulated ``link`` is given;
+        ``fw_binary`` is then that HIL image (default ``make targets``' build)
 
     Attributes: ``cfg robot fw bus codec transport plant space n dt k t setpoints state motor
     heartbeat_on`` (False: no heartbeats, a fault test), ``send_setpoints`` (False: the firmware
@@ -173,7 +179,8 @@ class Session:
 
     def __init__(self, robot, link: str = "serial-socket", *, seed: int = 0, camera: bool = False,
                  fw_binary: str | None = None, plant=None, clock: Clock | None = None, can_log=None,
-                 spin_s: float | None = 0.0, setpoints=None, check_firmware=None):
+                 spin_s: float | None = 0.0, setpoints=None, check_firmware=None,
+                 baud: int | None = None, target: str | None = None):
         from host.hil_sim.robot_config import load_robot
 
         with quiet_c_output():
@@ -192,7 +199,20 @@ class Session:
         self._emu = self.bus = self.plant = None
         self._vented = False
         try:
-            if spec.emulated:
+            if target not in (None, "fw_emu"):
+                # processor in the loop: the board image in QEMU / simavr speaks the framed
+                # serial link on its UART (a Unix socket or a pty), whatever emulated link was named
+                from host.protocol.bus import LinkSpec
+                from host.target.pil import PilEmulator
+
+                if not spec.emulated:
+                    raise SoftLoopError(f"--target {target} starts the board image in its emulator: it takes no "
+                                        f"device link (got --link {link})")
+                self._emu = PilEmulator(target, image=fw_binary, lockstep=self.clock.lockstep)
+                spec = LinkSpec(self._emu.transport, None, True)
+                self.transport = spec.transport
+                target = self._emu.path
+            elif spec.emulated:
                 self._emu = Emulator(spec.transport, iface=spec.target, lockstep=self.clock.lockstep,
                                      binary=fw_binary)
                 target = self._emu.path if spec.transport != "socketcan" else spec.target
@@ -202,7 +222,7 @@ class Session:
             opts = _bus_options(can_log, log_clock)
             #: the CAN trace being written (None: none)
             self.can_log = opts.get("can_log")
-            self.bus = open_bus(spec.transport, target, **opts)
+            self.bus = open_bus(spec.transport, target, baudrate=baud, **opts)
             if spin_s is not None and hasattr(self.bus, "spin_s"):
                 self.bus.spin_s = float(spin_s)
             self.codec = Codec()
@@ -252,6 +272,19 @@ class Session:
             self.latest[m.kind] = m
             if m.kind == "mocap":
                 self._mocap = m.value
+        #: the live runtime's watch on the board (:mod:`host.loop.watchdog`): a wall clock only
+        self.watch = None
+        if not self.clock.lockstep:
+            import time
+
+            from host.loop.clock import MIN_BOARD_SILENT_S
+            from host.loop.watchdog import TelemetryWatch
+
+            silent = getattr(self.clock, "board_silent_s", None)
+            if silent is None:
+                silent = max(MIN_BOARD_SILENT_S, self.cfg.board.heartbeat_timeout_ms / 1000.0)
+            self.watch = TelemetryWatch(self.fw, self.motor, silent, link=self.link,
+                                        now=getattr(self.clock, "now", time.monotonic))
         self._exchange = self.clock.bind(self)
         sp = [0.0] * self.n if setpoints is None else list(setpoints)
         if len(sp) != self.n:
@@ -310,6 +343,13 @@ class Session:
         except FirmwareRebooted:
             self.vent_after_reboot()
             raise
+        except BoardSilent:
+            self.vent()
+            raise
+        except BaseException:
+            if not self.clock.lockstep:
+                self.vent()  # a run on the wall clock (a real robot) stopped: leave the board venting
+            raise
 
     def finish(self, before=None, measurements: bool = False, max_ticks: int = LINK_STATUS_WAIT_TICKS) -> int:
         """Tick on (heartbeats, no set-points, not timed or logged) until the firmware's next
@@ -325,6 +365,13 @@ class Session:
             self.vent_after_reboot()
             raise
         return self.k - k0
+
+    def vent(self) -> None:
+        """MODE_CMD VENT, best effort (a board that went silent or whose link failed)."""
+        try:
+            self.fw.set_mode("vent")
+        except (LinkError, OSError, can.CanError):
+            pass
 
     def vent_after_reboot(self) -> None:
         """The firmware rebooted: it is back on its default parameters, so nothing but a vent is

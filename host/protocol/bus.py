@@ -87,7 +87,7 @@ def socketcan_available(iface: str) -> bool:
     return os.path.exists(f"/sys/class/net/{iface}")
 
 
-def open_bus(transport: str, target: str, *, can_log=None, clock=None) -> can.BusABC:
+def open_bus(transport: str, target: str, *, can_log=None, clock=None, baudrate: int | None = None) -> can.BusABC:
     """Open a python-can Bus for ``transport`` on ``target``; LinkError if it cannot.
 
     Parameters
@@ -100,6 +100,9 @@ def open_bus(transport: str, target: str, *, can_log=None, clock=None) -> can.Bu
         is the trace. None (default): nothing recorded, the bus is left as it is.
     clock : callable, optional
         Seconds for the trace's timestamps (simulated time in lockstep); default the wall clock.
+    baudrate : int, optional
+        The line rate of a ``serial`` link (default the framed serial bus's 1,000,000; a pty
+        ignores it); refused for the other transports.
 
     Raises
     ------
@@ -112,7 +115,9 @@ def open_bus(transport: str, target: str, *, can_log=None, clock=None) -> can.Bu
         from host.protocol.trace import check_path
 
         check_path(can_log)  # before any device is opened
-    bus = _open(transport, target)
+    if baudrate is not None and transport != "serial":
+        raise LinkError(f"a baud rate is a serial link's (serial:PATH), not {transport}'s")
+    bus = _open(transport, target, baudrate)
     if can_log is None:
         return bus
     from host.protocol.trace import CanTrace, attach
@@ -125,11 +130,11 @@ def open_bus(transport: str, target: str, *, can_log=None, clock=None) -> can.Bu
     return attach(bus, trace)
 
 
-def _open(transport: str, target: str) -> can.BusABC:
+def _open(transport: str, target: str, baudrate: int | None = None) -> can.BusABC:
     if transport == "serial":
         from host.protocol.serial_bus import FramedSerialBus
 
-        return FramedSerialBus(target)
+        return FramedSerialBus(target) if baudrate is None else FramedSerialBus(target, baudrate=int(baudrate))
     if transport == "serial-socket":
         from host.protocol.serial_bus import FramedSerialBus
 

@@ -458,6 +458,8 @@ def _flash_in(target: str, hdr: ModelHeader, bdir: Path) -> dict:
         return out
     name = f"softloop_{target}"
     _build(bdir, name, f"building the {target} image in {bdir}")
+    # the same image for the loop (softloop run --target qemu-stm32f405 | simavr-atmega2560)
+    _build(bdir, f"{name}_hil", f"building the {target} HIL image in {bdir}")
     report = _build(bdir, "size", f"size report of {name}")
     report = "\n".join(ln for ln in report.splitlines() if not ln.startswith("["))
     image = bdir / (f"{name}.hex" if target == "atmega2560" else f"{name}.elf")
