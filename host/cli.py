@@ -121,7 +121,7 @@ def cmd_demo(args) -> int:
     from host.loop.pil_check import pil_demo_lines
 
     print("\nprocessor in the loop: the board images in their emulators against fw_emu, in lockstep", flush=True)
-    for line in pil_demo_lines(out):
+    for line in pil_demo_lines(out, pressure_s=args.duration):
         print(line, flush=True)
     print(f"demo done: {out / 'pressure'} (pressure run), {runs['paper'][1]} and {runs['offset_free'][1]} "
           f"(DeePC tracking, plots and metrics)")
@@ -144,7 +144,7 @@ def demo_summary(runs: dict) -> str:
         else:  # the warm-up steps (the past window filling) are not solves
             c = pm["solver_status_counts"]
             solved = f"{c.get('SOLVED', 0)} of {pm['predictive_steps'] - c.get('WARMUP', 0)}"
-        lines.append(f"  {label:<40} {m['mean_tracking_error_mm']:8.2f} {m['max_tracking_error_mm']:8.2f}  {solved}")
+        lines.append(f"  {label:<40} {m['mean_tracking_error_mm']:8.2f} {m['max_tracking_error_mm']:8.2f}  {solved}".rstrip())
     return "\n".join(lines)
 
 
