@@ -122,6 +122,8 @@ endif()
 # --- host HAL and the emulator ---
 file(GLOB SL_HAL_HOST_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/src/hal/host/*.c")
 list(FILTER SL_HAL_HOST_SOURCES EXCLUDE REGEX ".*/main_emu\\.c$")
+# the valves' PWM timer model, shared with the HIL board images (cmake/targets.cmake)
+list(APPEND SL_HAL_HOST_SOURCES "${CMAKE_CURRENT_SOURCE_DIR}/src/hal/hil/hil_pwm.c")
 if(SL_HAL_HOST_SOURCES)
   add_library(sl_hal_host STATIC ${SL_HAL_HOST_SOURCES})
   target_compile_definitions(sl_hal_host PRIVATE _GNU_SOURCE)

@@ -9,6 +9,7 @@
 #include "core/params.h"
 #include "core/scheduler.h"
 #include "hal/hal.h"
+#include "hal/hil/hil_pwm.h"
 #include "hal/host/hal_host.h"
 #include "hal/host/link.h"
 
@@ -74,53 +75,53 @@ TEST(Scheduler, RunsJobsAtTheirPeriodAndOffset) {
 }
 
 TEST(HostPwm, OpenTimePerTickFollowsTheLatchedDuty) {
-    hal_host_pwm_t t;
-    hal_host_pwm_init(&t);  // 10 ms period
+    sl_pwm_t t;
+    sl_pwm_init(&t);  // 10 ms period
     t.pending = 0.35f;
     // the duty latches at the next period start (t = 10 ms): first period stays closed
     uint32_t total = 0;
-    for (int k = 0; k < 10; ++k) total += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    for (int k = 0; k < 10; ++k) total += sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
     EXPECT_EQ(total, 0u);
     std::vector<uint16_t> on;
-    for (int k = 10; k < 20; ++k) on.push_back(hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
+    for (int k = 10; k < 20; ++k) on.push_back(sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
     EXPECT_EQ(on, (std::vector<uint16_t>{1000, 1000, 1000, 500, 0, 0, 0, 0, 0, 0}));  // 3.5 ms open
     t.pending = 1.0f;
     total = 0;
-    for (int k = 20; k < 30; ++k) total += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    for (int k = 20; k < 30; ++k) total += sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
     EXPECT_EQ(total, 10000u);
 }
 
 TEST(HostPwm, PeriodShorterThanATick) {
-    hal_host_pwm_t t;
-    hal_host_pwm_init(&t);
+    sl_pwm_t t;
+    sl_pwm_init(&t);
     t.period_us = 250u;  // four periods per tick
     t.latched = t.pending = 0.5f;
-    EXPECT_EQ(hal_host_pwm_on_us(&t, 0u, 1000u), 500u);
+    EXPECT_EQ(sl_pwm_on_us(&t, 0u, 1000u), 500u);
 }
 
 // The fail-safe override: the output goes to its level at once, in the middle of the period,
 // and the rest of the period stays there (the old model had no override: a duty written mid-period
 // waited for the next period start, 7 ms of the open inlet here).
 TEST(HostPwm, ForceOverridesTheLatchedDutyMidPeriod) {
-    hal_host_pwm_t t;
-    hal_host_pwm_init(&t);  // 10 ms period
+    sl_pwm_t t;
+    sl_pwm_init(&t);  // 10 ms period
     t.latched = t.pending = 1.0f;
     uint32_t before = 0;
-    for (int k = 0; k < 3; ++k) before += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    for (int k = 0; k < 3; ++k) before += sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
     EXPECT_EQ(before, 3000u);
-    hal_host_pwm_force(&t, 0.0f);  // 3 ms into the period
+    sl_pwm_force(&t, 0.0f);  // 3 ms into the period
     uint32_t after = 0;
-    for (int k = 3; k < 30; ++k) after += hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
+    for (int k = 3; k < 30; ++k) after += sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u);
     EXPECT_EQ(after, 0u);  // shut for the rest of this period and every later one
     // a new duty returns to PWM from the next period start (30 ms)
     t.pending = 0.5f;
     std::vector<uint16_t> on;
-    for (int k = 30; k < 40; ++k) on.push_back(hal_host_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
+    for (int k = 30; k < 40; ++k) on.push_back(sl_pwm_on_us(&t, (uint64_t)k * 1000u, 1000u));
     EXPECT_EQ(on, (std::vector<uint16_t>{1000, 1000, 1000, 1000, 1000, 0, 0, 0, 0, 0}));
     // forced open in the closed half of a period: open at once
-    EXPECT_EQ(hal_host_pwm_on_us(&t, 44000u, 1000u), 1000u);  // period 40..50 ms at duty 0.5
-    hal_host_pwm_force(&t, 1.0f);
-    EXPECT_EQ(hal_host_pwm_on_us(&t, 45000u, 1000u), 1000u);  // 0 without the override
+    EXPECT_EQ(sl_pwm_on_us(&t, 44000u, 1000u), 1000u);  // period 40..50 ms at duty 0.5
+    sl_pwm_force(&t, 1.0f);
+    EXPECT_EQ(sl_pwm_on_us(&t, 45000u, 1000u), 1000u);  // 0 without the override
 }
 
 TEST(HostHal, BootIdIsNeverZeroNorTheSameTwiceInARow) {

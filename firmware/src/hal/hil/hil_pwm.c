@@ -1,6 +1,4 @@
-/* The PWM timer model of the HIL board images (hil_pwm.h): hal/host/hal_host.c's model, line
- * for line (hal_host_pwm_on_us, set_timer, hal_valves_set / force_safe / tick_begin), so that a
- * board image in the loop reports what fw_emu reports. Change both together. */
+/* The PWM timer model of the emulated boards (hil_pwm.h): fw_emu's HAL and the HIL board images. */
 #include "hil_pwm.h"
 
 #include <math.h>
@@ -8,21 +6,14 @@
 
 #include "../../core/sl_config.h"
 
-typedef struct {
-    uint64_t period_start_us;
-    uint32_t period_us;
-    float latched;  /* duty of the current period */
-    float pending;  /* duty written by the firmware, latched at the next period start */
-} pwm_t;
-
-static pwm_t g_inlet[SL_MAX_CHAMBERS];
-static pwm_t g_exhaust[SL_MAX_CHAMBERS];
+static sl_pwm_t g_inlet[SL_MAX_CHAMBERS];
+static sl_pwm_t g_exhaust[SL_MAX_CHAMBERS];
 static uint16_t g_on_in[SL_MAX_CHAMBERS];
 static uint16_t g_on_ex[SL_MAX_CHAMBERS];
 static uint64_t g_tick_start_us;
 static bool g_ready;
 
-static void pwm_init(pwm_t *t)
+void sl_pwm_init(sl_pwm_t *t)
 {
     t->period_start_us = 0u;
     t->period_us = 10000u;
@@ -30,7 +21,7 @@ static void pwm_init(pwm_t *t)
     t->pending = 0.0f;
 }
 
-static uint16_t pwm_on_us(pwm_t *t, uint64_t t_us, uint32_t dt_us)
+uint16_t sl_pwm_on_us(sl_pwm_t *t, uint64_t t_us, uint32_t dt_us)
 {
     const uint64_t end = t_us + dt_us;
     uint64_t on = 0u;
@@ -57,21 +48,29 @@ static uint16_t pwm_on_us(pwm_t *t, uint64_t t_us, uint32_t dt_us)
     return (uint16_t)(on > dt_us ? dt_us : on);
 }
 
+void sl_pwm_force(sl_pwm_t *t, float level)
+{
+    /* the output changes now: the running period goes on at this level, and so do the next
+     * ones until the firmware writes another duty */
+    t->latched = level;
+    t->pending = level;
+}
+
 void sl_hil_pwm_tick_begin(uint32_t tick)
 {
     const uint64_t start_us = (uint64_t)(tick - 1u) * SL_TICK_US;
     /* first tick, or the firmware restarted its clock (fw_init again): restart the timers */
     if (!g_ready || start_us < g_tick_start_us) {
         for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
-            pwm_init(&g_inlet[c]);
-            pwm_init(&g_exhaust[c]);
+            sl_pwm_init(&g_inlet[c]);
+            sl_pwm_init(&g_exhaust[c]);
         }
         g_ready = true;
     }
     g_tick_start_us = start_us;
 }
 
-static void set_timer(pwm_t *t, float duty, uint32_t period_us)
+static void set_timer(sl_pwm_t *t, float duty, uint32_t period_us)
 {
     if (!(duty >= 0.0f)) duty = 0.0f; /* NaN-safe */
     if (duty > 1.0f) duty = 1.0f;
@@ -96,8 +95,8 @@ void sl_hil_pwm_set(uint8_t chamber, float inlet_duty, float exhaust_duty, float
     if (period_us == 0u) period_us = SL_TICK_US;
     set_timer(&g_inlet[chamber], inlet_duty, period_us);
     set_timer(&g_exhaust[chamber], exhaust_duty, period_us);
-    g_on_in[chamber] = pwm_on_us(&g_inlet[chamber], g_tick_start_us, SL_TICK_US);
-    g_on_ex[chamber] = pwm_on_us(&g_exhaust[chamber], g_tick_start_us, SL_TICK_US);
+    g_on_in[chamber] = sl_pwm_on_us(&g_inlet[chamber], g_tick_start_us, SL_TICK_US);
+    g_on_ex[chamber] = sl_pwm_on_us(&g_exhaust[chamber], g_tick_start_us, SL_TICK_US);
 }
 
 void sl_hil_pwm_force_safe(uint8_t chamber, bool exhaust_open)
@@ -108,13 +107,8 @@ void sl_hil_pwm_force_safe(uint8_t chamber, bool exhaust_open)
     if (!g_ready) {
         sl_hil_pwm_tick_begin(1u);
     }
-    const float level = exhaust_open ? 1.0f : 0.0f;
-    /* the output changes now: the running period goes on at this level, and so do the next
-     * ones until the firmware writes another duty */
-    g_inlet[chamber].latched = 0.0f;
-    g_inlet[chamber].pending = 0.0f;
-    g_exhaust[chamber].latched = level;
-    g_exhaust[chamber].pending = level;
+    sl_pwm_force(&g_inlet[chamber], 0.0f);
+    sl_pwm_force(&g_exhaust[chamber], exhaust_open ? 1.0f : 0.0f);
     /* the firmware forces in its tick's checks, right after reading the sensors: the whole
      * tick is reported at the forced levels */
     g_on_in[chamber] = 0u;

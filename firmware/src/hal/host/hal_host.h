@@ -20,20 +20,7 @@ void hal_host_set_adc(uint8_t chamber, uint16_t counts);
  * 0 at start). ok = 0 makes the channel read as not wired (SL_ERR_IO). */
 void hal_host_set_encoder(uint8_t channel, int32_t counts, int ok);
 
-/* Host PWM timer model: edge-aligned PWM, a new duty is latched at the start of each period,
- * the valve is open for the first duty*period of the period. Returns the open time, in
- * microseconds, within the window [t_us, t_us + dt_us). Exposed for the unit tests. */
-typedef struct {
-    uint64_t period_start_us;
-    uint32_t period_us;
-    float latched;  /* duty of the current period */
-    float pending;  /* duty written by the firmware, latched at the next period start */
-} hal_host_pwm_t;
-void hal_host_pwm_init(hal_host_pwm_t *t);
-/* The fail-safe override (hal_valves_force_safe): the output goes to level (0 or 1) at once,
- * mid-period, and stays there until another duty is written and latched. */
-void hal_host_pwm_force(hal_host_pwm_t *t, float level);
-uint16_t hal_host_pwm_on_us(hal_host_pwm_t *t, uint64_t t_us, uint32_t dt_us);
+/* The valves' PWM timer model is hal/hil/hil_pwm.h (sl_pwm_*, shared with the HIL board images). */
 
 #ifdef __cplusplus
 }
