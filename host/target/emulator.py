@@ -28,6 +28,26 @@ def find_fw_emu() -> Path:
     return path
 
 
+def read_first_line(stream, timeout: float) -> str | None:
+    """The first line a started process prints on ``stream`` (its stdout pipe), stripped; None
+    when it closes the stream first (it exited); TimeoutError when no whole line comes within
+    ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    buf = b""
+    fd = stream.fileno()
+    while b"\n" not in buf:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError
+        r, _, _ = select.select([fd], [], [], remaining)
+        if r:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                return None
+            buf += chunk
+    return buf.split(b"\n", 1)[0].decode().strip()
+
+
 class Emulator:
     """A running fw_emu process.
 
@@ -63,23 +83,16 @@ class Emulator:
         self.path = self._first_line(start_timeout)
 
     def _first_line(self, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        buf = b""
-        fd = self.proc.stdout.fileno()
-        while b"\n" not in buf:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                self.stop()
-                raise EmulatorError(f"fw_emu printed nothing within {timeout:.0f} s: {' '.join(self.argv)}")
-            r, _, _ = select.select([fd], [], [], remaining)
-            if r:
-                chunk = os.read(fd, 4096)
-                if not chunk:
-                    err = self.proc.stderr.read().decode(errors="replace").strip()
-                    self.proc.wait()
-                    raise EmulatorError(f"fw_emu exited ({self.proc.returncode}): {err}")
-                buf += chunk
-        return buf.split(b"\n", 1)[0].decode().strip()
+        try:
+            line = read_first_line(self.proc.stdout, timeout)
+        except TimeoutError:
+            self.stop()
+            raise EmulatorError(f"fw_emu printed nothing within {timeout:.0f} s: {' '.join(self.argv)}") from None
+        if line is None:
+            err = self.proc.stderr.read().decode(errors="replace").strip()
+            self.proc.wait()
+            raise EmulatorError(f"fw_emu exited ({self.proc.returncode}): {err}")
+        return line
 
     def alive(self) -> bool:
         return self.proc.poll() is None

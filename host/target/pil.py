@@ -25,7 +25,6 @@ same host code drives them as fw_emu (:class:`host.loop.session.Session`).
 from __future__ import annotations
 
 import os
-import select
 import shutil
 import subprocess
 import sys
@@ -34,6 +33,7 @@ import time
 from pathlib import Path
 
 from host.errors import EmulatorError
+from host.target.emulator import read_first_line
 from host.protocol.dbc import REPO_ROOT
 
 __all__ = ["PIL_TARGETS", "TARGET_CHOICES", "BOARD_OF", "PilEmulator", "default_image", "find_harness",
@@ -236,21 +236,14 @@ class PilEmulator:
         return sock
 
     def _first_line(self, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        buf = b""
-        fd = self.proc.stdout.fileno()
-        while b"\n" not in buf:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                self.stop()
-                raise EmulatorError(f"{self.target}: no pty within {timeout:.0f} s: {' '.join(self.argv)}")
-            r, _, _ = select.select([fd], [], [], remaining)
-            if r:
-                chunk = os.read(fd, 4096)
-                if not chunk:
-                    raise self._died()
-                buf += chunk
-        return buf.split(b"\n", 1)[0].decode().strip()
+        try:
+            line = read_first_line(self.proc.stdout, timeout)
+        except TimeoutError:
+            self.stop()
+            raise EmulatorError(f"{self.target}: no pty within {timeout:.0f} s: {' '.join(self.argv)}") from None
+        if line is None:
+            raise self._died()
+        return line
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
