@@ -228,7 +228,7 @@ def test_two_builds_of_one_build_dir_run_one_after_the_other(tmp_path):
     order = []
 
     def build(i):
-        with fl._build_lock(tmp_path / "emu-0000abcd"):
+        with fl.build_lock(tmp_path / "emu-0000abcd"):
             order.append(("in", i))
             time.sleep(0.2)
             order.append(("out", i))

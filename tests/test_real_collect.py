@@ -28,6 +28,9 @@ from host.learn.datasets import load_dataset
 from host.loop.collect import dataset_meta
 from host.target.emulator import find_fw_emu
 
+#: on the wall clock (fw_emu on its own timer): make test runs these alone, not beside other tests
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the planar arm with a 2 s host-silence timeout instead of its 300 ms: on a loaded shared CI
 #: machine the host (or fw_emu) can stall for longer than 300 ms, which the board rightly treats as

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from host.target.flash import build_lock
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH_TICKS = 1000
 
@@ -50,6 +52,13 @@ def build(target: str) -> Path:
     if shutil.which("cmake") is None:
         pytest.skip("cmake is not installed")
     bdir = ROOT / "build" / "test-targets" / target
+    with build_lock(bdir):  # tests/test_pil.py builds its HIL images in the same folders
+        _build_in(bdir, target, spec)
+    _built[target] = bdir
+    return bdir
+
+
+def _build_in(bdir: Path, target: str, spec: dict) -> None:
     gen = ["-G", "Ninja"] if shutil.which("ninja") else []
     cfg = subprocess.run(
         ["cmake", "-S", str(ROOT / "firmware"), "-B", str(bdir), *gen,
@@ -60,8 +69,6 @@ def build(target: str) -> Path:
     assert cfg.returncode == 0, f"configure {target} failed:\n{cfg.stdout}\n{cfg.stderr}"
     b = subprocess.run(["cmake", "--build", str(bdir)], capture_output=True, text=True)
     assert b.returncode == 0, f"build {target} failed:\n{b.stdout}\n{b.stderr}"
-    _built[target] = bdir
-    return bdir
 
 
 def size_report(bdir: Path, target: str) -> dict[str, int]:

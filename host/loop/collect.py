@@ -272,7 +272,6 @@ def collect_real(robot: str, link: str, sensor: str, duration_s: float = 30.0, t
     space = InputSpace(cfg)
     nominal = 1.0 / cfg.mocap.rate_hz
     clock = WallClock()
-    sends: list = []          # (session t, inputs) of every set-point sent during a trial
     windows: list = []        # (t_start, sends of the trial) of each trial started
     done: list = []           # Trial objects of the finished trials
     prog0, inputs_of0 = _babble_program(cfg, seed * 1000, max_fraction)

@@ -127,9 +127,6 @@ def pil_demo_lines(out_dir, targets=None, pressure_s: float = DEMO_PRESSURE_S,
     has one."""
     import os
 
-    from host.errors import EmulatorError
-    from host.target.pil import PIL_TARGETS, build_harness, build_image, find_harness, missing_tools
-
     out_dir = Path(out_dir)
     env_before = os.environ.get("SOFTLOOP_SIMAVR_PIL")
     try:

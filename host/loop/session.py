@@ -222,7 +222,9 @@ class Session:
             opts = _bus_options(can_log, log_clock)
             #: the CAN trace being written (None: none)
             self.can_log = opts.get("can_log")
-            self.bus = open_bus(spec.transport, target, baudrate=baud, **opts)
+            if baud is not None:
+                opts["baudrate"] = baud
+            self.bus = open_bus(spec.transport, target, **opts)
             if spin_s is not None and hasattr(self.bus, "spin_s"):
                 self.bus.spin_s = float(spin_s)
             self.codec = Codec()

@@ -44,7 +44,7 @@ from host.codegen.header import (KIND_CODES, ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, 
 from host.errors import SoftLoopError
 
 __all__ = ["TARGETS", "AVR_DEEPC_MSG", "FlashError", "ModelHeader", "read_header", "default_build_dir",
-           "find_avr_port", "find_stlink", "program_command", "flash", "main"]
+           "build_lock", "find_avr_port", "find_stlink", "program_command", "flash", "main"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE_DIR = REPO_ROOT / "firmware"
@@ -410,14 +410,16 @@ def flash(target: str, header: str | os.PathLike, build_dir: str | os.PathLike |
     if not bdir.is_absolute():
         bdir = Path.cwd() / bdir
     _check_build_dir(bdir)
-    with _build_lock(bdir):  # two flashes of the same model (two shells, parallel tests) build one after the other
-        return _flash_in(target, hdr, bdir)
+    with build_lock(bdir):  # two flashes of the same model (two shells, parallel tests) build one after the other
+        return _flash_in(target, hdr, bdir, log)
 
 
 @contextlib.contextmanager
-def _build_lock(bdir: Path):
-    """An exclusive lock on ``bdir`` for a build (fcntl.flock on a file beside it; released when
-    the process ends, whatever the way)."""
+def build_lock(bdir):
+    """An exclusive lock on the build folder ``bdir`` while a build configures and builds in it
+    (fcntl.flock on a file beside it; released when the process ends, whatever the way): every
+    build of SoftLoop's images holds it."""
+    bdir = Path(bdir)
     import fcntl
 
     bdir.parent.mkdir(parents=True, exist_ok=True)
@@ -429,7 +431,7 @@ def _build_lock(bdir: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _flash_in(target: str, hdr: ModelHeader, bdir: Path) -> dict:
+def _flash_in(target: str, hdr: ModelHeader, bdir: Path, log=None) -> dict:
     if target == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
         # fails by design (targets.cmake stops the configure; deepc.c #errors on the AVR): build
         # anyway, so that the refusal is the build's own, and explain it

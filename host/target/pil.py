@@ -136,19 +136,25 @@ def build_image(target: str, build_dir=None, header=None) -> Path:
         cfg.append(f"-DSL_MODEL_HEADER={hdr.path.resolve()}")
     else:
         bdir = Path(build_dir) if build_dir else REPO_ROOT / "build" / board
-    gen = ["-G", "Ninja"] if shutil.which("ninja") and not (bdir / "CMakeCache.txt").exists() else []
-    _cmake(["-S", str(REPO_ROOT / "firmware"), "-B", str(bdir), *gen, *cfg], f"configuring {bdir}")
+    from host.target.flash import build_lock
+
     name = f"softloop_{board}_hil"
-    _cmake(["--build", str(bdir), "--target", name], f"building {name} in {bdir}")
+    with build_lock(bdir):
+        gen = ["-G", "Ninja"] if shutil.which("ninja") and not (bdir / "CMakeCache.txt").exists() else []
+        _cmake(["-S", str(REPO_ROOT / "firmware"), "-B", str(bdir), *gen, *cfg], f"configuring {bdir}")
+        _cmake(["--build", str(bdir), "--target", name], f"building {name} in {bdir}")
     return bdir / f"{name}.elf"
 
 
 def build_harness(build_dir=None) -> Path:
     """Configure and build simavr_pil (firmware/pil/) with the host compiler; returns it."""
     bdir = Path(build_dir) if build_dir else DEFAULT_HARNESS.parent
-    gen = ["-G", "Ninja"] if shutil.which("ninja") and not (bdir / "CMakeCache.txt").exists() else []
-    _cmake(["-S", str(REPO_ROOT / "firmware" / "pil"), "-B", str(bdir), *gen], f"configuring {bdir}")
-    _cmake(["--build", str(bdir)], f"building simavr_pil in {bdir}")
+    from host.target.flash import build_lock
+
+    with build_lock(bdir):
+        gen = ["-G", "Ninja"] if shutil.which("ninja") and not (bdir / "CMakeCache.txt").exists() else []
+        _cmake(["-S", str(REPO_ROOT / "firmware" / "pil"), "-B", str(bdir), *gen], f"configuring {bdir}")
+        _cmake(["--build", str(bdir)], f"building simavr_pil in {bdir}")
     return bdir / "simavr_pil"
 
 
