@@ -37,8 +37,11 @@ firmware: bootstrap
 test-firmware: firmware
 	ctest --test-dir $(BUILD) --output-on-failure -j $(JOBS)
 
+# Two passes: the tests that run on the lockstep clock spread over $(JOBS) workers (pytest-xdist,
+# one file per worker at a time), then the wall-clock ones (marked realtime) by themselves.
 test-python: firmware
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(JOBS) --dist loadfile -m "not realtime" --durations=15
+	$(PY) -m pytest -q -m realtime
 
 check-generated: bootstrap
 	$(PY) protocol/vectors/make_vectors.py --check
