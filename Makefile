@@ -37,11 +37,13 @@ firmware: bootstrap
 test-firmware: firmware
 	ctest --test-dir $(BUILD) --output-on-failure -j $(JOBS)
 
-# Two passes: the tests that run on the lockstep clock spread over $(JOBS) workers (pytest-xdist,
-# one file per worker at a time), then the wall-clock ones (marked realtime) by themselves.
+# Two passes: most tests spread over $(JOBS) workers (pytest-xdist, one file per worker at a time,
+# one BLAS / OpenMP thread each), then the ones marked `alone` by themselves: those on the wall
+# clock, and the long lockstep experiments (pyproject.toml says why).
+PAR_ENV := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 test-python: firmware
-	$(PY) -m pytest -q -n $(JOBS) --dist loadfile -m "not realtime" --durations=15
-	$(PY) -m pytest -q -m realtime
+	$(PAR_ENV) $(PY) -m pytest -q -n $(JOBS) --dist loadfile -m "not alone" --durations=25
+	$(PY) -m pytest -q -m alone --durations=10
 
 check-generated: bootstrap
 	$(PY) protocol/vectors/make_vectors.py --check

@@ -175,6 +175,7 @@ def test_deepc_table_refuses_a_dataset_it_cannot_use(tmp_path):
     assert not (tmp_path / "out" / "deepc_table.md").exists()
 
 
+@pytest.mark.alone  # ~500 simulated s of lockstep runs: 1 min alone, 4.7 min beside another test
 def test_experiment_deepc_table_quick(tmp_path, capsys):
     from host.cli import main
 

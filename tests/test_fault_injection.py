@@ -187,7 +187,7 @@ def kill_host_after(expect, script, *args):
     return child
 
 
-@pytest.mark.realtime
+@pytest.mark.alone
 @pytest.mark.parametrize("transport", ["serial-socket", "serial"])
 def test_killed_host_leaves_the_firmware_vented_and_faulted(transport):
     """A host process driving fw_emu (real-time clock, pressure mode, inlet 0 open) is SIGKILLed:
@@ -236,7 +236,7 @@ while True:   # commands PRESSURE and a set-point, never a heartbeat
 '''
 
 
-@pytest.mark.realtime
+@pytest.mark.alone
 def test_killed_host_that_never_sent_a_heartbeat_left_nothing_pressurised():
     """A host that commands PRESSURE without ever sending a heartbeat, then is killed: the firmware
     must not be left pressurising with no watchdog (issue 21, finding 1): not in an active mode, no

@@ -157,6 +157,7 @@ def test_gpr_chooses_the_correcting_torque_and_flags_extrapolation():
     assert ext
 
 
+@pytest.mark.alone  # a long lockstep experiment (see pyproject.toml)
 def test_quick_hybrid_experiment_writes_finite_rows_and_the_gp_helps(tmp_path):
     res = run_hybrid_experiment(tmp_path, seed=0, quick=True, progress=False)
     assert res["rows"]

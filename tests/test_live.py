@@ -34,8 +34,8 @@ from host.errors import BoardSilent
 from host.protocol.dbc import REPO_ROOT
 from host.target.emulator import find_fw_emu
 
-#: on the wall clock (fw_emu on its own timer): make test runs these alone, not beside other tests
-pytestmark = pytest.mark.realtime
+#: on the wall clock (fw_emu on its own timer): make test runs these by themselves, after the others
+pytestmark = pytest.mark.alone
 
 SOFTLOOP = [sys.executable, "-m", "host.cli"]
 STEP_PA = 3.0e4

@@ -23,6 +23,10 @@ from host.errors import SoftLoopError  # noqa: E402
 STATUSES = {"ok", "unreachable", "saturated"}
 
 
+#: the quick experiment (many lockstep round trips): 1.3 min alone, 4 min beside another test
+pytestmark = pytest.mark.alone
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("node_exp")

@@ -28,8 +28,8 @@ from host.learn.datasets import load_dataset
 from host.loop.collect import dataset_meta
 from host.target.emulator import find_fw_emu
 
-#: on the wall clock (fw_emu on its own timer): make test runs these alone, not beside other tests
-pytestmark = pytest.mark.realtime
+#: on the wall clock (fw_emu on its own timer): make test runs these by themselves, after the others
+pytestmark = pytest.mark.alone
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the planar arm with a 2 s host-silence timeout instead of its 300 ms: on a loaded shared CI

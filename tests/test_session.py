@@ -212,7 +212,7 @@ def test_a_lockstep_clock_refuses_a_plant_that_cannot_be_stepped():
         board.stop()
 
 
-@pytest.mark.realtime
+@pytest.mark.alone
 def test_wall_clock_against_a_free_running_fw_emu(tmp_path):
     """fw_emu without --lockstep ticks on its own 1 kHz timer; the session never lockstep-ticks it.
     The simulated plant's sensor counts reach it as HIL_SENSOR frames it reads at its own ticks,
