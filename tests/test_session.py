@@ -281,3 +281,31 @@ def test_softloop_run_leaves_a_can_trace_in_its_folder_by_default(tmp_path, caps
     assert "can_log" not in m["files"] and not list(out2.glob("can*"))
     assert cli.main(["run", "--duration", "0.3", "--out", str(out2), "--can-log", str(tmp_path / "x.txt")]) != 0
     assert ".asc" in capsys.readouterr().err
+
+
+def test_a_write_that_meets_a_dead_link_on_the_wall_clock_stops_the_run_as_a_silent_board():
+    """On the wall clock a set-point write can meet the dead link before the reader does (a board
+    unplugged): the run stops with BoardSilent, as the reader's does, after a vent is tried."""
+    from host.errors import BoardSilent, LinkError
+    from host.hil_sim.robot_config import load_robot
+    from host.target.firmware import MODES
+
+    cfg = load_robot("planar_arm")
+    board = FakeBoard("session_dead_write")
+    wall = FakeWall()
+    try:
+        s = Session("planar_arm", link="can:virtual:session_dead_write", plant=FakeRobot(cfg, []),
+                    clock=WallClock(now=wall.now, sleep=wall.sleep))
+        with s:
+            s.run(5)
+
+            def unplugged(sp):
+                raise LinkError("serial write failed: [Errno 5] Input/output error")
+
+            s._send = unplugged  # the next set-point write (tick 10) meets the dead link
+            with pytest.raises(BoardSilent, match="stopped answering: serial write failed"):
+                s.run(100)
+            assert s.k < 20
+    finally:
+        board.stop()
+    assert board.named("MODE_CMD")[-1]["MODE"] == MODES["vent"]  # the vent was tried

@@ -348,6 +348,14 @@ class Session:
         except BoardSilent:
             self.vent()
             raise
+        except LinkError as exc:
+            if self.clock.lockstep:
+                raise
+            # on the wall clock a write can meet the dead link before a read does (a board
+            # unplugged, a pty whose emulator died): the same stop as the reader's
+            self.vent()
+            raise BoardSilent(f"the board on {self.link} stopped answering: {exc}; the run was stopped "
+                              "(a vent was tried); check the board's power and cable") from None
         except BaseException:
             if not self.clock.lockstep:
                 self.vent()  # a run on the wall clock (a real robot) stopped: leave the board venting
