@@ -420,13 +420,25 @@ TEST(DeepcFw, SolverFailureHoldsThePreviousInput)
     ASSERT_EQ(sl_deepc_step(fw.ws.get(), d1.y_ref.data(), d1.u_prev.data(), &u1, &info), SL_OK);
     ASSERT_EQ(info.qp.status, SL_QP_SOLVED);
 
+    // max_iter caps ADMM only: this box- and rate-limited step is solved on the exact path
+    // (iter 0), so an ADMM cap of 1 is no failure; its input becomes the safe one
     sl_deepc_settings_t s = fw.s;
     s.qp.max_iter = 1u;
     ASSERT_EQ(sl_deepc_update_settings(fw.ws.get(), &s), SL_OK);
     float u_out = 99.0f;
     EXPECT_EQ(sl_deepc_step(fw.ws.get(), d2.y_ref.data(), d2.u_prev.data(), &u_out, &info), SL_OK);
-    EXPECT_EQ(info.qp.status, SL_QP_MAX_ITER_REACHED);
-    EXPECT_EQ(info.qp.iter, 1u);
+    EXPECT_EQ(info.qp.status, SL_QP_SOLVED);
+    EXPECT_EQ(info.qp.iter, 0u);
+    EXPECT_GE(info.qp.as_iter, 1u);
+    EXPECT_FALSE(info.held);
+    u1 = u_out;
+
+    // infeasible (u_prev 5 lies beyond the box [-1, 1] by more than du_max 0.3: the first rate
+    // row contradicts the box): PRIMAL_INFEASIBLE, the previous input held
+    const float far_prev = 5.0f;
+    u_out = 99.0f;
+    EXPECT_EQ(sl_deepc_step(fw.ws.get(), d2.y_ref.data(), &far_prev, &u_out, &info), SL_OK);
+    EXPECT_EQ(info.qp.status, SL_QP_PRIMAL_INFEASIBLE);
     EXPECT_TRUE(info.held);
     EXPECT_EQ(u_out, u1);
 

@@ -554,7 +554,12 @@ TEST(Qp, CondensedMpcHorizon45)
 TEST(Qp, IterationCapGivesMaxIterWithFiniteIterateInBox)
 {
     std::mt19937 rng(6);
-    const Qp p = random_rate_qp(rng, 20, 0.3);
+    Qp p = random_rate_qp(rng, 20, 0.3);
+    // ADMM's iteration cap: rows of +-1 go to the exact active-set path first, so the same
+    // constraints are given as 0.5 (z_{i+1} - z_i) in [-0.15, 0.15] (a dense row for qp.c).
+    p.A *= 0.5;
+    p.l *= 0.5;
+    p.u *= 0.5;
     sl_qp_settings_t st;
     sl_qp_settings_default(&st);
     st.max_iter = 7u;
@@ -576,7 +581,13 @@ TEST(Qp, IterationCapGivesMaxIterWithFiniteIterateInBox)
 TEST(Qp, ZeroOrTinyCycleBudgetGivesDeadline)
 {
     std::mt19937 rng(7);
-    const Qp p = random_rate_qp(rng, 20, 0.3);
+    Qp p = random_rate_qp(rng, 20, 0.3);
+    // the rate rows as 0.5 (z_{i+1} - z_i) in [-0.15, 0.15]: the same feasible set, but rows the
+    // exact path does not take, so that the budget below counts ADMM iterations (the exact
+    // path's own deadline: ExactPathHonoursTheCycleBudget)
+    p.A *= 0.5;
+    p.l *= 0.5;
+    p.u *= 0.5;
     sl_qp_settings_t st;
     sl_qp_settings_default(&st);
     st.cycle_fn = fake_counter;
@@ -603,8 +614,10 @@ TEST(Qp, ZeroOrTinyCycleBudgetGivesDeadline)
     EXPECT_EQ(s.info.cycles, 14000u);  // 13 loop reads + the final read
     for (int i = 0; i < p.n; ++i) EXPECT_TRUE(std::isfinite(s.sol.z[i]));
 
-    // no counter: the budget is ignored and the solve completes
+    // no counter: the budget is ignored and the solve completes (ADMM on the halved rows: an
+    // iteration cap that lets it)
     st.cycle_fn = nullptr;
+    st.max_iter = 20000u;
     ASSERT_EQ(sl_qp_update_settings(s.ws.get(), &st), SL_OK);
     ASSERT_EQ(s.solve(), SL_OK);
     EXPECT_EQ(s.info.status, SL_QP_SOLVED);
@@ -612,6 +625,42 @@ TEST(Qp, ZeroOrTinyCycleBudgetGivesDeadline)
 }
 
 // =========================================================================== (d) warm start --
+
+// The exact path checks the budget before each working set and once after it: a solution found
+// after the budget is DEADLINE_REACHED, never returned as SOLVED.
+TEST(Qp, ExactPathHonoursTheCycleBudget)
+{
+    // a draw the exact path solves from cold (without budget pressure: SOLVED, iter 0)
+    std::mt19937 rng(7);
+    sl_qp_settings_t st;
+    sl_qp_settings_default(&st);
+    st.cycle_fn = fake_counter;
+    st.warm_start = false;
+    st.max_cycles = 0xFFFFFFFFu;
+    Qp p;
+    bool found = false;
+    for (int draw = 0; draw < 64 && !found; ++draw) {
+        p = random_rate_qp(rng, 20, 0.3);
+        Solver probe(p, st);
+        g_fake_cycles = 0u;
+        g_fake_step = 1u;
+        ASSERT_EQ(probe.solve(), SL_OK);
+        found = probe.info.status == SL_QP_SOLVED && probe.info.iter == 0u;
+    }
+    ASSERT_TRUE(found);
+    Solver s(p, st);
+    // 1000 cycles per read, budget 1500: the first working set starts (elapsed 1000), the next
+    // check (2000) stops the path, or the check after it finds the solution late
+    st.max_cycles = 1500u;
+    ASSERT_EQ(sl_qp_update_settings(s.ws.get(), &st), SL_OK);
+    g_fake_cycles = 0u;
+    g_fake_step = 1000u;
+    ASSERT_EQ(s.solve(), SL_OK);
+    EXPECT_EQ(s.info.status, SL_QP_DEADLINE_REACHED);
+    EXPECT_EQ(s.info.iter, 0u);
+    EXPECT_LE(s.info.as_iter, 1u);
+    for (int i = 0; i < p.n; ++i) EXPECT_TRUE(std::isfinite(s.sol.z[i]));
+}
 
 TEST(Qp, WarmStartTakesFewerIterationsOnPerturbedProblem)
 {
@@ -851,7 +900,7 @@ TEST(Qp, SetupValidatesItsInputs)
     EXPECT_EQ(sl_qp_setup(ws.get(), H, A, SL_QP_N + 1u, 1u, &st), SL_ERR_SIZE);
     EXPECT_EQ(sl_qp_setup(ws.get(), H, A, 2u, SL_QP_M + 1u, &st), SL_ERR_SIZE);
     // a caller compiled with other capacities than qp.c
-    EXPECT_EQ(sl_qp_setup_abi(ws.get(), SL_QP_ABI_TAG + 1u, H, A, 2u, 1u, &st), SL_ERR_SIZE);
+    EXPECT_EQ(sl_qp_setup_abi(ws.get(), SL_QP_ABI_TAG + 1u, H, A, 2u, 1u, &st, nullptr), SL_ERR_SIZE);
 
     H[1] = kNaNf;
     EXPECT_EQ(sl_qp_setup(ws.get(), H, A, 2u, 1u, &st), SL_ERR_NONFINITE);
@@ -922,4 +971,334 @@ TEST(Qp, StatusNamesAreDistinctAndBounded)
     EXPECT_STREQ(sl_qp_status_str(SL_QP_STATUS_COUNT), "invalid status");
     EXPECT_STREQ(sl_qp_status_str(static_cast<sl_qp_status_t>(-1)), "invalid status");
     EXPECT_STREQ(sl_err_str(SL_ERR_RANGE), "value out of range");
+}
+
+// ================================================================ (h) factors given (C1) --
+
+namespace {
+
+// The setup products of a RAM setup, copied out in the layouts of sl_qp_factors_t.
+struct CopiedFactors {
+    std::vector<float> L, G, LH, habs;
+    sl_qp_factors_t f{};
+    CopiedFactors(const sl_qp_workspace_t &ws, int n, bool with_g)
+    {
+        const size_t nt = static_cast<size_t>(n * (n + 1) / 2);
+        L.assign(ws.L, ws.L + nt);
+        f.L = L.data();
+        f.rho = ws.settings.rho;
+        f.sigma = ws.settings.sigma;
+#if SL_QP_ACTIVE_SET
+        if (with_g) {
+            G.assign(ws.G, ws.G + static_cast<size_t>(n * n));
+            LH.assign(ws.LH, ws.LH + nt);
+            habs.assign(ws.habs, ws.habs + static_cast<size_t>(n));
+            f.G = G.data();
+            f.LH = LH.data();
+            f.habs = habs.data();
+        }
+#else
+        (void)with_g;
+#endif
+    }
+};
+
+}  // namespace
+
+TEST(Qp, SetupFactoredWithCopiedFactorsSolvesIdentically)
+{
+    std::mt19937 rng(21);
+    std::normal_distribution<double> g(0.0, 1.0);
+    for (int draw = 0; draw < 6; ++draw) {
+        // box-only (active-set path) and rate-limited draws, N = 45
+        Qp p = condensed_mpc_qp(rng, 45, 0.05, 0.15);
+        if (draw % 2 == 0) {
+            p.m = 0;
+            p.A.resize(0, p.n);
+            p.l.resize(0);
+            p.u.resize(0);
+        }
+        sl_qp_settings_t st;
+        sl_qp_settings_default(&st);
+        Solver a(p, st);
+        ASSERT_EQ(a.ws->magic != 0u, true);
+#if SL_QP_ACTIVE_SET
+        const bool with_g = a.ws->have_g;
+#else
+        const bool with_g = false;
+#endif
+        CopiedFactors cf(*a.ws, p.n, with_g);
+        std::unique_ptr<sl_qp_workspace_t> ws2(new sl_qp_workspace_t());
+        std::memset(ws2.get(), 0, sizeof(*ws2));
+        ASSERT_EQ(sl_qp_setup_factored(ws2.get(), a.f.H.data(), p.m > 0 ? a.f.A.data() : nullptr,
+                                       static_cast<uint32_t>(p.n), static_cast<uint32_t>(p.m), &st,
+                                       &cf.f),
+                  SL_OK);
+        for (int step = 0; step < 3; ++step) {  // warm starts included
+            ASSERT_EQ(a.solve(), SL_OK);
+            sl_qp_solution_t sol2{};
+            sl_qp_info_t info2{};
+            ASSERT_EQ(sl_qp_solve(ws2.get(), a.f.q.data(), a.f.l.data(), a.f.u.data(),
+                                  a.f.lb.data(), a.f.ub.data(), &sol2, &info2),
+                      SL_OK);
+            EXPECT_EQ(a.info.status, info2.status);
+            EXPECT_EQ(a.info.iter, info2.iter);
+            EXPECT_EQ(a.info.as_iter, info2.as_iter);
+            EXPECT_EQ(std::memcmp(a.sol.z, sol2.z, sizeof(float) * static_cast<size_t>(p.n)), 0)
+                << "draw " << draw << " step " << step;
+            for (int i = 0; i < p.n; ++i) {
+                a.f.q[static_cast<size_t>(i)] *= static_cast<float>(1.0 + 0.05 * g(rng));
+            }
+        }
+    }
+}
+
+TEST(Qp, SetupFactoredValidatesTheFactors)
+{
+    std::mt19937 rng(22);
+    Qp p = condensed_mpc_qp(rng, 20, 0.05, 0.15);
+    p.m = 0;
+    p.A.resize(0, p.n);
+    p.l.resize(0);
+    p.u.resize(0);
+    sl_qp_settings_t st;
+    sl_qp_settings_default(&st);
+    Solver a(p, st);
+#if SL_QP_ACTIVE_SET
+    ASSERT_TRUE(a.ws->have_g);
+#endif
+    CopiedFactors cf(*a.ws, p.n, SL_QP_ACTIVE_SET != 0);
+    std::unique_ptr<sl_qp_workspace_t> ws(new sl_qp_workspace_t());
+    std::memset(ws.get(), 0, sizeof(*ws));
+    const float *H = a.f.H.data();
+    const uint32_t n = static_cast<uint32_t>(p.n);
+    auto setup = [&](const sl_qp_settings_t &s, const sl_qp_factors_t &f) {
+        return sl_qp_setup_factored(ws.get(), H, nullptr, n, 0u, &s, &f);
+    };
+    EXPECT_EQ(setup(st, cf.f), SL_OK);
+    sl_qp_factors_t f = cf.f;
+    f.L = nullptr;
+    EXPECT_EQ(setup(st, f), SL_ERR_NULL);
+#if SL_QP_ACTIVE_SET
+    f = cf.f;
+    f.LH = nullptr;  // G without LH
+    EXPECT_EQ(setup(st, f), SL_ERR_NULL);
+    f = cf.f;
+    f.G = f.LH = f.habs = nullptr;  // no active-set path: allowed
+    EXPECT_EQ(setup(st, f), SL_OK);
+#endif
+    // rho / sigma must be the ones in the settings
+    f = cf.f;
+    f.rho *= 2.0f;
+    EXPECT_EQ(setup(st, f), SL_ERR_RANGE);
+    sl_qp_settings_t st2 = st;
+    st2.sigma *= 2.0f;
+    EXPECT_EQ(setup(st2, cf.f), SL_ERR_RANGE);
+    // a factor made for another rho fails the spot check
+    sl_qp_settings_t st3 = st;
+    st3.rho = 2.0f * st.rho;
+    Solver b(p, st3);
+    CopiedFactors other(*b.ws, p.n, false);
+    f = cf.f;
+    f.L = other.L.data();
+    EXPECT_EQ(setup(st, f), SL_ERR_RANGE);
+    // a corrupted last row, a NaN, a wrong habs
+    std::vector<float> L = cf.L;
+    L[L.size() - 2] *= 1.01f;
+    f = cf.f;
+    f.L = L.data();
+    EXPECT_EQ(setup(st, f), SL_ERR_RANGE);
+    L = cf.L;
+    L[3] = kNaNf;
+    f.L = L.data();
+    EXPECT_EQ(setup(st, f), SL_ERR_NONFINITE);
+#if SL_QP_ACTIVE_SET
+    std::vector<float> habs = cf.habs;
+    habs[2] *= 1.01f;
+    f = cf.f;
+    f.habs = habs.data();
+    EXPECT_EQ(setup(st, f), SL_ERR_RANGE);
+    std::vector<float> G = cf.G;
+    G[G.size() - 3] *= 1.01f;
+    f = cf.f;
+    f.G = G.data();
+    EXPECT_EQ(setup(st, f), SL_ERR_RANGE);
+#endif
+    EXPECT_EQ(sl_qp_setup_factored(ws.get(), H, nullptr, n, 0u, &st,
+                                   static_cast<const sl_qp_factors_t *>(nullptr)),
+              SL_OK);  // NULL factors: the plain setup (RAM factors)
+}
+
+// ============================================ (i) the exact path with rate rows (box + A) --
+
+namespace {
+
+// The predictors' rate rows (qp.h, sl_qp_rate_bounds): row 0 is z_0 alone (bounds prev -+ d),
+// row k >= 1 is z_k - z_{k-1}; m = n.
+Qp predictor_rate_qp(std::mt19937 &rng, int n, double lambda, double rate, double prev)
+{
+    Qp p = condensed_mpc_qp(rng, n, lambda, rate);
+    p.m = n;
+    p.A = MatrixXd::Zero(n, n);
+    for (int k = 0; k < n; ++k) {
+        p.A(k, k) = 1.0;
+        if (k > 0) p.A(k, k - 1) = -1.0;
+    }
+    p.l = VectorXd::Constant(n, -rate);
+    p.u = VectorXd::Constant(n, rate);
+    p.l(0) += prev;
+    p.u(0) += prev;
+    return p;
+}
+
+bool solved_exactly(const Solver &s) { return s.info.status == SL_QP_SOLVED && s.info.iter == 0u; }
+
+}  // namespace
+
+TEST(Qp, RateLimitedQpsSolveOnTheExactPathAndMatchTheReference)
+{
+    // Random difference-row QPs (N 20, 19 rows, boxes [-1, 1]) and condensed MPCs with the
+    // predictors' rate rows (N 44 = SL_QP_M, 44 rows), cold, eps 1e-5 (as the ADMM test above).
+    // The exact path accepts a point only when the KKT conditions hold to eps, so either path's
+    // answer is within the 2e-3 asserted there (1e-3 of the range [-1, 1]). From the empty working
+    // set the primal-dual update often cycles on these random draws (many rate rows active at
+    // once): then ADMM finishes. Measured: 15 of 80 on the exact path (printed); asserted: every
+    // draw solved and accurate, and at least one in eight on the exact path (it is not dead).
+    std::mt19937 rng(31);
+    sl_qp_settings_t st;
+    sl_qp_settings_default(&st);
+    st.eps_abs = 1e-5f;
+    st.eps_rel = 1e-5f;
+    st.max_iter = 20000u;
+    st.warm_start = false;
+    int exact = 0, total = 0;
+    double worst = 0.0;
+    for (int draw = 0; draw < 80; ++draw) {
+        const Qp p = (draw % 2 == 0) ? random_rate_qp(rng, 20, 0.3)
+                                     : predictor_rate_qp(rng, 44, 0.05, 0.15, 0.2);
+        const VectorXd zref = ipm_solve(p);
+        Solver s(p, st);
+        ASSERT_EQ(s.solve(), SL_OK);
+        ASSERT_EQ(s.info.status, SL_QP_SOLVED) << "draw " << draw;
+        ++total;
+        exact += solved_exactly(s) ? 1 : 0;
+        const double err = (s.z(p.n) - zref).lpNorm<Eigen::Infinity>();
+        worst = std::max(worst, err);
+        EXPECT_LT(err, 2e-3) << "draw " << draw << " as_iter " << s.info.as_iter;
+        // rows within the primal tolerance either path accepts: eps_abs + eps_rel max(|A z|, |z|)
+        // <= 1e-5 + 1e-5 * 2 (|z| <= 1, two entries per row)
+        const VectorXd Az = p.A * s.z(p.n);
+        for (int k = 0; k < p.m; ++k) {
+            EXPECT_LE(Az(k), p.u(k) + 3e-5) << "draw " << draw << " row " << k;
+            EXPECT_GE(Az(k), p.l(k) - 3e-5) << "draw " << draw << " row " << k;
+        }
+    }
+    std::printf("[qp] rate-limited, cold: %d of %d on the exact path, max |z - z_ref| %.2e\n",
+                exact, total, worst);
+    EXPECT_GE(exact, total / 8);
+}
+
+TEST(Qp, RateLimitedRecedingHorizonWarmStartsSolveEveryStep)
+{
+    // A sequence of drifting problems (q perturbed, prev = the input applied at the step before):
+    // the warm solve starts from the previous solution's working set (settings.warm_start), the
+    // cold one from the empty set; every step solved (either path) and within 2e-3 of the
+    // reference, the first input within its rate bound. Working sets are printed: on these
+    // condensed MPCs with many active rate rows the primal-dual update often cycles and ADMM
+    // finishes (a known limitation, see qp.c).
+    std::mt19937 rng(32);
+    std::normal_distribution<double> g(0.0, 1.0);
+    Qp p = predictor_rate_qp(rng, 44, 0.05, 0.15, 0.0);
+    sl_qp_settings_t st;
+    sl_qp_settings_default(&st);
+    st.eps_abs = 1e-5f;
+    st.eps_rel = 1e-5f;
+    st.max_iter = 20000u;
+    Solver warm(p, st);
+    sl_qp_settings_t cst = st;
+    cst.warm_start = false;
+    Solver cold(p, cst);
+    uint32_t as_warm = 0u, as_cold = 0u;
+    double prev = 0.0;
+    for (int step = 0; step < 30; ++step) {
+        p.l(0) = prev - 0.15;
+        p.u(0) = prev + 0.15;
+        for (int i = 0; i < p.n; ++i) p.q(i) += 0.05 * g(rng);
+        // q, l, u replaced in place (the workspaces keep pointers to H and A in f)
+        const FloatQp now(p);
+        warm.f.q = cold.f.q = now.q;
+        warm.f.l = cold.f.l = now.l;
+        warm.f.u = cold.f.u = now.u;
+        ASSERT_EQ(sl_qp_solve(warm.ws.get(), warm.f.q.data(), warm.f.l.data(), warm.f.u.data(),
+                              warm.f.lb.data(), warm.f.ub.data(), &warm.sol, &warm.info),
+                  SL_OK);
+        ASSERT_EQ(sl_qp_solve(cold.ws.get(), cold.f.q.data(), cold.f.l.data(), cold.f.u.data(),
+                              cold.f.lb.data(), cold.f.ub.data(), &cold.sol, &cold.info),
+                  SL_OK);
+        EXPECT_EQ(warm.info.status, SL_QP_SOLVED) << "step " << step;
+        EXPECT_EQ(cold.info.status, SL_QP_SOLVED) << "step " << step;
+        const VectorXd zref = ipm_solve(p);
+        EXPECT_LT((warm.z(p.n) - zref).lpNorm<Eigen::Infinity>(), 2e-3) << "step " << step;
+        EXPECT_LE(std::fabs(warm.sol.z[0] - prev), 0.15 + 1e-5);
+        as_warm += warm.info.as_iter;
+        as_cold += cold.info.as_iter;
+        prev = warm.sol.z[0];
+    }
+    std::printf("[qp] receding horizon, 30 steps: working sets %u warm, %u cold\n", as_warm, as_cold);
+}
+
+TEST(Qp, DependentActiveRowsAreHandled)
+{
+    // z0 <= 0 and z1 <= 0.5 (box), z1 - z0 <= 0.5 (a rate row) and a singleton row z0 in
+    // [-1, 0] whose upper bound coincides with the box's: q pulls every variable up, so at the
+    // optimum z = (0, 0.5, 1) four rows are active on the first two variables (LICQ fails).
+    Qp p;
+    p.n = 3;
+    p.m = 3;
+    p.H = MatrixXd::Identity(3, 3);
+    p.q = (VectorXd(3) << -5.0, -5.0, -1.0).finished();
+    p.A = (MatrixXd(3, 3) << 1, 0, 0, -1, 1, 0, 0, -1, 1).finished();
+    p.l = (VectorXd(3) << -1.0, -0.5, -0.5).finished();
+    p.u = (VectorXd(3) << 0.0, 0.5, 0.5).finished();
+    p.lb = VectorXd::Constant(3, -2.0);
+    p.ub = (VectorXd(3) << 0.0, 0.5, 2.0).finished();
+    sl_qp_settings_t st = tight_settings();
+    Solver s(p, st);
+    ASSERT_EQ(s.solve(), SL_OK);
+    ASSERT_EQ(s.info.status, SL_QP_SOLVED);
+    EXPECT_TRUE(solved_exactly(s)) << "as_iter " << s.info.as_iter << " iter " << s.info.iter;
+    EXPECT_NEAR(s.sol.z[0], 0.0f, 1e-5f);
+    EXPECT_NEAR(s.sol.z[1], 0.5f, 1e-5f);
+    EXPECT_NEAR(s.sol.z[2], 1.0f, 1e-5f);  // z2 = 1 (its own minimiser, z2 - z1 = 0.5 allowed)
+    // stationarity with the returned duals: H z + q + A^T y + y_box = 0
+    VectorXd y(3), yb(3);
+    for (int i = 0; i < 3; ++i) {
+        y(i) = s.sol.y[i];
+        yb(i) = s.sol.y_box[i];
+    }
+    const VectorXd r = p.H * s.z(3) + p.q + p.A.transpose() * y + yb;
+    EXPECT_LT(r.lpNorm<Eigen::Infinity>(), 1e-4);
+    for (int i = 0; i < 3; ++i) {  // every dual >= 0: every active side is an upper one
+        EXPECT_GE(y(i), -1e-5);
+        EXPECT_GE(yb(i), -1e-5);
+    }
+}
+
+TEST(Qp, InfeasibleRateAndBoxGiveAStatus)
+{
+    // The first rate row asks z0 in [2, 3] but the box is [0, 1]: primal infeasible, reported,
+    // the returned iterate finite; then a reachable prev solves.
+    std::mt19937 rng(33);
+    Qp p = predictor_rate_qp(rng, 44, 0.05, 0.5, 2.5);
+    sl_qp_settings_t st;
+    sl_qp_settings_default(&st);
+    Solver s(p, st);
+    ASSERT_EQ(s.solve(), SL_OK);
+    EXPECT_EQ(s.info.status, SL_QP_PRIMAL_INFEASIBLE);
+    for (int i = 0; i < p.n; ++i) EXPECT_TRUE(std::isfinite(s.sol.z[i]));
+    s.f.l[0] = 0.5f;
+    s.f.u[0] = 1.5f;
+    ASSERT_EQ(s.solve(), SL_OK);
+    EXPECT_EQ(s.info.status, SL_QP_SOLVED);
+    EXPECT_GE(s.sol.z[0], 0.5f - 1e-6f);
 }

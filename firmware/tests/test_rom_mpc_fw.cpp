@@ -231,10 +231,20 @@ TEST(RomMpcFw, InitAndStateChecks)
     EXPECT_EQ(sl_rom_mpc_state(fw.ws.get()), nullptr);
     EXPECT_EQ(sl_rom_mpc_state(nullptr), nullptr);
     EXPECT_EQ(sl_rom_mpc_update_settings(fw.ws.get(), &fw.s), SL_ERR_STATE);
-    // defaults: rho = mean diag H
-    double tr = 0.0;
-    for (int i = 0; i < kQn; ++i) tr += static_cast<double>(sl_model_H[i * kQn + i]);
-    EXPECT_NEAR(static_cast<double>(fw.s.qp.rho), tr / kQn, 1e-6);
+    // defaults: rho from the header's factors (host.codegen.qp_factors.choose_rho), else qp.c's
+    // rule sqrt(sqrt(lambda_min lambda_max) mean diag H) (Lanczos in float32: within 1 %)
+#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS
+    EXPECT_EQ(fw.s.qp.rho, SL_MODEL_QP_RHO);
+#else
+    {
+        Eigen::MatrixXd Hd(kQn, kQn);
+        for (int i = 0; i < kQn; ++i)
+            for (int j = 0; j < kQn; ++j) Hd(i, j) = static_cast<double>(sl_model_H[i * kQn + j]);
+        const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(Hd).eigenvalues();
+        const double rr = std::sqrt(std::sqrt(ev.minCoeff() * ev.maxCoeff()) * Hd.diagonal().mean());
+        EXPECT_NEAR(static_cast<double>(fw.s.qp.rho), rr, 0.01 * rr);
+    }
+#endif
     EXPECT_EQ(fw.s.qp.max_iter, 1000u);
     EXPECT_TRUE(fw.s.shift_warm_start);
 
@@ -474,14 +484,17 @@ TEST(RomMpcFw, SolverFailureHoldsTheSafeInput)
     ASSERT_EQ(sl_rom_mpc_step(fw.ws.get(), d1.y_ref.data(), d1.u_prev.data(), u1, &info), SL_OK);
     ASSERT_EQ(info.qp.status, SL_QP_SOLVED);
 
+    // max_iter caps ADMM only: this box- and rate-limited step is solved on the exact path
+    // (iter 0), so an ADMM cap of 1 is no failure; its input becomes the safe one
     sl_rom_mpc_settings_t s = fw.s;
     s.qp.max_iter = 1u;
     ASSERT_EQ(sl_rom_mpc_update_settings(fw.ws.get(), &s), SL_OK);
     EXPECT_EQ(sl_rom_mpc_step(fw.ws.get(), d2.y_ref.data(), d2.u_prev.data(), u_out, &info), SL_OK);
-    EXPECT_EQ(info.qp.status, SL_QP_MAX_ITER_REACHED);
-    EXPECT_EQ(info.qp.iter, 1u);
-    EXPECT_TRUE(info.held);
-    for (int j = 0; j < kNup; ++j) EXPECT_EQ(u_out[j], u1[j]);
+    EXPECT_EQ(info.qp.status, SL_QP_SOLVED);
+    EXPECT_EQ(info.qp.iter, 0u);
+    EXPECT_GE(info.qp.as_iter, 1u);
+    EXPECT_FALSE(info.held);
+    for (int j = 0; j < kNup; ++j) u1[j] = u_out[j];
 
     s = fw.s;
     s.qp.cycle_fn = fake_cycle_fn;
