@@ -255,7 +255,9 @@ const unsigned long sl_hash = SL_MODEL_HASH;
 @pytest.mark.parametrize("cc", ["cc", "avr-gcc"])
 def test_header_and_firmware_compile(cc, rom_header, tmp_path):
     """The header alone (every symbol used), and rom_mpc.c + qp.c + core/firmware.c's model check with the
-    firmware's warning flags: strict C99 for the host, and for the ATmega2560 (PROGMEM, SL_MODEL_RD)."""
+    firmware's warning flags: strict C99 for the host, and for the ATmega2560 (PROGMEM, SL_MODEL_RD) the
+    measurement build (-DSL_AVR_MEASURE_ONLY, the ROM-MPC cycle bench); without it the AVR refuses the
+    model in rom_mpc.c and the model check, with the measured reason (models/avr_refusal.h)."""
     if shutil.which(cc) is None:
         pytest.skip(f"{cc} is not installed")
     h, _ = rom_header
@@ -266,10 +268,18 @@ def test_header_and_firmware_compile(cc, rom_header, tmp_path):
     assert p.returncode == 0, p.stderr
     check = tmp_path / "check.c"
     check.write_text('#include "models/model_check.h"\nint sl_check_ok;\n')
+    measure = ["-DSL_AVR_MEASURE_ONLY=1"] if cc == "avr-gcc" else []
     for unit in (SRC / "predict" / "rom_mpc.c", SRC / "predict" / "qp.c", SRC / "predict" / "deepc.c", check):
-        p = subprocess.run([cc, *arch, *WARN, f"-I{SRC}", f'-DSL_MODEL_HEADER="{h}"', "-c", "-o",
+        p = subprocess.run([cc, *arch, *WARN, *measure, f"-I{SRC}", f'-DSL_MODEL_HEADER="{h}"', "-c", "-o",
                             str(tmp_path / (unit.stem + ".o")), str(unit)], capture_output=True, text=True)
         assert p.returncode == 0, (unit.name, p.stderr)
+    if cc == "avr-gcc":
+        from host.target.flash import AVR_REFUSAL
+
+        for unit in (SRC / "predict" / "rom_mpc.c", check):
+            p = subprocess.run([cc, *arch, *WARN, f"-I{SRC}", f'-DSL_MODEL_HEADER="{h}"', "-fsyntax-only", str(unit)],
+                               capture_output=True, text=True)
+            assert p.returncode != 0 and AVR_REFUSAL in p.stderr, (unit.name, p.stderr)
 
 
 def test_model_check_h_stops_a_mis_sized_header(rom_header, tmp_path):

@@ -9,7 +9,8 @@
   mismatch), the firmware build itself stops on it (CMake's check, and models/model_check.h at
   compile time), and a header without SL_MODEL_HASH does not parse.
 - ``--target stm32f405`` builds the image, prints its size report and, with no ST-Link attached,
-  the openocd command it would run; ``--target atmega2560`` refuses a DeePC model, explaining why.
+  the openocd command it would run; ``--target atmega2560`` refuses a DeePC and a ROM-MPC model,
+  explaining why with the measured numbers (firmware/src/models/avr_refusal.h).
 Build dirs are reused between runs (build/emu-3e986345, build/stm32f405-3e986345).
 """
 from __future__ import annotations
@@ -21,6 +22,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from host import cli
@@ -212,8 +214,52 @@ def test_program_commands():
 def test_atmega2560_refuses_a_deepc_model_explaining_why(capsys):
     rc, out, err = run_flash(capsys, "--target", "atmega2560", "--header", str(HEADER))
     assert rc == 1 and out == ""
-    assert ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM); "
-            "use stm32f405 or a ROM-MPC model") in err
+    assert ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM), and the "
+            "ATmega2560 image refuses predictive models: its 1 kHz pressure tick takes") in err
+    assert flash_mod.AVR_REFUSAL in err and "the build stopped as it should" in err
+
+
+def _refusal_numbers() -> dict:
+    text = flash_mod.AVR_REFUSAL_HEADER.read_text()
+    return {k: int(v) for k, v in re.findall(r"^#define (SL_AVR_\w+) (\d+)u", text, re.M)}
+
+
+def test_the_avr_refusal_states_its_measured_numbers():
+    """firmware/src/models/avr_refusal.h: the reason (SL_AVR_REFUSAL, read by flash and targets.cmake)
+    is the #error's text, and it states the macros' numbers: the tick, the free cycles per period
+    ((16000 - tick) x period), the measured ROM-MPC step (mean, max), which exceeds them."""
+    text = flash_mod.AVR_REFUSAL_HEADER.read_text()
+    (err,) = re.findall(r'^#error "(.*)"$', text, re.M)
+    assert err == flash_mod.AVR_REFUSAL
+    n = _refusal_numbers()
+    assert n["SL_AVR_FREE_CYCLES"] == (n["SL_AVR_TICK_BUDGET_CYCLES"] - n["SL_AVR_TICK_CYCLES"]) * n["SL_AVR_PERIOD_MS"]
+    assert n["SL_AVR_ROM_STEP_CYCLES_MEAN"] > n["SL_AVR_FREE_CYCLES"]
+    for k in ("SL_AVR_TICK_CYCLES", "SL_AVR_TICK_BUDGET_CYCLES", "SL_AVR_FREE_CYCLES", "SL_AVR_ROM_STEP_CYCLES_MEAN",
+              "SL_AVR_ROM_STEP_CYCLES_MAX"):
+        assert re.search(rf"\b{n[k]}\b", err), k
+    assert f"x {n['SL_AVR_PERIOD_MS']} = {n['SL_AVR_FREE_CYCLES']} cycles per {n['SL_AVR_PERIOD_MS']} ms" in err
+
+
+@pytest.mark.skipif(shutil.which("avr-gcc") is None, reason="avr-gcc not installed")
+def test_atmega2560_refuses_a_rom_mpc_model_with_the_measured_reason(capsys, tmp_path):
+    """The ATmega2560 image refuses a ROM-MPC model too (its pressure tick leaves too few cycles per
+    period for any predictive step): the build's own refusal (targets.cmake), explained with the numbers."""
+    from host.codegen.header import write_header
+    from host.codegen.rom_artifact import rom_artifact
+    from host.learn.lti import DiscreteLTI
+
+    sys_ = DiscreteLTI(np.array([[0.9, 0.1], [0.0, 0.7]]), np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]),
+                       np.zeros((1, 1)), 0.05)
+    art, _ = rom_artifact(sys_, horizon=4, Wy=1.0, Wu=0.1, u_max=1.0, observer_poles=[0.3, 0.4])
+    h = tmp_path / "rom.h"
+    write_header(art, h, "rom.npz")
+    rc, out, err = run_flash(capsys, "--target", "atmega2560", "--header", str(h), "--build-dir",
+                             str(tmp_path / "b"))
+    assert rc == 1 and out == ""
+    assert ("The ATmega2560 image refuses predictive models: its 1 kHz pressure tick takes "
+            f"{_refusal_numbers()['SL_AVR_TICK_CYCLES']} of the 16000 cycles per ms") in err
+    assert flash_mod.AVR_REFUSAL[1:] in err and "the build stopped as it should" in err
+    assert "DeePC" not in err
 
 
 def test_two_builds_of_one_build_dir_run_one_after_the_other(tmp_path):

@@ -161,6 +161,17 @@ def test_avr_bench_in_simavr():
     # image, not a speed preference; under 1,000 cycles the bench measured no tick at all (two
     # chambers' soft-float PID alone take more)
     assert 1_000 <= out["cycles_per_tick"] <= 16_000
+    # the Timer0 interrupt runs the tick while the main loop is busy: no tick skipped or late
+    assert out["busy_ticks_run"] == out["busy_timer_interrupts"] and out["busy_overruns"] == 0, out
+    # the AVR's refusal of predictive models (firmware/src/models/avr_refusal.h) rests on this
+    # tick: what it leaves free per 50 ms period must still be less than the worst ROM-MPC step
+    # measured (if the tick gets cheap enough for the step to fit, this fails: lift the refusal)
+    n = _avr_refusal_numbers()
+    free = (n["SL_AVR_TICK_BUDGET_CYCLES"] - out["cycles_per_tick"]) * n["SL_AVR_PERIOD_MS"]
+    print(f"\n[avr bench] {out['cycles_per_tick']} cycles per tick (the refusal states "
+          f"{n['SL_AVR_TICK_CYCLES']}): {free} free per 50 ms period, the worst ROM-MPC step "
+          f"{n['SL_AVR_ROM_STEP_CYCLES_MAX']}")
+    assert free < n["SL_AVR_ROM_STEP_CYCLES_MAX"]
 
 
 # ------------------------------------------------------------------ images with a ROM-MPC model
@@ -187,6 +198,9 @@ def rom_header() -> Path:
 
 
 def build_rom(target: str) -> Path:
+    """The ROM-MPC build of ``target``: the STM32F405's image with the model; on the ATmega2560, which
+    refuses predictive images (see test_avr_refuses_a_rom_mpc_image_with_the_measured_reason), the
+    measurement build alone (-DSL_AVR_ROM_BENCH_ONLY=ON: softloop_atmega2560_rom_bench.elf)."""
     key = target + "-rom"
     if key in _built:
         return _built[key]
@@ -196,11 +210,12 @@ def build_rom(target: str) -> Path:
     header = rom_header()
     bdir = ROOT / "build" / "test-targets" / key
     gen = ["-G", "Ninja"] if shutil.which("ninja") else []
+    only = ["-DSL_AVR_ROM_BENCH_ONLY=ON"] if target == "atmega2560" else []
     cfg = subprocess.run(
         ["cmake", "-S", str(ROOT / "firmware"), "-B", str(bdir), *gen,
          f"-DCMAKE_TOOLCHAIN_FILE={ROOT / 'firmware' / 'cmake' / spec['toolchain']}",
          f"-DSL_TARGET={target}", f"-DSL_PYTHON={sys.executable}", f"-DSL_MODEL_HEADER={header}",
-         "-DSL_ROM_BENCH_STEPS=3"],
+         "-DSL_ROM_BENCH_STEPS=3", *only],
         capture_output=True, text=True)
     assert cfg.returncode == 0, f"configure {target} with a ROM-MPC header failed:\n{cfg.stdout}\n{cfg.stderr}"
     b = subprocess.run(["cmake", "--build", str(bdir)], capture_output=True, text=True)
@@ -209,10 +224,38 @@ def build_rom(target: str) -> Path:
     return bdir
 
 
-@pytest.mark.parametrize("target", sorted(TARGETS))
+def _avr_refusal_numbers() -> dict:
+    text = (ROOT / "firmware" / "src" / "models" / "avr_refusal.h").read_text()
+    return {k: int(v) for k, v in re.findall(r"^#define (SL_AVR_\w+) (\d+)u", text, re.M)}
+
+
+def test_avr_refuses_a_rom_mpc_image_with_the_measured_reason(tmp_path):
+    """The ATmega2560 image with the planar arm's ROM-MPC header (NX 6, N 10) is refused at configure
+    time, with the measured reason (the tick's cycles, the free cycles per period, the step's cycles:
+    firmware/src/models/avr_refusal.h). It used to build (6.3 KB of the 8 KB RAM), but its step took
+    1.5-1.8 s against its 50 ms period inside the 1 ms tick (issue 20)."""
+    spec = TARGETS["atmega2560"]
+    if shutil.which(spec["compiler"]) is None or shutil.which("cmake") is None:
+        pytest.skip(f"{spec['compiler']} or cmake is not installed: cannot configure atmega2560")
+    gen = ["-G", "Ninja"] if shutil.which("ninja") else []
+    cfg = subprocess.run(
+        ["cmake", "-S", str(ROOT / "firmware"), "-B", str(tmp_path / "b"), *gen,
+         f"-DCMAKE_TOOLCHAIN_FILE={ROOT / 'firmware' / 'cmake' / spec['toolchain']}",
+         "-DSL_TARGET=atmega2560", f"-DSL_PYTHON={sys.executable}", f"-DSL_MODEL_HEADER={rom_header()}"],
+        capture_output=True, text=True)
+    out = " ".join((cfg.stdout + cfg.stderr).split())
+    n = _avr_refusal_numbers()
+    assert cfg.returncode != 0
+    assert "the ATmega2560 image refuses predictive models" in out, out
+    assert (f"its 1 kHz pressure tick takes {n['SL_AVR_TICK_CYCLES']} of the 16000 cycles per ms" in out
+            and f"= {n['SL_AVR_FREE_CYCLES']} cycles per 50 ms period" in out
+            and f"takes {n['SL_AVR_ROM_STEP_CYCLES_MEAN']} cycles per step on average" in out), out
+
+
+@pytest.mark.parametrize("target", ["stm32f405"])
 def test_rom_mpc_image_fits(target):
-    """The board image with the planar arm's ROM-MPC header (NX 6, N 10): the ATmega2560's data + bss
-    stay under its 8 KB of SRAM (the model arrays are in PROGMEM; H and A_con are copied to RAM)."""
+    """The board image with the planar arm's ROM-MPC header (NX 6, N 10) fits the STM32F405 (the
+    ATmega2560 refuses it: test_avr_refuses_a_rom_mpc_image_with_the_measured_reason)."""
     bdir = build_rom(target)
     s = size_report(bdir, target)
     ram, flash = s["data"] + s["bss"], s["text"] + s["data"]
@@ -224,7 +267,11 @@ def test_rom_mpc_image_fits(target):
 
 
 def test_avr_rom_mpc_bench_in_simavr():
-    """Cycles per ROM-MPC step on the ATmega2560 (simavr, 16 MHz; 3 steps, about 10 s of simulation): report only, no timing assertion."""
+    """Cycles per ROM-MPC step on the ATmega2560 (simavr, 16 MHz; 3 steps, about 10 s of simulation), from
+    the measurement build (the image refuses the model): reported, and checked against the refusal's
+    reason only (simavr's cycle counts are exact and deterministic): the worst step still exceeds the
+    cycles the pressure tick leaves free per period, so that refusing stays the right decision (if it
+    ever fits, this fails: lift the refusal in firmware/src/models/avr_refusal.h)."""
     simavr = shutil.which("simavr")
     if simavr is None:
         pytest.skip("simavr is not installed (Debian: simavr)")
@@ -239,6 +286,10 @@ def test_avr_rom_mpc_bench_in_simavr():
     assert out["init_err"] == 0 and out["solved"] == out["rom_steps"]
     assert out["cycles_per_step"] > 0 and out["cycles_per_observe"] > 0
     assert out["ws_bytes"] < 4096
+    free = _avr_refusal_numbers()["SL_AVR_FREE_CYCLES"]
+    print(f"[rom-mpc avr bench] the worst step is {out['cycles_per_step_max'] / free:.2f}x the {free} cycles the "
+          "pressure tick leaves free per 50 ms period")
+    assert out["cycles_per_step_max"] > free
 
 
 @pytest.mark.parametrize("variant", ["paper", "offset-free"])

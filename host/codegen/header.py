@@ -68,6 +68,28 @@ which reads element i of a model array (pgm_read_float on the AVR, where the arr
 PROGMEM; arr[i] elsewhere). Refusals as for DeePC, and: an unstable observer (rho(A - L C) >= 1,
 checked first), a T whose rows are not single +-1 entries (the box would not be a box on V),
 T_INI != 0, v_min > v_max, dv_max < 0.
+
+The QP's setup products (both kinds, after the contract's arrays): H, A_con, rho and sigma are fixed
+per model, so codegen computes what ``sl_qp_setup`` would compute at boot, in float64 from the
+header's own float32 H and A_con, rounded to float32 (:func:`qp_setup_products`, with
+host.codegen.qp_factors' ``choose_rho`` and ``factors``), in qp.c's layouts::
+
+    qp_L    (QP_N (QP_N + 1) / 2)  packed lower Cholesky factor of K = H + (sigma + rho) I + rho A_con^T A_con,
+                                   row i at i(i+1)/2, the diagonal slots holding 1/L_ii
+    qp_G    (QP_N, QP_N)           H^-1 (the exact active-set path)        } with SL_MODEL_QP_HAS_G 1
+    qp_LH   (QP_N (QP_N + 1) / 2)  packed Cholesky factor of H, same layout } (QP_N <= 127, as qp.h's
+    qp_habs (QP_N,)                row sums of |H|                          }  active-set default)
+
+with ``SL_MODEL_QP_FACTORS 1u``, ``SL_MODEL_QP_RHO``, ``SL_MODEL_QP_SIGMA`` (the values they were made
+with; deepc.c / rom_mpc.c set the QP up with them, ``sl_qp_setup_factored``) and, outside the AVR,
+``SL_QP_RAM_FACTORS 0`` (the workspace then holds pointers instead of the arrays: RAM saved, the
+arrays are in flash). On the AVR (PROGMEM, which qp.c's plain pointers cannot read) they stay
+unused. They are derived data, not the model: ``SL_MODEL_HASH`` does not cover them (MODEL_INFO and
+the artifact's hash are unchanged by them, and by a new rho rule); ``SL_MODEL_QP_FACTORS_HASH`` is
+FNV-1a 32-bit over rho, sigma, then qp_L, qp_G, qp_LH, qp_habs (those present) as float32,
+little-endian, checked by the build (``python -m host.target.flash check``, which also recomputes
+the factors from H and A_con) and by the firmware at init. :func:`parse_header_arrays` returns the
+model's arrays, :func:`parse_header_factors` these.
 """
 
 from __future__ import annotations
@@ -84,7 +106,8 @@ __all__ = ["GENERATOR_VERSION", "CONTRACT_ARRAYS", "DIM_KEYS", "ROM_CONTRACT_ARR
            "contract_arrays", "dim_keys", "check_input_map", "CodegenError", "fnv1a32", "model_hash",
            "format_float", "check_observer", "validate_artifact", "render_header", "write_header", "hash_kind",
            "INC_CONTRACT_ARRAYS", "INC_DIM_KEYS",
-           "parse_header_arrays", "parse_header_macros"]
+           "parse_header_arrays", "parse_header_macros", "parse_header_factors", "qp_setup_products",
+           "factors_hash", "qp_factor_functions", "FACTOR_ARRAYS", "QP_SIGMA"]
 
 #: SL_MODEL_GENERATOR_VERSION (the softloop version that writes the header)
 GENERATOR_VERSION = "0.1.0"
@@ -382,6 +405,123 @@ def validate_artifact(artifact: dict) -> tuple[dict, dict]:
     return dims, out
 
 
+# ------------------------------------------------------------------ the QP's setup products (factors)
+
+#: sigma of the firmware's QP settings (sl_qp_settings_default, qp.c): the factor's regularisation
+QP_SIGMA = 1.0e-6
+#: the setup products a header carries (C names sl_model_qp_<name>), in header and factor-hash order
+FACTOR_ARRAYS = ("L", "G", "LH", "habs")
+#: the largest n for which qp.h's default turns the exact active-set path on (n * n <= 16383)
+ACTIVE_SET_MAX_N = 127
+
+
+def qp_factor_functions():
+    """(choose_rho, factors) of host.codegen.qp_factors (the solver's rule and layouts)."""
+    from host.codegen.qp_factors import choose_rho, factors
+
+    return choose_rho, factors
+
+
+def qp_setup_products(dims: dict, arrays32: dict) -> dict:
+    """The QP's setup products for a header: rho and sigma (float32) and the float32 arrays of
+    qp.c's layouts (host.codegen.qp_factors.factors, computed in float64 from the header's own
+    float32 H and A_con, rounded to float32):
+
+        L    (n(n+1)/2)  packed lower Cholesky factor of K = H + (sigma + rho) I + rho A^T A,
+                         row i at i(i+1)/2, diagonal slots 1/L_ii
+        G    (n * n)     H^-1, row-major           } None when the header has no active-set data
+        LH   (n(n+1)/2)  packed Cholesky factor of H } (n > ACTIVE_SET_MAX_N, or factors() gives
+        habs (n)         row sums of |H|             }  no G: H not clearly positive definite)
+
+    rho is host.codegen.qp_factors.choose_rho(H, A) rounded to float32, sigma QP_SIGMA in float32;
+    the factors are made with exactly those float32 values (the firmware checks them against its
+    settings). Raises CodegenError when the factors are not finite or not of the expected size."""
+    choose_rho, factors = qp_factor_functions()
+    n, m = dims["qp_n"], dims["qp_m"]
+    H = np.asarray(arrays32["H"], dtype=np.float32).astype(np.float64)
+    A = (np.asarray(arrays32["A_con"], dtype=np.float32).astype(np.float64) if m > 0 else np.zeros((0, n)))
+    try:
+        rho = np.float32(choose_rho(H, A))
+        sigma = np.float32(QP_SIGMA)
+        if not (np.isfinite(rho) and rho > 0):
+            raise ValueError(f"rho from choose_rho is {rho}: it must be positive and finite")
+        f = factors(H, A, float(rho), float(sigma))
+    except ValueError as e:
+        raise CodegenError(f"the QP's setup products (host.codegen.qp_factors) cannot be made: {e}") from None
+    ntri = n * (n + 1) // 2
+    out = {"rho": rho, "sigma": sigma}
+    want = {"L": ntri, "G": n * n, "LH": ntri, "habs": n}
+    for k in FACTOR_ARRAYS:
+        v = f.get(k) if isinstance(f, dict) else None
+        if v is None or (k != "L" and n > ACTIVE_SET_MAX_N):
+            out[k] = None
+            continue
+        v = np.ascontiguousarray(np.asarray(v, dtype=np.float32).ravel())
+        if v.size != want[k]:
+            raise CodegenError(f"QP setup product {k} has {v.size} values, but n = {n} needs {want[k]}")
+        if not np.all(np.isfinite(v)):
+            raise CodegenError(f"QP setup product {k} is not finite in float32 (H or A_con too ill-conditioned "
+                               "for the firmware's float32 solver)")
+        out[k] = v
+    if out["L"] is None:
+        raise CodegenError("host.codegen.qp_factors.factors gave no Cholesky factor L of the KKT matrix")
+    if any(out[k] is None for k in ("G", "LH", "habs")):
+        out["G"] = out["LH"] = out["habs"] = None   # all or none (sl_qp_setup_factored's rule)
+    return out
+
+
+def factors_hash(products: dict) -> int:
+    """SL_MODEL_QP_FACTORS_HASH: FNV-1a 32-bit over the little-endian float32 bytes of rho, sigma,
+    then L, G, LH, habs (the ones present, in that order)."""
+    parts = [np.array([products["rho"], products["sigma"]], dtype="<f4").tobytes()]
+    for k in FACTOR_ARRAYS:
+        if products.get(k) is not None:
+            parts.append(np.ascontiguousarray(products[k], dtype="<f4").tobytes())
+    return fnv1a32(b"".join(parts))
+
+
+def _factor_lines(products: dict) -> list[str]:
+    has_g = products["G"] is not None
+    h = factors_hash(products)
+    L = [
+        "/* The QP's setup products, computed by codegen (host/codegen/qp_factors.py: float64 from the",
+        " * float32 H and A_con above, rounded to float32), in qp.c's layouts, for sl_qp_setup_factored: the",
+        " * workspace then holds no factor arrays (SL_QP_RAM_FACTORS 0) and the boot computes nothing O(n^3).",
+        " *   qp_L    (n(n+1)/2) packed lower Cholesky factor of K = H + (sigma + rho) I + rho A_con^T A_con,",
+        " *           row i at i(i+1)/2, the diagonal slots hold 1/L_ii",
+        " *   qp_G    (n x n) H^-1, row-major (the exact active-set path)",
+        " *   qp_LH   (n(n+1)/2) packed Cholesky factor of H, the same layout",
+        " *   qp_habs (n) row sums of |H|",
+        " * rho and sigma are the values they were made with (the solver's settings take them). They are",
+        " * derived data, not the model: SL_MODEL_HASH does not cover them; SL_MODEL_QP_FACTORS_HASH",
+        " * (FNV-1a 32-bit over rho, sigma, then these arrays, float32 little-endian, in this order) is",
+        " * checked by the build (python -m host.target.flash check: also L L^T = K and the others against",
+        " * H) and by the firmware at init. On the AVR (PROGMEM: qp.c's plain pointers cannot read it) the",
+        " * factors stay unused and sl_qp_setup computes them in RAM. */",
+        "#define SL_MODEL_QP_FACTORS 1u",
+        f"#define SL_MODEL_QP_RHO {format_float(products['rho'])}",
+        f"#define SL_MODEL_QP_SIGMA {format_float(products['sigma'])}",
+        f"#define SL_MODEL_QP_HAS_G {1 if has_g else 0}u   /* qp_G, qp_LH, qp_habs present (the active-set path) */",
+        f"#define SL_MODEL_QP_FACTORS_HASH 0x{h:08X}u",
+        "#define SL_MODEL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1u)) / 2u)",
+        "#if !defined(__AVR__)",
+        "#define SL_QP_RAM_FACTORS 0 /* qp.h: the workspace keeps pointers to the factors below */",
+        "#endif",
+    ]
+    L += _array_lines("qp_L", "SL_MODEL_QP_NTRI", products["L"], "packed lower, diagonal slots 1/L_ii")
+    if has_g:
+        L += _array_lines("qp_G", "SL_QP_N * SL_QP_N", products["G"], "row-major, H^-1")
+        L += _array_lines("qp_LH", "SL_MODEL_QP_NTRI", products["LH"], "packed lower, diagonal slots 1/L_ii")
+        L += _array_lines("qp_habs", "SL_QP_N", products["habs"], "row sums of |H|")
+    return L
+
+
+def _factor_summary(products: dict) -> dict:
+    sizes = {k: int(products[k].size * 4) for k in FACTOR_ARRAYS if products.get(k) is not None}
+    return {"rho": float(products["rho"]), "sigma": float(products["sigma"]),
+            "hash": f"0x{factors_hash(products):08X}", "bytes": sizes, "total_bytes": int(sum(sizes.values()))}
+
+
 # ------------------------------------------------------------------------------------- writing
 
 def format_float(x) -> str:
@@ -449,11 +589,11 @@ def _top_comment(meta: dict, source: str, name: str | None) -> list[str]:
     return L
 
 
-def _summary(meta: dict, dims: dict, a: dict, h: int) -> dict:
+def _summary(meta: dict, dims: dict, a: dict, h: int, products: dict) -> dict:
     sizes = {k: int(v.size * 4) for k, v in a.items()}
     return {"kind": meta["kind"], "method": meta.get("method", meta["kind"]), "hash": f"0x{h:08X}",
             "dims": dims, "dt": float(meta["dt"]), "bytes": sizes, "total_bytes": int(sum(sizes.values())),
-            "generator_version": GENERATOR_VERSION}
+            "factors": _factor_summary(products), "generator_version": GENERATOR_VERSION}
 
 
 def _render_rom(dims: dict, a: dict, meta: dict, source: str, name: str | None) -> tuple[str, dict]:
@@ -521,8 +661,10 @@ def _render_rom(dims: dict, a: dict, meta: dict, source: str, name: str | None) 
         if k == "A_con" and qm == 0:
             continue
         L += _array_lines(k, sizes[k], a[k], notes[k])
+    products = qp_setup_products(dims, a)
+    L += _factor_lines(products)
     L.append("#endif")
-    return "\n".join(L) + "\n", _summary(meta, dims, a, h)
+    return "\n".join(L) + "\n", _summary(meta, dims, a, h, products)
 
 
 def render_header(artifact: dict, source: str, name: str | None = None) -> tuple[str, dict]:
@@ -611,8 +753,10 @@ def render_header(artifact: dict, source: str, name: str | None = None) -> tuple
     L += _array_lines("u_min", "SL_MODEL_NU", a["u_min"], "")
     L += _array_lines("u_max", "SL_MODEL_NU", a["u_max"], "")
     L += _array_lines("du_max", "SL_MODEL_NU", a["du_max"], "large (1e30f) when unbounded")
+    products = qp_setup_products(dims, a)
+    L += _factor_lines(products)
     L.append("#endif")
-    return "\n".join(L) + "\n", _summary(meta, dims, a, h)
+    return "\n".join(L) + "\n", _summary(meta, dims, a, h, products)
 
 
 def write_header(artifact: dict, out: str | Path, source: str, name: str | None = None) -> dict:
@@ -630,14 +774,25 @@ _ARRAY_RE = re.compile(r"static\s+SL_MODEL_CONST\s+float\s+sl_model_(\w+)\s*\[[^
 _MACRO_RE = re.compile(r"^#define[ \t]+(\w+)(?:[ \t]+(.*?))?[ \t]*(?:/\*.*)?$", re.M)
 
 
-def parse_header_arrays(text: str) -> dict:
-    """The float arrays of a generated header, as flat float32 arrays (for tests and --check)."""
+def _parse_all_arrays(text: str) -> dict:
     out = {}
     for name, body in _ARRAY_RE.findall(text):
         body = re.sub(r"/\*.*?\*/", "", body, flags=re.S)
         vals = [v.strip() for v in body.split(",") if v.strip()]
         out[name] = np.array([float(v.rstrip("fF")) for v in vals], dtype=np.float32)
     return out
+
+
+def parse_header_arrays(text: str) -> dict:
+    """The model's float arrays of a generated header (the contract's, not the QP's setup products
+    sl_model_qp_*: :func:`parse_header_factors`), as flat float32 arrays (for tests and --check)."""
+    return {k: v for k, v in _parse_all_arrays(text).items() if not k.startswith("qp_")}
+
+
+def parse_header_factors(text: str) -> dict:
+    """The QP's setup products of a generated header (sl_model_qp_L, _G, _LH, _habs) as flat
+    float32 arrays under the names L, G, LH, habs (empty when the header has none)."""
+    return {k[3:]: v for k, v in _parse_all_arrays(text).items() if k.startswith("qp_")}
 
 
 def parse_header_macros(text: str) -> dict:

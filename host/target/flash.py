@@ -11,8 +11,11 @@ Targets:
     The board image in ``build/<target>-<hash>/`` (cross toolchains in firmware/cmake/), its size
     report, then: with a board attached, avrdude (AVR, wiring bootloader on /dev/ttyACM* or
     /dev/ttyUSB*) or openocd (ST-Link, USB 0483:3748 / 0483:374b in ``lsusb``); without one the
-    command it would run, and "no board attached". A DeePC model does not fit the ATmega2560:
-    that build fails by design (firmware/cmake/targets.cmake and predict/deepc.c stop it).
+    command it would run, and "no board attached". The ATmega2560 image refuses every predictive
+    model, for the measured reason in firmware/src/models/avr_refusal.h (its pressure tick leaves
+    too few cycles per model period for any predictive step; a DeePC model does not fit its RAM
+    either): that build fails by design (firmware/cmake/targets.cmake, models/model_check.h,
+    predict/rom_mpc.c and predict/deepc.c stop it), and the error says why, with the numbers.
 
 Before anything is configured the header is checked (:func:`read_header`): every macro the
 firmware needs must parse, the arrays' declared sizes and element counts must match the
@@ -43,7 +46,7 @@ from host.codegen.header import (KIND_CODES, ROM_CONTRACT_ARRAYS, ROM_DIM_KEYS, 
                                  model_hash)
 from host.errors import SoftLoopError
 
-__all__ = ["TARGETS", "AVR_DEEPC_MSG", "FlashError", "ModelHeader", "read_header", "default_build_dir",
+__all__ = ["TARGETS", "AVR_DEEPC_MSG", "AVR_REFUSAL", "avr_refusal_message", "FlashError", "ModelHeader", "read_header", "default_build_dir",
            "build_lock", "find_avr_port", "find_stlink", "program_command", "flash", "main"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -52,8 +55,29 @@ TARGETS = ("emu", "atmega2560", "stm32f405")
 #: the image-less default build dirs, never reused for a model image
 DEFAULT_BUILD_DIRS = ("host", "atmega2560", "stm32f405")
 KIND_NAMES = {v: k for k, v in KIND_CODES.items()}
-AVR_DEEPC_MSG = ("DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM); "
-                 "use stm32f405 or a ROM-MPC model")
+AVR_DEEPC_MSG = "DeePC models do not fit the ATmega2560 (model arrays in PROGMEM, N x N Hessian in RAM)"
+#: the measured reason the ATmega2560 image refuses every predictive model (SL_AVR_REFUSAL of
+#: firmware/src/models/avr_refusal.h, the text the build's own refusal prints)
+AVR_REFUSAL_HEADER = FIRMWARE_DIR / "src" / "models" / "avr_refusal.h"
+
+
+def _avr_refusal() -> str:
+    m = re.search(r'^#define SL_AVR_REFUSAL "(.*)"$', AVR_REFUSAL_HEADER.read_text(encoding="ascii"), re.M)
+    if not m:
+        raise RuntimeError(f"{AVR_REFUSAL_HEADER} defines no SL_AVR_REFUSAL")
+    return m.group(1)
+
+
+AVR_REFUSAL = _avr_refusal()
+
+
+def avr_refusal_message(hdr: "ModelHeader") -> str:
+    """Why the ATmega2560 image refuses this model: every predictive model (AVR_REFUSAL, measured),
+    a DeePC one also because its arrays do not fit (AVR_DEEPC_MSG)."""
+    where = f"header {hdr.path}, hash {hdr.hash_hex}, SL_QP_N {hdr.dims['qp_n']}"
+    if hdr.kind == KIND_CODES["deepc"]:
+        return f"{AVR_DEEPC_MSG}, and {AVR_REFUSAL} ({where})"
+    return f"{AVR_REFUSAL[0].upper()}{AVR_REFUSAL[1:]} ({where})"
 #: ST-Link V2 and V2-1 USB ids
 STLINK_USB_IDS = ("0483:3748", "0483:374b")
 _TOOLCHAINS = {"atmega2560": "toolchain-avr.cmake", "stm32f405": "toolchain-stm32f405.cmake"}
@@ -83,8 +107,9 @@ class ModelHeader:
     kind: int
     hash: int
     dims: dict  # DIM_KEYS and nz_ini -> int
-    arrays: dict = field(default_factory=dict)  # name (H, F_ini, ...) -> float32 array
+    arrays: dict = field(default_factory=dict)  # name (H, F_ini, ...) -> float32 array (the model's, not qp_*)
     dt_s: float | None = None  # SL_MODEL_DT_S, the model's sample time (None when absent)
+    factors: dict | None = None  # the QP's setup products (L, G, LH, habs, rho, sigma); None: none in it
 
     @property
     def kind_name(self) -> str:
@@ -227,11 +252,13 @@ def read_header(path: str | os.PathLike) -> ModelHeader:
             problems.append("sl_model_F_prev is present but SL_MODEL_DEEPC_INCREMENTAL is not defined")
         hk = "deepc_inc" if inc else "deepc"
         problems += _check_arrays(macros, arrays, contract_arrays(hk), want, d["qp_m"])
-        hdr.arrays = {k: v for k, (_, v) in arrays.items()}
+        hdr.arrays = {k: v for k, (_, v) in arrays.items() if not k.startswith("qp_")}
         if not problems:
             problems += _check_hash(h, model_hash({k: d[k] for k in dim_keys(hk)}, hdr.arrays, hk))
     if kind == KIND_CODES["rom_mpc"]:
         problems += _check_rom(text, macros, dims, arrays, h, hdr)
+    if kind in KIND_NAMES and not problems:
+        problems += _check_factors(macros, arrays, dims, hdr)
     if problems:
         raise FlashError(f"model header {path} does not match its dimension macros and hash "
                          f"(NU {dims['nu']}, NY {dims['ny']}, NX {dims['nx']}, T_ini {dims['t_ini']}, "
@@ -269,9 +296,80 @@ def _check_rom(text: str, macros: dict, d: dict, arrays: dict, h: int, hdr: Mode
             "F_p": (qn * nu, "SL_QP_N * SL_MODEL_NU"), "A_con": (qm * qn, "SL_QP_M * SL_QP_N"),
             "v_min": (nu, "SL_MODEL_NU"), "v_max": (nu, "SL_MODEL_NU"), "dv_max": (nu, "SL_MODEL_NU")}
     problems += _check_arrays(macros, arrays, ROM_CONTRACT_ARRAYS, want, qm)
-    hdr.arrays = {k: v for k, (_, v) in arrays.items()}
+    hdr.arrays = {k: v for k, (_, v) in arrays.items() if not k.startswith("qp_")}
     if not problems:
         problems += _check_hash(h, model_hash({k: d[k] for k in ROM_DIM_KEYS}, hdr.arrays, "rom_mpc"))
+    return problems
+
+
+def _check_factors(macros: dict, arrays: dict, d: dict, hdr: ModelHeader) -> list[str]:
+    """The QP's setup products of a header (SL_MODEL_QP_FACTORS, host/codegen/header.py): rho and
+    sigma positive floats, qp_L (and with SL_MODEL_QP_HAS_G 1 qp_G, qp_LH, qp_habs) declared and filled
+    with n(n+1)/2, n n, n(n+1)/2, n values, SL_MODEL_QP_FACTORS_HASH their hash, and the values those of
+    this header's H and A_con: host.codegen.qp_factors.factors recomputed in float64 from them, equal
+    to within 1e-6 relative (per entry, plus 1e-6 of the array's largest entry: the float32 rounding
+    of float64 results that may differ in their last bits between machines). Sets hdr.factors
+    (name -> float32 array, plus rho and sigma) when the header has them. Problems (empty: consistent)."""
+    qp = {k[3:]: v for k, v in arrays.items() if k.startswith("qp_")}
+    if "SL_MODEL_QP_FACTORS" not in macros:
+        return [f"sl_model_qp_{k} is present but SL_MODEL_QP_FACTORS is not defined" for k in qp]
+    from host.codegen.header import qp_factor_functions, factors_hash
+
+    _, factors = qp_factor_functions()
+    problems = []
+    if _int_value(macros, "SL_MODEL_QP_FACTORS") != 1:
+        problems.append(f"SL_MODEL_QP_FACTORS = {macros['SL_MODEL_QP_FACTORS']!r}: it is 1 when defined")
+    rho, sigma = _float_value(macros, "SL_MODEL_QP_RHO"), _float_value(macros, "SL_MODEL_QP_SIGMA")
+    for name, v in (("SL_MODEL_QP_RHO", rho), ("SL_MODEL_QP_SIGMA", sigma)):
+        if v is None or not (np.isfinite(v) and v > 0):
+            problems.append(f"{name} is {macros.get(name)!r}: the header's factors need a positive float")
+    has_g = _int_value(macros, "SL_MODEL_QP_HAS_G")
+    if has_g not in (0, 1):
+        problems.append(f"SL_MODEL_QP_HAS_G is {macros.get('SL_MODEL_QP_HAS_G')!r}: 0 or 1")
+    fh = _int_value(macros, "SL_MODEL_QP_FACTORS_HASH")
+    if fh is None:
+        problems.append("no SL_MODEL_QP_FACTORS_HASH (or not an integer)")
+    if problems:
+        return problems
+    n = d["qp_n"]
+    ntri = n * (n + 1) // 2
+    want = {"L": (ntri, "SL_QP_N (SL_QP_N + 1) / 2"), "G": (n * n, "SL_QP_N * SL_QP_N"),
+            "LH": (ntri, "SL_QP_N (SL_QP_N + 1) / 2"), "habs": (n, "SL_QP_N")}
+    names = ("L", "G", "LH", "habs") if has_g else ("L",)
+    for k in ("G", "LH", "habs"):
+        if not has_g and k in qp:
+            problems.append(f"sl_model_qp_{k} is present but SL_MODEL_QP_HAS_G = 0")
+    problems += _check_arrays(macros, {f"qp_{k}": v for k, v in qp.items()}, [f"qp_{k}" for k in names],
+                              {f"qp_{k}": want[k] for k in names}, 1)
+    if problems:
+        return problems
+    got = {k: qp[k][1] for k in names}
+    prod = {"rho": np.float32(rho), "sigma": np.float32(sigma), **{k: got.get(k) for k in ("L", "G", "LH", "habs")}}
+    if factors_hash(prod) != fh:
+        return [f"SL_MODEL_QP_FACTORS_HASH = 0x{fh:08X}, but rho, sigma and the qp_ arrays hash to "
+                f"0x{factors_hash(prod):08X} (edited after codegen?)"]
+    H = hdr.arrays["H"].astype(np.float64).reshape(n, n)
+    m = d["qp_m"]
+    A = hdr.arrays["A_con"].astype(np.float64).reshape(m, n) if m > 0 else np.zeros((0, n))
+    try:
+        ref = factors(H, A, float(np.float32(rho)), float(np.float32(sigma)))
+    except ValueError as e:
+        return [f"the setup products of this header's H and A_con cannot be recomputed to check sl_model_qp_*: {e}"]
+    for k in names:
+        r = ref.get(k) if isinstance(ref, dict) else None
+        if r is None:
+            problems.append(f"sl_model_qp_{k} is present, but host.codegen.qp_factors gives none for this H")
+            continue
+        r = np.asarray(r, dtype=np.float64).ravel()
+        g = got[k].astype(np.float64)
+        bad = np.abs(g - r) > 1e-6 * np.abs(r) + 1e-6 * float(np.max(np.abs(r)))
+        if bad.any():
+            i = int(np.argmax(bad))
+            problems.append(f"sl_model_qp_{k}[{i}] = {g[i]:.9g}, but the setup product of this header's H, A_con, "
+                            f"rho {rho:.9g} and sigma {sigma:.9g} is {r[i]:.9g} ({int(bad.sum())} entries differ: "
+                            "stale factors; regenerate the header with softloop codegen)")
+    if not problems:
+        hdr.factors = {**got, "rho": float(np.float32(rho)), "sigma": float(np.float32(sigma))}
     return problems
 
 
@@ -432,19 +530,19 @@ def build_lock(bdir):
 
 
 def _flash_in(target: str, hdr: ModelHeader, bdir: Path, log=None) -> dict:
-    if target == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
-        # fails by design (targets.cmake stops the configure; deepc.c #errors on the AVR): build
-        # anyway, so that the refusal is the build's own, and explain it
+    if target == "atmega2560":
+        # every model fails by design (targets.cmake stops the configure; models/model_check.h,
+        # predict/rom_mpc.c and predict/deepc.c #error on the AVR): build anyway, so that the
+        # refusal is the build's own, and explain it
         try:
             _configure(target, hdr, bdir)
             _build(bdir, "softloop_atmega2560", f"building the atmega2560 image in {bdir}")
         except _BuildFailed as e:
             if "ATmega2560" in e.output or "AVR" in e.output:
-                raise FlashError(f"{AVR_DEEPC_MSG} (header {hdr.path}, hash {hdr.hash_hex}, "
-                                 f"SL_QP_N {hdr.dims['qp_n']}: the build stopped as it should)") from None
+                raise FlashError(f"{avr_refusal_message(hdr)}: the build stopped as it should") from None
             raise
-        raise FlashError(f"{AVR_DEEPC_MSG}: but the build of {hdr.path} did not stop; the AVR guards in "
-                         "firmware/cmake/targets.cmake and predict/deepc.c are missing")
+        raise FlashError(f"{avr_refusal_message(hdr)}: but the build of {hdr.path} did not stop; the AVR guards "
+                         "in firmware/cmake/targets.cmake and models/avr_refusal.h are missing")
     _configure(target, hdr, bdir)
     out = {"target": target, **hdr.summary(), "build_dir": str(bdir)}
     if target == "emu":

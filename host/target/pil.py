@@ -60,16 +60,16 @@ def _check_target(target: str) -> str:
 def default_image(target: str, header=None) -> Path:
     """The HIL image of ``target``: ``build/<board>/softloop_<board>_hil.elf`` (``make targets``),
     or with a model header (a path) the model build's ``build/<board>-<hash>/`` (:func:`build_image`;
-    a DeePC header for the ATmega2560 is refused: DeePC models do not fit it)."""
+    a model header for the ATmega2560 is refused: its image refuses predictive models, for the
+    measured reason of firmware/src/models/avr_refusal.h)."""
     board = _check_target(target)
     if header is None:
         return REPO_ROOT / "build" / board / f"softloop_{board}_hil.elf"
-    from host.codegen.header import KIND_CODES
-    from host.target.flash import AVR_DEEPC_MSG, default_build_dir, read_header
+    from host.target.flash import avr_refusal_message, default_build_dir, read_header
 
     hdr = read_header(header)
-    if board == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
-        raise EmulatorError(f"{AVR_DEEPC_MSG} (header {header}): no {target} image for it")
+    if board == "atmega2560":
+        raise EmulatorError(f"{avr_refusal_message(hdr)}: no {target} image for it")
     return default_build_dir(board, hdr) / f"softloop_{board}_hil.elf"
 
 
@@ -117,8 +117,8 @@ def build_image(target: str, build_dir=None, header=None) -> Path:
     """Configure and build ``target``'s HIL image (incremental); returns its ELF.
 
     build_dir: default ``build/<board>`` (as ``make targets``), with ``header`` the model build
-    ``build/<board>-<hash>`` (as ``softloop flash``; the image then carries that model). A DeePC
-    header for the ATmega2560 is refused, as ``softloop flash`` refuses it."""
+    ``build/<board>-<hash>`` (as ``softloop flash``; the image then carries that model). A model
+    header for the ATmega2560 is refused (every predictive model), as ``softloop flash`` refuses it."""
     board = _check_target(target)
     missing = [m for m in missing_tools(target) if not m.startswith(("qemu", "libsimavr", "a host"))]
     if missing:
@@ -126,12 +126,11 @@ def build_image(target: str, build_dir=None, header=None) -> Path:
     cfg = [f"-DCMAKE_TOOLCHAIN_FILE={REPO_ROOT / 'firmware' / 'cmake' / _TOOLCHAINS[board][0]}",
            f"-DSL_TARGET={board}", f"-DSL_PYTHON={sys.executable}"]
     if header is not None:
-        from host.codegen.header import KIND_CODES
-        from host.target.flash import AVR_DEEPC_MSG, default_build_dir, read_header
+        from host.target.flash import avr_refusal_message, default_build_dir, read_header
 
         hdr = read_header(header)
-        if board == "atmega2560" and hdr.kind == KIND_CODES["deepc"]:
-            raise EmulatorError(f"{AVR_DEEPC_MSG} (header {header}): no {target} image for it")
+        if board == "atmega2560":
+            raise EmulatorError(f"{avr_refusal_message(hdr)}: no {target} image for it")
         bdir = Path(build_dir) if build_dir else default_build_dir(board, hdr)
         cfg.append(f"-DSL_MODEL_HEADER={hdr.path.resolve()}")
     else:

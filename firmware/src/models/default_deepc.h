@@ -152,4 +152,64 @@ static SL_MODEL_CONST float sl_model_u_max[SL_MODEL_NU] = {
 static SL_MODEL_CONST float sl_model_du_max[SL_MODEL_NU] = {
     20000.0f,
 }; /* large (1e30f) when unbounded */
+/* The QP's setup products, computed by codegen (host/codegen/qp_factors.py: float64 from the
+ * float32 H and A_con above, rounded to float32), in qp.c's layouts, for sl_qp_setup_factored: the
+ * workspace then holds no factor arrays (SL_QP_RAM_FACTORS 0) and the boot computes nothing O(n^3).
+ *   qp_L    (n(n+1)/2) packed lower Cholesky factor of K = H + (sigma + rho) I + rho A_con^T A_con,
+ *           row i at i(i+1)/2, the diagonal slots hold 1/L_ii
+ *   qp_G    (n x n) H^-1, row-major (the exact active-set path)
+ *   qp_LH   (n(n+1)/2) packed Cholesky factor of H, the same layout
+ *   qp_habs (n) row sums of |H|
+ * rho and sigma are the values they were made with (the solver's settings take them). They are
+ * derived data, not the model: SL_MODEL_HASH does not cover them; SL_MODEL_QP_FACTORS_HASH
+ * (FNV-1a 32-bit over rho, sigma, then these arrays, float32 little-endian, in this order) is
+ * checked by the build (python -m host.target.flash check: also L L^T = K and the others against
+ * H) and by the firmware at init. On the AVR (PROGMEM: qp.c's plain pointers cannot read it) the
+ * factors stay unused and sl_qp_setup computes them in RAM. */
+#define SL_MODEL_QP_FACTORS 1u
+#define SL_MODEL_QP_RHO 5.7101717f
+#define SL_MODEL_QP_SIGMA 9.99999997e-07f
+#define SL_MODEL_QP_HAS_G 1u   /* qp_G, qp_LH, qp_habs present (the active-set path) */
+#define SL_MODEL_QP_FACTORS_HASH 0xB9DCCFB8u
+#define SL_MODEL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1u)) / 2u)
+#if !defined(__AVR__)
+#define SL_QP_RAM_FACTORS 0 /* qp.h: the workspace keeps pointers to the factors below */
+#endif
+static SL_MODEL_CONST float sl_model_qp_L[SL_MODEL_QP_NTRI] = {
+    0.201154217f, -1.43986785f, 0.206146285f, 0.189236358f, -1.24255276f, 0.200970307f, 0.207480833f, 0.365852118f,
+    -1.04219043f, 0.198786706f, 0.0177980475f, 0.233402759f, 0.383764327f, -1.01972103f, 0.197891682f, 0.00877277087f,
+    0.000431976892f, 0.228940949f, 0.388564557f, -0.985352278f, 0.197656929f, -0.06632673f, -0.0479972064f, -0.0165328365f,
+    0.249689281f, 0.420179337f, -1.02296042f, 0.200467303f, -0.103692889f, -0.107162714f, -0.0521864481f, 0.0337791555f,
+    0.250152171f, 0.304789245f, -1.27728868f, 0.208154812f, 0.0566836521f, -0.0791814029f, -0.0109172743f, -0.0266240481f,
+    0.0528144985f, 0.180036515f, 0.11423777f, -1.68883014f, 0.21917361f, 0.00676134927f, 0.104324639f, 0.0480808169f,
+    0.103315011f, 0.073179394f, 0.0565295778f, 0.0981471166f, 0.0390523784f, -1.88810074f, 0.298524231f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_G[SL_QP_N * SL_QP_N] = {
+    0.143355012f, 0.0290795267f, -0.0116986437f, -0.0219476335f, -0.00539876567f, 0.00378135592f, 0.0113132931f, 0.0111810202f,
+    -0.00463974755f, -0.00770327449f, 0.0290795267f, 0.132681549f, 0.00973201264f, -0.0249724276f, -0.0209402293f, 0.000995388138f,
+    0.012304957f, 0.0167599991f, 0.0104424432f, -0.00749094272f, -0.0116986437f, 0.00973201264f, 0.116432793f, 0.000824126997f,
+    -0.022834165f, -0.0154981045f, 0.00547358114f, 0.0114991572f, 0.00949309766f, 0.00521672424f, -0.0219476335f, -0.0249724276f,
+    0.000824126997f, 0.118749492f, 0.00495921262f, -0.0197943151f, -0.0177597106f, -0.00511129573f, -0.00225931336f, -0.0121353148f,
+    -0.00539876567f, -0.0209402293f, -0.022834165f, 0.00495921262f, 0.120622396f, 0.00527107622f, -0.0261826366f, -0.0337503217f,
+    -0.0315926857f, -0.0310123172f, 0.00378135592f, 0.000995388138f, -0.0154981045f, -0.0197943151f, 0.00527107622f, 0.1198081f,
+    0.000566430506f, -0.0366080552f, -0.052818004f, -0.0514598377f, 0.0113132931f, 0.012304957f, 0.00547358114f, -0.0177597106f,
+    -0.0261826366f, 0.000566430506f, 0.122272894f, 0.0155386413f, -0.0118740834f, -0.0250922088f, 0.0111810202f, 0.0167599991f,
+    0.0114991572f, -0.00511129573f, -0.0337503217f, -0.0366080552f, 0.0155386413f, 0.180114374f, 0.1176643f, 0.0989680663f,
+    -0.00463974755f, 0.0104424432f, 0.00949309766f, -0.00225931336f, -0.0315926857f, -0.052818004f, -0.0118740834f, 0.1176643f,
+    0.338979453f, 0.298117936f, -0.00770327449f, -0.00749094272f, 0.00521672424f, -0.0121353148f, -0.0310123172f, -0.0514598377f,
+    -0.0250922088f, 0.0989680663f, 0.298117936f, 0.562432349f,
+}; /* row-major, H^-1 */
+static SL_MODEL_CONST float sl_model_qp_LH[SL_MODEL_QP_NTRI] = {
+    0.363134712f, -0.525767386f, 0.34926331f, 0.341619939f, -0.143274859f, 0.332023025f, 0.374555886f, 0.584284425f,
+    0.02151802f, 0.334141791f, 0.0321300216f, 0.392392159f, 0.553865492f, 0.00546474149f, 0.329957306f, 0.0158370901f,
+    -0.00077170314f, 0.376773268f, 0.569534838f, 0.0695583001f, 0.330252767f, -0.119736679f, -0.0699514076f, -0.00142613333f,
+    0.443648547f, 0.620187402f, -0.0264490042f, 0.344132721f, -0.187192142f, -0.163788319f, -0.0350808054f, 0.110321119f,
+    0.41966179f, 0.40283516f, -0.405809432f, 0.373100102f, 0.102328464f, -0.143868193f, -0.000258738495f, -0.0314176753f,
+    0.107517555f, 0.282436073f, 0.123326197f, -0.965776443f, 0.425395906f, 0.0122059621f, 0.175593168f, 0.0437879562f,
+    0.134017065f, 0.0703092217f, 0.0552756265f, 0.135679886f, 0.0402831659f, -1.24601853f, 0.749954939f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_habs[SL_QP_N] = {
+    12.2961874f, 14.5748835f, 13.9582577f, 16.0972805f, 16.7697144f, 15.5960913f, 14.5831356f, 14.8486662f,
+    14.4948063f, 8.65724659f,
+}; /* row sums of |H| */
 #endif

@@ -13,6 +13,7 @@
 #endif
 #include SL_MODEL_HEADER
 #include "../core/sl_assert.h"
+#include "avr_refusal.h" /* the ATmega2560 image refuses predictive models (measured: see there) */
 
 /* --- every macro MODEL_INFO reports and the solver is sized by ---------------------------- */
 #if !defined(SL_MODEL_HASH)
@@ -133,6 +134,29 @@ SL_STATIC_ASSERT(sizeof(sl_model_A_con) == sizeof(float) * SL_QP_M * SL_QP_N,
 SL_STATIC_ASSERT(sizeof(sl_model_v_min) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_v_min_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_v_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_v_max_is_not_SL_MODEL_NU);
 SL_STATIC_ASSERT(sizeof(sl_model_dv_max) == sizeof(float) * SL_MODEL_NU, model_header_sl_model_dv_max_is_not_SL_MODEL_NU);
+#endif
+
+/* --- the QP's setup products (SL_MODEL_QP_FACTORS: host/codegen/header.py) ---------------- */
+#if defined(SL_MODEL_QP_FACTORS)
+#if SL_MODEL_QP_FACTORS != 1
+#error "model header: SL_MODEL_QP_FACTORS is defined but not 1"
+#endif
+#if !defined(SL_MODEL_QP_RHO) || !defined(SL_MODEL_QP_SIGMA) || !defined(SL_MODEL_QP_HAS_G) || \
+    !defined(SL_MODEL_QP_FACTORS_HASH)
+#error "model header: SL_MODEL_QP_FACTORS without SL_MODEL_QP_RHO, SL_MODEL_QP_SIGMA, SL_MODEL_QP_HAS_G or SL_MODEL_QP_FACTORS_HASH"
+#endif
+#if !defined(__AVR__) && (!defined(SL_QP_RAM_FACTORS) || SL_QP_RAM_FACTORS != 0)
+#error "model header: SL_MODEL_QP_FACTORS, but SL_QP_RAM_FACTORS is not 0 (the workspace would hold a second copy of the factors)"
+#endif
+SL_STATIC_ASSERT(sizeof(sl_model_qp_L) == sizeof(float) * ((SL_QP_N * (SL_QP_N + 1)) / 2),
+                 model_header_sl_model_qp_L_is_not_SL_QP_N_x_SL_QP_N_plus_1_over_2);
+#if SL_MODEL_QP_HAS_G
+SL_STATIC_ASSERT(sizeof(sl_model_qp_G) == sizeof(float) * SL_QP_N * SL_QP_N,
+                 model_header_sl_model_qp_G_is_not_SL_QP_N_x_SL_QP_N);
+SL_STATIC_ASSERT(sizeof(sl_model_qp_LH) == sizeof(float) * ((SL_QP_N * (SL_QP_N + 1)) / 2),
+                 model_header_sl_model_qp_LH_is_not_SL_QP_N_x_SL_QP_N_plus_1_over_2);
+SL_STATIC_ASSERT(sizeof(sl_model_qp_habs) == sizeof(float) * SL_QP_N, model_header_sl_model_qp_habs_is_not_SL_QP_N);
+#endif
 #endif
 
 #endif

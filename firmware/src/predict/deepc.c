@@ -37,6 +37,23 @@ bool sl_deepc_available(void) { return false; }
 #define DC_QN ((size_t)SL_QP_N)
 #define DC_QM ((size_t)SL_QP_M)
 #define DC_WIN ((size_t)SL_DEEPC_WINDOW)
+#define DC_NTRI ((size_t)SL_QP_NTRI)
+
+/* The QP's setup products from the header (SL_MODEL_QP_FACTORS: host/codegen/header.py writes L,
+ * and with SL_MODEL_QP_HAS_G also G, LH, habs, computed offline in float64): the QP is set up on
+ * them (sl_qp_setup_factored; nothing O(n^3) at init, no factor arrays in the workspace when the
+ * header sets SL_QP_RAM_FACTORS 0), with the header's rho and sigma. A header without them: the
+ * factor is computed at init (sl_qp_setup), as before. */
+#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS
+#define DC_FACTORS 1
+#if SL_QP_ACTIVE_SET && defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
+#define DC_FACTORS_G 1
+#else
+#define DC_FACTORS_G 0
+#endif
+#else
+#define DC_FACTORS 0
+#endif
 
 SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NY >= 1 && SL_MODEL_T_INI >= 1 &&
                      SL_MODEL_HORIZON >= 1,
@@ -112,6 +129,23 @@ uint32_t sl_deepc_model_hash(void)
     return h;
 }
 
+#if DC_FACTORS
+/* SL_MODEL_QP_FACTORS_HASH as host/codegen/header.py defines it: FNV-1a 32-bit over rho, sigma,
+ * then qp_L, qp_G, qp_LH, qp_habs (those present) as float32, little-endian. O(n^2), once. */
+static uint32_t dc_factors_hash(void)
+{
+    const float rs[2] = {SL_MODEL_QP_RHO, SL_MODEL_QP_SIGMA};
+    uint32_t h = dc_fnv_floats(2166136261u, rs, 2u);
+    h = dc_fnv_floats(h, sl_model_qp_L, DC_NTRI);
+#if defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
+    h = dc_fnv_floats(h, sl_model_qp_G, DC_QN * DC_QN);
+    h = dc_fnv_floats(h, sl_model_qp_LH, DC_NTRI);
+    h = dc_fnv_floats(h, sl_model_qp_habs, DC_QN);
+#endif
+    return h;
+}
+#endif
+
 /* ------------------------------------------------------------------------------ setup -- */
 
 void sl_deepc_settings_default(sl_deepc_settings_t *settings)
@@ -119,17 +153,17 @@ void sl_deepc_settings_default(sl_deepc_settings_t *settings)
     if (settings == NULL) {
         return;
     }
-    float tr = 0.0f;
-    size_t i;
     sl_qp_settings_default(&settings->qp);
-    /* No data scaling in qp.c: take rho on H's scale (its mean diagonal), not OSQP's 0.1 for
-     * scaled data. On the test model (H eigenvalues 0.2 .. 21.7) that is 5x to 30x fewer
-     * iterations than rho 0.1. */
-    for (i = 0; i < DC_QN; ++i) {
-        tr += sl_model_H[i * DC_QN + i];
-    }
-    tr /= (float)DC_QN;
-    settings->qp.rho = (isfinite(tr) && tr > 1.0e-3f) ? tr : 0.1f;
+    /* No data scaling in qp.c: rho from H's spectrum, sqrt(sqrt(lambda_min lambda_max) mean
+     * diag H) (qp.h's sl_qp_rho_rule, the rule of host.codegen.qp_factors.choose_rho). On the
+     * paper-size DeePC with a rate limit: 0.35, about 71 ADMM iterations per step mean against
+     * 584 with the former mean-diagonal rule (2.78). */
+#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS
+    settings->qp.rho = SL_MODEL_QP_RHO; /* the same rule, applied by codegen: in the factor */
+    settings->qp.sigma = SL_MODEL_QP_SIGMA;
+#else
+    settings->qp.rho = sl_qp_rho_rule(sl_model_H, (size_t)DC_QN, false);
+#endif
     settings->qp.eps_abs = 1.0e-5f;
     settings->qp.eps_rel = 1.0e-5f;
     settings->qp.max_iter = 1000u;
@@ -159,6 +193,11 @@ static sl_err_t deepc_check_model(void)
     if (sl_deepc_model_hash() != (uint32_t)SL_MODEL_HASH) {
         return SL_ERR_RANGE;
     }
+#if DC_FACTORS
+    if (dc_factors_hash() != (uint32_t)SL_MODEL_QP_FACTORS_HASH) {
+        return SL_ERR_RANGE; /* the setup products were edited after codegen */
+    }
+#endif
     return SL_OK;
 }
 
@@ -183,6 +222,15 @@ sl_err_t sl_deepc_init(sl_deepc_workspace_t *ws, const sl_deepc_settings_t *sett
 {
     sl_err_t err;
     size_t i;
+    sl_deepc_settings_t st;
+#if SL_QP_M > 0
+    const float *A = sl_model_A_con;
+#else
+    const float *A = NULL;
+#endif
+#if DC_FACTORS
+    sl_qp_factors_t f;
+#endif
     if (ws == NULL || settings == NULL) {
         return SL_ERR_NULL;
     }
@@ -191,16 +239,31 @@ sl_err_t sl_deepc_init(sl_deepc_workspace_t *ws, const sl_deepc_settings_t *sett
     if (err != SL_OK) {
         return err;
     }
-#if SL_QP_M > 0
-    err = sl_qp_setup(&ws->qp, sl_model_H, sl_model_A_con, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M,
-                      &settings->qp);
+    st = *settings;
+#if DC_FACTORS
+    /* rho and sigma are in the header's factor: the settings take the header's values */
+    st.qp.rho = SL_MODEL_QP_RHO;
+    st.qp.sigma = SL_MODEL_QP_SIGMA;
+    f.L = sl_model_qp_L;
+#if DC_FACTORS_G
+    f.G = sl_model_qp_G;
+    f.LH = sl_model_qp_LH;
+    f.habs = sl_model_qp_habs;
 #else
-    err = sl_qp_setup(&ws->qp, sl_model_H, NULL, (uint32_t)SL_QP_N, 0u, &settings->qp);
+    f.G = NULL;
+    f.LH = NULL;
+    f.habs = NULL;
+#endif
+    f.rho = SL_MODEL_QP_RHO;
+    f.sigma = SL_MODEL_QP_SIGMA;
+    err = sl_qp_setup_factored(&ws->qp, sl_model_H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp, &f);
+#else
+    err = sl_qp_setup(&ws->qp, sl_model_H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp);
 #endif
     if (err != SL_OK) {
         return err;
     }
-    ws->settings = *settings;
+    ws->settings = st;
     /* The box is the model's, the same every step. */
     for (i = 0; i < DC_QN; ++i) {
         ws->lb[i] = sl_model_u_min[i % DC_NU];

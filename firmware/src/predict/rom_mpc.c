@@ -21,6 +21,7 @@ bool sl_rom_mpc_available(void) { return false; }
 #include <string.h>
 
 #include "../core/sl_assert.h"
+#include "../models/avr_refusal.h" /* the ATmega2560 refuses predictive models (measured there) */
 
 #if !defined(SL_MODEL_RD)
 #define SL_MODEL_RD(arr, i) ((arr)[(i)]) /* a header without the accessor: plain memory */
@@ -36,6 +37,24 @@ bool sl_rom_mpc_available(void) { return false; }
 #define RM_NREF ((size_t)(SL_MODEL_HORIZON * SL_MODEL_NY))
 #define RM_QN ((size_t)SL_QP_N)
 #define RM_QM ((size_t)SL_QP_M)
+#define RM_NTRI ((size_t)SL_QP_NTRI)
+
+/* The QP's setup products from the header (SL_MODEL_QP_FACTORS: host/codegen/header.py writes L,
+ * and with SL_MODEL_QP_HAS_G also G, LH, habs, computed offline in float64): the QP is set up on
+ * them (sl_qp_setup_factored; nothing O(n^3) at init, no factor arrays in the workspace when the
+ * header sets SL_QP_RAM_FACTORS 0), with the header's rho and sigma. Not on the AVR: there the
+ * header's arrays are in PROGMEM, which qp.c's plain pointers cannot read, so init copies H and
+ * A_con to RAM and sl_qp_setup computes the factor there, as for a header without factors. */
+#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS && !defined(__AVR__)
+#define RM_FACTORS 1
+#if SL_QP_ACTIVE_SET && defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
+#define RM_FACTORS_G 1
+#else
+#define RM_FACTORS_G 0
+#endif
+#else
+#define RM_FACTORS 0
+#endif
 
 SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NU_PHYS >= SL_MODEL_NU && SL_MODEL_NY >= 1 &&
                      SL_MODEL_NX >= 1 && SL_MODEL_HORIZON >= 1 && SL_MODEL_T_INI == 0,
@@ -116,6 +135,29 @@ uint32_t sl_rom_mpc_model_hash(void)
     return h;
 }
 
+#if RM_FACTORS
+/* SL_MODEL_QP_FACTORS_HASH as host/codegen/header.py defines it: FNV-1a 32-bit over rho, sigma,
+ * then qp_L, qp_G, qp_LH, qp_habs (those present) as float32, little-endian. O(n^2), once. */
+static uint32_t rm_factors_hash(void)
+{
+    static const float rs[2] = {SL_MODEL_QP_RHO, SL_MODEL_QP_SIGMA};
+    uint32_t h = 2166136261u;
+    size_t k;
+    for (k = 0; k < 2u; ++k) {
+        uint32_t bits;
+        memcpy(&bits, &rs[k], sizeof bits);
+        h = rm_fnv_u32(h, bits);
+    }
+    RM_FNV_ARRAY(h, sl_model_qp_L, RM_NTRI);
+#if defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
+    RM_FNV_ARRAY(h, sl_model_qp_G, RM_QN * RM_QN);
+    RM_FNV_ARRAY(h, sl_model_qp_LH, RM_NTRI);
+    RM_FNV_ARRAY(h, sl_model_qp_habs, RM_QN);
+#endif
+    return h;
+}
+#endif
+
 /* ------------------------------------------------------------------------------ setup -- */
 
 void sl_rom_mpc_settings_default(sl_rom_mpc_settings_t *settings)
@@ -123,15 +165,17 @@ void sl_rom_mpc_settings_default(sl_rom_mpc_settings_t *settings)
     if (settings == NULL) {
         return;
     }
-    float tr = 0.0f;
-    size_t i;
     sl_qp_settings_default(&settings->qp);
-    /* No data scaling in qp.c: rho on H's scale (its mean diagonal), as for DeePC. */
-    for (i = 0; i < RM_QN; ++i) {
-        tr += SL_MODEL_RD(sl_model_H, i * RM_QN + i);
-    }
-    tr /= (float)RM_QN;
-    settings->qp.rho = (isfinite(tr) && tr > 1.0e-3f) ? tr : 0.1f;
+    /* No data scaling in qp.c: rho from H's spectrum, as for DeePC (qp.h's sl_qp_rho_rule;
+     * sl_model_H is in PROGMEM on the AVR). */
+#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS
+    settings->qp.rho = SL_MODEL_QP_RHO; /* the same rule, applied by codegen: in the factor */
+    settings->qp.sigma = SL_MODEL_QP_SIGMA;
+#elif defined(__AVR__)
+    settings->qp.rho = sl_qp_rho_rule(sl_model_H, (size_t)RM_QN, true);
+#else
+    settings->qp.rho = sl_qp_rho_rule(sl_model_H, (size_t)RM_QN, false);
+#endif
     settings->qp.eps_abs = 1.0e-5f;
     settings->qp.eps_rel = 1.0e-5f;
     settings->qp.max_iter = 1000u;
@@ -193,6 +237,11 @@ static sl_err_t rom_check_model(void)
     if (sl_rom_mpc_model_hash() != (uint32_t)SL_MODEL_HASH) {
         return SL_ERR_RANGE;
     }
+#if RM_FACTORS
+    if (rm_factors_hash() != (uint32_t)SL_MODEL_QP_FACTORS_HASH) {
+        return SL_ERR_RANGE; /* the setup products were edited after codegen */
+    }
+#endif
     return SL_OK;
 }
 
@@ -216,6 +265,10 @@ sl_err_t sl_rom_mpc_init(sl_rom_mpc_workspace_t *ws, const sl_rom_mpc_settings_t
     size_t i;
     const float *H;
     const float *A = NULL;
+    sl_rom_mpc_settings_t st;
+#if RM_FACTORS
+    sl_qp_factors_t f;
+#endif
     if (ws == NULL || settings == NULL) {
         return SL_ERR_NULL;
     }
@@ -225,7 +278,8 @@ sl_err_t sl_rom_mpc_init(sl_rom_mpc_workspace_t *ws, const sl_rom_mpc_settings_t
         return err;
     }
 #if defined(__AVR__)
-    /* qp.c reads H and A through plain pointers: give it RAM copies of the PROGMEM arrays. */
+    /* qp.c reads H and A through plain pointers: give it RAM copies of the PROGMEM arrays (the
+     * measurement build only, SL_AVR_MEASURE_ONLY: the AVR image refuses predictive models). */
     for (i = 0; i < RM_QN * RM_QN; ++i) {
         ws->H_ram[i] = SL_MODEL_RD(sl_model_H, i);
     }
@@ -242,11 +296,31 @@ sl_err_t sl_rom_mpc_init(sl_rom_mpc_workspace_t *ws, const sl_rom_mpc_settings_t
     A = sl_model_A_con;
 #endif
 #endif
-    err = sl_qp_setup(&ws->qp, H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &settings->qp);
+    st = *settings;
+#if RM_FACTORS
+    /* rho and sigma are in the header's factor: the settings take the header's values */
+    st.qp.rho = SL_MODEL_QP_RHO;
+    st.qp.sigma = SL_MODEL_QP_SIGMA;
+    f.L = sl_model_qp_L;
+#if RM_FACTORS_G
+    f.G = sl_model_qp_G;
+    f.LH = sl_model_qp_LH;
+    f.habs = sl_model_qp_habs;
+#else
+    f.G = NULL;
+    f.LH = NULL;
+    f.habs = NULL;
+#endif
+    f.rho = SL_MODEL_QP_RHO;
+    f.sigma = SL_MODEL_QP_SIGMA;
+    err = sl_qp_setup_factored(&ws->qp, H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp, &f);
+#else
+    err = sl_qp_setup(&ws->qp, H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp);
+#endif
     if (err != SL_OK) {
         return err;
     }
-    ws->settings = *settings;
+    ws->settings = st;
     /* The box is the model's, the same every step. */
     for (i = 0; i < RM_QN; ++i) {
         ws->lb[i] = SL_MODEL_RD(sl_model_v_min, i % RM_NU);

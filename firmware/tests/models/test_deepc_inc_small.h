@@ -92,4 +92,42 @@ static SL_MODEL_CONST float sl_model_u_max[SL_MODEL_NU] = {
 static SL_MODEL_CONST float sl_model_du_max[SL_MODEL_NU] = {
     0.300000012f,
 }; /* large (1e30f) when unbounded */
+/* The QP's setup products, computed by codegen (host/codegen/qp_factors.py: float64 from the
+ * float32 H and A_con above, rounded to float32), in qp.c's layouts, for sl_qp_setup_factored: the
+ * workspace then holds no factor arrays (SL_QP_RAM_FACTORS 0) and the boot computes nothing O(n^3).
+ *   qp_L    (n(n+1)/2) packed lower Cholesky factor of K = H + (sigma + rho) I + rho A_con^T A_con,
+ *           row i at i(i+1)/2, the diagonal slots hold 1/L_ii
+ *   qp_G    (n x n) H^-1, row-major (the exact active-set path)
+ *   qp_LH   (n(n+1)/2) packed Cholesky factor of H, the same layout
+ *   qp_habs (n) row sums of |H|
+ * rho and sigma are the values they were made with (the solver's settings take them). They are
+ * derived data, not the model: SL_MODEL_HASH does not cover them; SL_MODEL_QP_FACTORS_HASH
+ * (FNV-1a 32-bit over rho, sigma, then these arrays, float32 little-endian, in this order) is
+ * checked by the build (python -m host.target.flash check: also L L^T = K and the others against
+ * H) and by the firmware at init. On the AVR (PROGMEM: qp.c's plain pointers cannot read it) the
+ * factors stay unused and sl_qp_setup computes them in RAM. */
+#define SL_MODEL_QP_FACTORS 1u
+#define SL_MODEL_QP_RHO 3.67854619f
+#define SL_MODEL_QP_SIGMA 9.99999997e-07f
+#define SL_MODEL_QP_HAS_G 1u   /* qp_G, qp_LH, qp_habs present (the active-set path) */
+#define SL_MODEL_QP_FACTORS_HASH 0xEC9BF436u
+#define SL_MODEL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1u)) / 2u)
+#if !defined(__AVR__)
+#define SL_QP_RAM_FACTORS 0 /* qp.h: the workspace keeps pointers to the factors below */
+#endif
+static SL_MODEL_CONST float sl_model_qp_L[SL_MODEL_QP_NTRI] = {
+    0.205615446f, 0.816647351f, 0.225556001f, 0.739495099f, -0.0424808972f, 0.251815856f, -2.08652691e-05f, -8.447461e-05f,
+    -0.976699293f, 0.389117718f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_G[SL_QP_N * SL_QP_N] = {
+    0.158724204f, -0.12596713f, -0.0108492672f, -0.0109480899f, -0.12596713f, 0.266890138f, -0.125790507f, -0.124567702f,
+    -0.0108492672f, -0.125790507f, 0.305645406f, 0.30353111f, -0.0109480899f, -0.124567702f, 0.30353111f, 5.26868629f,
+}; /* row-major, H^-1 */
+static SL_MODEL_CONST float sl_model_qp_LH[SL_MODEL_QP_NTRI] = {
+    0.28152281f, 2.15372491f, 0.463810444f, 1.01249552f, 0.887490809f, 0.536804318f, -2.85681308e-05f, -0.000153070854f,
+    -0.107321039f, 2.295362f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_habs[SL_QP_N] = {
+    23.8643532f, 21.0318699f, 13.1737957f, 0.40190208f,
+}; /* row sums of |H| */
 #endif

@@ -122,4 +122,42 @@ static SL_MODEL_CONST float sl_model_v_max[SL_MODEL_NU] = {
 static SL_MODEL_CONST float sl_model_dv_max[SL_MODEL_NU] = {
     0.300000012f, 0.300000012f,
 }; /* large (1e30f) when unbounded */
+/* The QP's setup products, computed by codegen (host/codegen/qp_factors.py: float64 from the
+ * float32 H and A_con above, rounded to float32), in qp.c's layouts, for sl_qp_setup_factored: the
+ * workspace then holds no factor arrays (SL_QP_RAM_FACTORS 0) and the boot computes nothing O(n^3).
+ *   qp_L    (n(n+1)/2) packed lower Cholesky factor of K = H + (sigma + rho) I + rho A_con^T A_con,
+ *           row i at i(i+1)/2, the diagonal slots hold 1/L_ii
+ *   qp_G    (n x n) H^-1, row-major (the exact active-set path)
+ *   qp_LH   (n(n+1)/2) packed Cholesky factor of H, the same layout
+ *   qp_habs (n) row sums of |H|
+ * rho and sigma are the values they were made with (the solver's settings take them). They are
+ * derived data, not the model: SL_MODEL_HASH does not cover them; SL_MODEL_QP_FACTORS_HASH
+ * (FNV-1a 32-bit over rho, sigma, then these arrays, float32 little-endian, in this order) is
+ * checked by the build (python -m host.target.flash check: also L L^T = K and the others against
+ * H) and by the firmware at init. On the AVR (PROGMEM: qp.c's plain pointers cannot read it) the
+ * factors stay unused and sl_qp_setup computes them in RAM. */
+#define SL_MODEL_QP_FACTORS 1u
+#define SL_MODEL_QP_RHO 1.14496255f
+#define SL_MODEL_QP_SIGMA 9.99999997e-07f
+#define SL_MODEL_QP_HAS_G 1u   /* qp_G, qp_LH, qp_habs present (the active-set path) */
+#define SL_MODEL_QP_FACTORS_HASH 0x63F2E3AFu
+#define SL_MODEL_QP_NTRI ((SL_QP_N * (SL_QP_N + 1u)) / 2u)
+#if !defined(__AVR__)
+#define SL_QP_RAM_FACTORS 0 /* qp.h: the workspace keeps pointers to the factors below */
+#endif
+static SL_MODEL_CONST float sl_model_qp_L[SL_MODEL_QP_NTRI] = {
+    0.371260405f, 0.22917904f, 0.51153636f, 0.243189454f, 0.118301004f, 0.483889163f, 0.174269632f, -0.510411739f,
+    0.187749818f, 0.67049402f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_G[SL_QP_N * SL_QP_N] = {
+    0.525052905f, -0.455820411f, -0.382970691f, -0.074737817f, -0.455820411f, 3.67847776f, 0.286613196f, -2.22689176f,
+    -0.382970691f, 0.286613196f, 0.934139192f, -0.842250168f, -0.074737817f, -2.22689176f, -0.842250168f, 6.76656151f,
+}; /* row-major, H^-1 */
+static SL_MODEL_CONST float sl_model_qp_LH[SL_MODEL_QP_NTRI] = {
+    0.511631131f, 0.315829873f, 1.71624446f, 0.920935988f, -0.00662315823f, 0.910660326f, 0.240159646f, 0.1909329f,
+    0.136683673f, 2.60126162f,
+}; /* packed lower, diagonal slots 1/L_ii */
+static SL_MODEL_CONST float sl_model_qp_habs[SL_QP_N] = {
+    6.70689964f, 1.5306499f, 4.51099968f, 1.28709996f,
+}; /* row sums of |H| */
 #endif
