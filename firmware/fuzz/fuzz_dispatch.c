@@ -6,7 +6,8 @@
  *   0x00-0x3F  a message to a receivable id (k_ids[op % N]) with the DBC's length; 8 payload
  *              bytes follow (missing bytes read as 0)
  *   0x40-0x7F  a raw message: id (2 bytes, & 0x7FF), len (1 byte, & 0x0F), 8 payload bytes
- *   0x80-0xBF  ticks: (op & 0x1F) + 1, times 64 if op & 0x20. Realtime: fw_tick(); lockstep:
+ *   0x80-0xBF  ticks: (op & 0x1F) + 1, times 64 if op & 0x20. Realtime: fw_tick() then
+ *              fw_background() (the main loop's predictive solve, as the images run it); lockstep:
  *              the HIL_ENCODER (motor kind) and HIL_SENSOR frames of the next tick, LAST=1 on
  *              the last group, as the simulator sends them
  *   0xC0-0xDF  ADC counts of chamber op & 7 (2 bytes, & 0xFFF) for the following ticks
@@ -308,7 +309,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             for (uint32_t k = 0; k < n && ticks < MAX_TICKS; ++k, ++ticks) {
                 const sl_state_t b = fw_state()->sup.state;
                 if (g_lockstep) hil_tick();
-                else fw_tick();
+                else { fw_tick(); fw_background(); }
                 check_always(b, false);
                 check_after_tick();
             }

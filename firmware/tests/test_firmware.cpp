@@ -114,6 +114,18 @@ TEST_F(Firmware, BootsToIdleAndReportsNoModel) {
     EXPECT_EQ(s.kind, SOFTLOOP_DBC_MODEL_INFO_KIND_NONE_CHOICE);
 }
 
+TEST_F(Firmware, WithoutAModelTheBackgroundHasNothingToDoAndNoDeadline) {
+    EXPECT_FALSE(fw_state()->pred_ok);
+    EXPECT_EQ(fw_state()->pred_max_cycles, 0u);
+    fw_init(SL_CLOCK_REALTIME);
+    EXPECT_EQ(fw_state()->pred_max_cycles, 0u);  // no model period: no budget
+    const size_t n = g_sent.size();
+    fw_background();
+    EXPECT_EQ(g_sent.size(), n);
+    EXPECT_FALSE(fw_state()->pred_in_flight);
+    EXPECT_EQ(fw_state()->tick, 0u);
+}
+
 TEST_F(Firmware, RepeatsModelInfoEvery1000Ticks) {
     // once at boot, then every 1000 ms (ticks 1000, 2000, ...) so that a host connecting later
     // learns the model
@@ -287,6 +299,24 @@ TEST_F(Firmware, OverpressureVentsAndLatches) {
     hil_tick(10000.0f, 0.0f);
     EXPECT_EQ(fw_state()->sup.state, SL_STATE_IDLE);
     EXPECT_EQ(fw_state()->sup.fault_bits, 0u);
+}
+
+// The supervisor's limits are made once per parameter change (apply_params), not per tick: a cap
+// lowered by PARAM_SET is the one the next tick checks.
+TEST_F(Firmware, ACapSetByParamSetIsTheOneTheTickChecks) {
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_SETPOINT_MAX_PA_1_CHOICE, 200000.0f));
+    ASSERT_EQ(last_param_status(), SL_PARAM_OK);
+    deliver(param_set(SOFTLOOP_DBC_PARAM_SET_ID_CAP_PA_1_CHOICE, 300000.0f));
+    ASSERT_EQ(last_param_status(), SL_PARAM_OK);
+    host();
+    sl_msg_t m = mode(SOFTLOOP_DBC_MODE_CMD_MODE_PRESSURE_CHOICE);
+    fw_on_message(&m);
+    hil_tick(10000.0f, 290000.0f);  // under the new cap
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_PRESSURE);
+    hil_tick(10000.0f, 320000.0f);  // over it (and far under the default 655 kPa)
+    EXPECT_EQ(fw_state()->sup.state, SL_STATE_FAULT);
+    EXPECT_TRUE(fw_state()->sup.fault_bits & SL_FAULT_BIT(SL_FAULT_OVERPRESSURE));
+    EXPECT_EQ(fw_state()->sup.last_chamber, 1u);
 }
 
 TEST_F(Firmware, HeartbeatSilenceVentsAndClearRecovers) {

@@ -2,7 +2,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <limits>
+#include <vector>
 
 #include "control/valve_pwm.h"
 
@@ -232,4 +234,82 @@ TEST(ValvePwm, NeverBothOpenAndPulsesRespectMinimumOverSweep)
             }
         }
     }
+}
+
+namespace {
+
+// The command as valve_pwm.c computed it before sl_pwm_prepare (float comparisons, the minimum
+// pulse's duty divided at use): the prepared command must give the same bits.
+sl_valve_duty_t reference_command(const sl_pwm_config_t &c, float u)
+{
+    sl_valve_duty_t out{0.0f, 0.0f};
+    float mag = std::fabs(u);
+    if (mag > 1.0f) mag = 1.0f;
+    if (mag < c.dead_band || mag == 0.0f) return out;
+    float duty = mag;
+    if (c.min_pulse_s > 0.0f) {
+        const float on_s = duty * c.period_s;
+        const float off_s = c.period_s - on_s;
+        const float half_s = 0.5f * c.min_pulse_s;
+        if (on_s < c.min_pulse_s) {
+            duty = on_s < half_s ? 0.0f : c.min_pulse_s / c.period_s;
+        } else if (off_s < c.min_pulse_s) {
+            duty = off_s < half_s ? 1.0f : 1.0f - c.min_pulse_s / c.period_s;
+        }
+    }
+    (u > 0.0f ? out.inlet : out.exhaust) = duty;
+    return out;
+}
+
+bool same_bits(float a, float b) { return std::memcmp(&a, &b, sizeof a) == 0; }
+
+}  // namespace
+
+TEST(ValvePwm, PreparedCommandGivesTheSameBitsAsTheCheckedOne)
+{
+    const sl_pwm_config_t cfgs[] = {
+        kExact, cfg(0.01f, 0.001f, 0.02f), cfg(0.01f, 0.0f, 0.0f), cfg(0.01f, -0.0f, -0.0f),
+        cfg(0.001f, 0.0005f, 0.0f), cfg(0.1f, 0.05f, 0.98f), cfg(0.0123f, 0.00037f, 0.5f),
+    };
+    for (const sl_pwm_config_t &c : cfgs) {
+        sl_pwm_prepared_t p;
+        ASSERT_EQ(sl_pwm_prepare(&c, &p), SL_OK);
+        // a sweep, the boundaries of every rule and their float neighbours, zeros and the clamp
+        std::vector<float> us = {0.0f, -0.0f, 1.0f, -1.0f, 1e30f, -1e30f, 1e-40f, -1e-40f};
+        const float marks[] = {c.dead_band, c.min_pulse_s / c.period_s, 0.5f * c.min_pulse_s / c.period_s,
+                               1.0f - c.min_pulse_s / c.period_s, 1.0f - 0.5f * c.min_pulse_s / c.period_s};
+        for (float m : marks) {
+            for (float x : {below(below(m)), below(m), m, above(m), above(above(m))}) {
+                us.push_back(x);
+                us.push_back(-x);
+            }
+        }
+        for (int i = 0; i <= 20000; ++i) {
+            us.push_back(-1.1f + 2.2f * static_cast<float>(i) / 20000.0f);
+        }
+        for (float u : us) {
+            sl_valve_duty_t d{-1.0f, -1.0f}, e{-1.0f, -1.0f};
+            ASSERT_EQ(sl_pwm_command_prepared(&p, u, &d), SL_OK) << "u=" << u;
+            ASSERT_EQ(sl_pwm_command(&c, u, &e), SL_OK) << "u=" << u;
+            const sl_valve_duty_t r = reference_command(c, u);
+            ASSERT_TRUE(same_bits(d.inlet, r.inlet) && same_bits(d.exhaust, r.exhaust))
+                << "u=" << u << " prepared " << d.inlet << "/" << d.exhaust << " reference " << r.inlet << "/"
+                << r.exhaust;
+            ASSERT_TRUE(same_bits(e.inlet, r.inlet) && same_bits(e.exhaust, r.exhaust)) << "u=" << u;
+        }
+        sl_valve_duty_t d{-1.0f, -1.0f};
+        EXPECT_EQ(sl_pwm_command_prepared(&p, kNaN, &d), SL_ERR_NONFINITE);
+        EXPECT_TRUE(d.inlet == 0.0f && d.exhaust == 0.0f);
+        EXPECT_EQ(sl_pwm_command_prepared(&p, -kInf, &d), SL_ERR_NONFINITE);
+    }
+    sl_pwm_prepared_t p;
+    sl_valve_duty_t d{-1.0f, -1.0f};
+    const sl_pwm_config_t bad = cfg(0.01f, 0.006f, 0.0f);  // min pulse over half the period
+    EXPECT_EQ(sl_pwm_prepare(&bad, &p), SL_ERR_RANGE);
+    EXPECT_EQ(sl_pwm_prepare(nullptr, &p), SL_ERR_NULL);
+    EXPECT_EQ(sl_pwm_prepare(&kExact, nullptr), SL_ERR_NULL);
+    EXPECT_EQ(sl_pwm_command_prepared(nullptr, 0.5f, &d), SL_ERR_NULL);
+    EXPECT_TRUE(d.inlet == 0.0f && d.exhaust == 0.0f);
+    ASSERT_EQ(sl_pwm_prepare(&kExact, &p), SL_OK);
+    EXPECT_EQ(sl_pwm_command_prepared(&p, 0.5f, nullptr), SL_ERR_NULL);
 }

@@ -19,6 +19,17 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+/* isfinite on the bits (exponent not all ones): the same answer as isfinite() for every float,
+ * inline (avr-libc's isfinite is a call on a double, and the step makes six of them). */
+static bool finite_f(float x)
+{
+    uint32_t b;
+    memcpy(&b, &x, sizeof b);
+    return (b & 0x7F800000UL) != 0x7F800000UL;
+}
 
 static bool cfg_finite(const sl_pid_config_t *c)
 {
@@ -41,6 +52,8 @@ sl_err_t sl_pid_init(sl_pid_t *pid, const sl_pid_config_t *cfg)
     pid->cfg = *cfg;
     pid->d_gain_a = cfg->d_filter_tau_s / (cfg->d_filter_tau_s + cfg->dt_s);
     pid->d_gain_b = cfg->kd / (cfg->d_filter_tau_s + cfg->dt_s);
+    pid->i_ceiling = fmaxf(cfg->out_max, 0.0f);
+    pid->i_floor = fminf(cfg->out_min, 0.0f);
     sl_pid_reset(pid);
     return SL_OK;
 }
@@ -78,7 +91,7 @@ sl_err_t sl_pid_step(sl_pid_t *pid, float setpoint, float measurement, float *ou
     if (pid == NULL || out == NULL) {
         return SL_ERR_NULL;
     }
-    if (!isfinite(setpoint) || !isfinite(measurement)) {
+    if (!finite_f(setpoint) || !finite_f(measurement)) {
         return SL_ERR_NONFINITE;
     }
     c = &pid->cfg;
@@ -97,18 +110,18 @@ sl_err_t sl_pid_step(sl_pid_t *pid, float setpoint, float measurement, float *ou
     integ = pid->integ;
     inc = c->ki * e * c->dt_s;
     if (inc > 0.0f) {
-        float limit = fminf(c->out_max - pd, fmaxf(c->out_max, 0.0f));
+        float limit = fminf(c->out_max - pd, pid->i_ceiling);
         float ceiling = fmaxf(integ, limit);
         integ = fminf(integ + inc, ceiling);
     } else if (inc < 0.0f) {
-        float limit = fmaxf(c->out_min - pd, fminf(c->out_min, 0.0f));
+        float limit = fmaxf(c->out_min - pd, pid->i_floor);
         float floor_ = fminf(integ, limit);
         integ = fmaxf(integ + inc, floor_);
     }
 
     u = pd + integ;
     /* Overflow from huge (finite) inputs: reject the step rather than store Inf/NaN. */
-    if (!isfinite(e) || !isfinite(d) || !isfinite(integ) || !isfinite(u)) {
+    if (!finite_f(e) || !finite_f(d) || !finite_f(integ) || !finite_f(u)) {
         return SL_ERR_NONFINITE;
     }
 

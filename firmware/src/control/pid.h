@@ -41,6 +41,8 @@ typedef struct {
     bool primed;      /* false until the first step (no derivative on the first sample) */
     float d_gain_a;   /* tau / (tau + dt), cached by sl_pid_init (no division per step) */
     float d_gain_b;   /* kd / (tau + dt) */
+    float i_ceiling;  /* fmaxf(out_max, 0): the integrator's own upper bound, cached by sl_pid_init */
+    float i_floor;    /* fminf(out_min, 0): its lower bound */
 } sl_pid_t;
 
 /* Validates cfg (finite, dt > 0, tau >= 0, gains >= 0, out_min < out_max) and resets the state.

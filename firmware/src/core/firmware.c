@@ -47,9 +47,55 @@ static sl_job_t g_jobs[4];
 /* sensor transfer counts -> Pa as one multiply-add (sl_params_counts_to_pa, precomputed) */
 static float g_pa_per_count;
 static float g_pa_offset;
-/* predictive mode */
+/* what the tick needs of the parameters, made once per parameter change (apply_params), not per
+ * tick: the supervisor's limits, and whether the PWM configuration passed its check (the tick
+ * then calls sl_pwm_command_prepared: the same duties, without the per-call check) */
+static sl_safety_config_t g_safety_cfg;
+static sl_pwm_prepared_t g_pwm;
+static bool g_pwm_cfg_ok;
+/* the supervisor's inputs: entries below n_chambers are written every tick; the others are never
+ * read (sl_sup_check reads [0, n_chambers)) and stay as apply_params zeroed them */
+static sl_safety_inputs_t g_safety_in;
+/* predictive mode (firmware.h: the tick requests, fw_background solves, the tick applies) */
 static uint32_t g_pred_next_tick;  /* tick of the next predictive step */
 static uint32_t g_y_fresh_mask;    /* MEASUREMENT indices received since the last step */
+#if defined(SL_MODEL_HEADER)
+#define FW_PRED_NY ((uint32_t)SL_MODEL_NY)
+#else
+#define FW_PRED_NY 1u
+#endif
+typedef struct {
+    uint32_t session;              /* g_pred_session when requested */
+    uint32_t step;                 /* step index since entering PREDICTIVE */
+    float y[FW_PRED_NY];           /* the measurement vector at the request's tick */
+    bool fresh;                    /* all of it received since the previous step */
+} pred_request_t;
+typedef struct {
+    uint32_t session;
+    uint32_t step;
+    float u[SL_MAX_CHAMBERS];      /* n_inputs set-points (the held ones when info.held) */
+    sl_pred_info_t info;
+} pred_result_t;
+/* Written by the tick, read by fw_background under hal_tick_lock (and the reverse for the
+ * result); a flag is set after its data, in the same critical section. */
+static pred_request_t g_pred_req;
+static volatile bool g_pred_req_posted;  /* g_pred_req not taken by fw_background yet */
+static pred_result_t g_pred_res;
+static volatile bool g_pred_res_ready;   /* g_pred_res not looked at by the tick yet */
+/* +1 at every entry into and exit from PREDICTIVE: a request or result of another session is
+ * stale (dropped). */
+static volatile uint32_t g_pred_session;
+/* main-loop side: the predictor runs the session g_pred_live_session (sl_pred_begin); the exit
+ * of a session that ended in the tick is done there (pred_sync: sl_pred_end) */
+static bool g_pred_live;
+static uint32_t g_pred_live_session;
+/* tick side: the step awaited (requested, not judged yet), the next step index to request, the
+ * last step applied in this session (fw_background tells the predictor about the others) */
+static uint32_t g_pred_await_step;
+static uint32_t g_pred_req_step;
+static bool g_pred_applied_any;
+static uint32_t g_pred_applied_step;
+static volatile bool g_pred_lockstep_bg; /* lockstep: a step was requested by this frame's tick */
 
 /* ------------------------------------------------------------------ sending */
 
@@ -382,6 +428,22 @@ static void apply_params(void)
         g_pa_per_count = g.params.sensor_p_max_pa / (span * full);
         g_pa_offset = -g.params.sensor_v_min_frac * g.params.sensor_p_max_pa / span;
     }
+    {
+        const bool motor = motor_kind();
+        sl_safety_config_t *sc = &g_safety_cfg;
+        memset(sc, 0, sizeof *sc);
+        for (uint8_t c = 0; c < SL_MAX_CHAMBERS; ++c) {
+            sc->cap_pa[c] = g.params.cap_pa[c];
+            sc->travel_max_m[c] = g.params.travel_max_m[c];
+        }
+        sc->adc_min = g.params.adc_min_counts;
+        sc->adc_max = g.params.adc_max_counts;
+        sc->heartbeat_timeout_ms = g.params.heartbeat_timeout_ms;
+        sc->n_chambers = g.params.n_chambers;
+        sc->motor = motor;
+        memset(&g_safety_in, 0, sizeof g_safety_in);
+    }
+    g_pwm_cfg_ok = sl_pwm_prepare(&g.params.pwm, &g_pwm) == SL_OK;
     g_jobs[0] = (sl_job_t){ "telemetry", g.params.telemetry_period_ms, 0u, send_telemetry, 0u, 0u };
     g_jobs[1] = (sl_job_t){ "fw_heartbeat", HEARTBEAT_PERIOD_MS, 0u, send_fw_heartbeat, 0u, 0u };
     g_jobs[2] = (sl_job_t){ "link_status", LINK_STATUS_PERIOD_MS, 500u, send_link_status, 0u, 0u };
@@ -413,7 +475,23 @@ static void after_state_change(sl_state_t before)
         }
     }
     if (before == SL_STATE_PREDICTIVE && g.sup.state != SL_STATE_PREDICTIVE) {
+        /* a step in flight is dropped: its result (if fw_background finishes it) belongs to an
+         * ended session. The predictor's sl_pred_end follows in the main loop (pred_sync):
+         * this may run in the tick's interrupt while a solve is under way. */
+        g_pred_session++;
+        g_pred_req_posted = false;
+        g_pred_res_ready = false;
+        g.pred_in_flight = false;
+    }
+}
+
+/* Main-loop context (fw_on_message, fw_background), with the tick masked: ends the predictor's
+ * session once the firmware has left it. */
+static void pred_sync(void)
+{
+    if (g_pred_live && g_pred_live_session != g_pred_session) {
         sl_pred_end();
+        g_pred_live = false;
     }
 }
 
@@ -434,13 +512,22 @@ static void sup_event(sl_event_t ev)
             }
         }
         /* the predictor starts from the set-points in force; the chambers it does not drive
-         * vent (set-point 0) */
+         * vent (set-point 0). Entry is by MODE_CMD only: main-loop context, no solve running. */
+        pred_sync();
+        g_pred_session++;
         sl_pred_begin(g.setpoint_pa);
+        g_pred_live = true;
+        g_pred_live_session = g_pred_session;
         for (uint8_t c = sl_pred_n_inputs(); c < SL_MAX_CHAMBERS; ++c) {
             g.setpoint_pa[c] = 0.0f;
         }
         g_pred_next_tick = g.tick + 1u;
         g_y_fresh_mask = 0u;
+        g_pred_req_posted = false;
+        g_pred_res_ready = false;
+        g_pred_req_step = 0u;
+        g_pred_applied_any = false;
+        g.pred_in_flight = false;
         g.pred_steps = 0u;
         g.pred_fail_streak = 0u;
     }
@@ -473,7 +560,23 @@ void fw_init(sl_clock_mode_t clock)
     g.clock = clock;
     g_pred_next_tick = 0u;
     g_y_fresh_mask = 0u;
-    g.pred_ok = (sl_pred_init() == SL_OK);
+    memset(&g_pred_req, 0, sizeof g_pred_req);
+    memset(&g_pred_res, 0, sizeof g_pred_res);
+    g_pred_req_posted = false;
+    g_pred_res_ready = false;
+    g_pred_session = 0u;
+    g_pred_live = false;
+    g_pred_live_session = 0u;
+    g_pred_await_step = 0u;
+    g_pred_req_step = 0u;
+    g_pred_applied_any = false;
+    g_pred_applied_step = 0u;
+    g_pred_lockstep_bg = false;
+    /* the deadline: in real time SL_PRED_DEADLINE_PCT % of the period on the HAL's counter;
+     * none in lockstep (deterministic runs: the simulator owns the clock) */
+    g.pred_max_cycles = clock == SL_CLOCK_REALTIME ? sl_pred_deadline_cycles(hal_cycles_per_ms()) : 0u;
+    g.pred_ok = (g.pred_max_cycles != 0u ? sl_pred_init_deadline(hal_cycle_count, g.pred_max_cycles)
+                                         : sl_pred_init()) == SL_OK;
     g.boot_id = hal_boot_id();
     sl_params_default(&g.params);
     sl_sup_init(&g.sup);
@@ -489,6 +592,13 @@ const sl_fw_state_t *fw_state(void) { return &g; }
 const sl_imu_bank_t *fw_imu(void) { return &g_imu; }
 
 /* ------------------------------------------------------------------ control tick */
+
+/* The PID command as valve duties: the configuration was checked once by apply_params (the
+ * checking call, with its error, should it ever have failed). */
+static sl_err_t pwm_command(float u, sl_valve_duty_t *d)
+{
+    return g_pwm_cfg_ok ? sl_pwm_command_prepared(&g_pwm, u, d) : sl_pwm_command(&g.params.pwm, u, d);
+}
 
 /* ACTUATOR_KIND MOTOR: the position PID drives each motor's H-bridge through the valve PWM
  * path (u > 0 forward = inlet output, u < 0 reverse = exhaust output). Every supervisor action
@@ -506,8 +616,7 @@ static void run_motors(void)
             float sp = g.position_setpoint_m[c];
             if (sp > lim) sp = lim;
             if (sp < -lim) sp = -lim;
-            if (sl_pid_step(&g_pid[c], sp, g.position_m[c], &u) != SL_OK ||
-                sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
+            if (sl_pid_step(&g_pid[c], sp, g.position_m[c], &u) != SL_OK || pwm_command(u, &d) != SL_OK) {
                 raise_fault(SL_FAULT_NONFINITE, c, 0);
                 act = sl_sup_action(&g.sup); /* FAULT: the later channels stop this tick too */
                 d.inlet = 0.0f;
@@ -543,7 +652,7 @@ static void run_actuators(void)
                     d.exhaust = 1.0f;
                     u = -1.0f;
                 } else if (sl_pid_step(&g_pid[c], sp, g.pressure_pa[c], &u) != SL_OK ||
-                    sl_pwm_command(&g.params.pwm, u, &d) != SL_OK) {
+                    pwm_command(u, &d) != SL_OK) {
                     raise_fault(SL_FAULT_NONFINITE, c, 0);
                     /* FAULT: force_outputs vented the chambers before this one, the later
                      * ones vent this tick too (not on the PID a fault has stopped) */
@@ -562,35 +671,137 @@ static void run_actuators(void)
     }
 }
 
-/* One predictive step: measurement + reference -> the predictor -> the input chambers'
- * set-points (the PID follows them). */
-static void predictive_step(void)
+/* The failure streak and its SOLVER fault, the status counters, SOLVER_STATUS and the
+ * PREDICT_INPUT of every input, for one judged step (applied or missed). */
+static void pred_report(sl_pred_info_t *inf, const float *u)
 {
     const uint8_t nu = sl_pred_n_inputs();
+    if (inf->status == SL_PRED_SOLVED || inf->status == SL_PRED_WARMUP) {
+        g.pred_fail_streak = 0u;
+    } else if (g.pred_fail_streak < 255u) {
+        g.pred_fail_streak++;
+    }
+    inf->fail_streak = g.pred_fail_streak;
+    g.pred_steps++;
+    g.pred_last_status = (uint8_t)inf->status;
+    if (inf->status < SL_PRED_STATUS_COUNT && g.pred_status_counts[inf->status] < UINT32_MAX) {
+        g.pred_status_counts[inf->status]++;
+    }
+    send_solver_status(inf);
+    for (uint8_t j = 0; j < nu; ++j) {
+        send_predict_input(inf->step, j, u[j]);
+    }
+    if (g.pred_fail_streak >= SL_PREDICT_FAIL_LIMIT) {
+        raise_fault(SL_FAULT_SOLVER, 0xFFu, (int32_t)inf->status);
+    }
+}
+
+/* Tick side of PREDICTIVE, after the supervisor's checks: a finished result of the step awaited
+ * is applied (the input chambers' set-points: the PID follows them this tick); at the tick a
+ * step is due, the step still awaited (if any) missed its deadline, and the new step's request
+ * is posted for fw_background. */
+static void pred_tick(void)
+{
+    if (g.sup.state != SL_STATE_PREDICTIVE) {
+        return;
+    }
+    if (g_pred_res_ready) {
+        g_pred_res_ready = false;
+        if (g.pred_in_flight && g_pred_res.session == g_pred_session && g_pred_res.step == g_pred_await_step) {
+            const uint8_t nu = sl_pred_n_inputs();
+            g.pred_in_flight = false;
+            for (uint8_t j = 0; j < nu; ++j) {
+                g.setpoint_pa[j] = g_pred_res.u[j]; /* run_actuators clamps to the limit; <= 0 vents */
+            }
+            g_pred_applied_any = true;
+            g_pred_applied_step = g_pred_res.step;
+            pred_report(&g_pred_res.info, g_pred_res.u);
+            if (g.sup.state != SL_STATE_PREDICTIVE) {
+                return; /* the SOLVER fault */
+            }
+        }
+    }
+    if ((int32_t)(g.tick - g_pred_next_tick) < 0) {
+        return;
+    }
+    g_pred_next_tick += sl_pred_period_ms();
+    if (g.pred_in_flight) {
+        /* not back by now: a missed deadline. The set-points stay; a late result is dropped
+         * (its step is no longer awaited) and fw_background replaces its input in the
+         * predictor's windows by the held one (sl_pred_reject_last). */
+        sl_pred_info_t inf;
+        memset(&inf, 0, sizeof inf);
+        inf.status = SL_PRED_DEADLINE_REACHED;
+        inf.err = SL_OK;
+        inf.step = g_pred_await_step;
+        inf.held = true;
+        g.pred_in_flight = false;
+        if (g.pred_deadline_missed < UINT32_MAX) g.pred_deadline_missed++;
+        pred_report(&inf, g.setpoint_pa);
+        if (g.sup.state != SL_STATE_PREDICTIVE) {
+            return;
+        }
+    }
     const uint8_t ny = sl_pred_n_outputs();
     const uint32_t need = (uint32_t)((1UL << ((ny + 1u) / 2u)) - 1UL);
-    const bool fresh = (g_y_fresh_mask & need) == need;
+    g_pred_req.session = g_pred_session;
+    g_pred_req.step = g_pred_req_step++;
+    for (uint32_t i = 0; i < FW_PRED_NY && i < SL_MAX_OUTPUTS; ++i) {
+        g_pred_req.y[i] = g.y[i];
+    }
+    g_pred_req.fresh = (g_y_fresh_mask & need) == need;
+    g_y_fresh_mask = 0u;
+    g_pred_await_step = g_pred_req.step;
+    g.pred_in_flight = true;
+    g_pred_req_posted = true;
+    if (g.clock == SL_CLOCK_LOCKSTEP) {
+        g_pred_lockstep_bg = true;
+    }
+}
+
+void fw_background(void)
+{
+    pred_request_t rq;
+    bool have = false;
+    bool prev_applied = false;
+    uint32_t lk = hal_tick_lock();
+    pred_sync();
+    if (g_pred_req_posted) {
+        g_pred_req_posted = false;
+        if (g_pred_live && g_pred_req.session == g_pred_session && g_pred_req.session == g_pred_live_session) {
+            rq = g_pred_req;
+            have = true;
+        }
+    }
+    /* the predictor's last step (sl_pred_next_step() - 1) was applied, or it missed its
+     * deadline: judged by the tick that posted this request at the latest */
+    prev_applied = g_pred_applied_any && g_pred_applied_step + 1u == sl_pred_next_step();
+    hal_tick_unlock(lk);
+    if (!have) {
+        return;
+    }
     float u[SL_MAX_CHAMBERS];
     sl_pred_info_t inf;
-    g_pred_next_tick += sl_pred_period_ms();
-    g_y_fresh_mask = 0u;
-    (void)sl_pred_step(g.y, fresh, u, &inf);
-    for (uint8_t j = 0; j < nu; ++j) {
-        g.setpoint_pa[j] = u[j]; /* run_actuators clamps to the set-point limit; <= 0 vents */
+    memset(u, 0, sizeof u);
+    if (!prev_applied) {
+        (void)sl_pred_reject_last(); /* nothing when no step ran yet */
     }
-    g.pred_steps++;
-    g.pred_fail_streak = inf.fail_streak;
-    g.pred_last_status = (uint8_t)inf.status;
-    if (inf.status < SL_PRED_STATUS_COUNT && g.pred_status_counts[inf.status] < UINT32_MAX) {
-        g.pred_status_counts[inf.status]++;
+    while (sl_pred_next_step() < rq.step) {
+        /* steps that missed their deadline before the solve could start (the main loop was
+         * busy): held, so that the windows stay aligned in time */
+        (void)sl_pred_step(NULL, false, u, &inf);
     }
-    send_solver_status(&inf);
-    for (uint8_t j = 0; j < nu; ++j) {
-        send_predict_input(inf.step, j, u[j]);
+    (void)sl_pred_step(rq.y, rq.fresh, u, &inf);
+    lk = hal_tick_lock();
+    if (rq.session == g_pred_session) {
+        g_pred_res.session = rq.session;
+        g_pred_res.step = rq.step;
+        memcpy(g_pred_res.u, u, sizeof g_pred_res.u);
+        g_pred_res.info = inf;
+        g_pred_res.info.step = rq.step;
+        g_pred_res_ready = true;
     }
-    if (inf.fail_streak >= SL_PREDICT_FAIL_LIMIT) {
-        raise_fault(SL_FAULT_SOLVER, 0xFFu, (int32_t)inf.status);
-    }
+    hal_tick_unlock(lk);
 }
 
 void fw_tick(void)
@@ -598,9 +809,8 @@ void fw_tick(void)
     g.tick++;
     hal_tick_begin(g.tick);
 
-    sl_safety_inputs_t in;
-    memset(&in, 0, sizeof in);
-    const bool motor = motor_kind();
+    sl_safety_inputs_t *const in = &g_safety_in;
+    const bool motor = g_safety_cfg.motor;
     for (uint8_t c = 0; motor && c < g.params.n_chambers; ++c) {
         int32_t counts = g.encoder_counts[c];
         if (g_hil_enc_active) {
@@ -615,7 +825,7 @@ void fw_tick(void)
         }
         g.encoder_counts[c] = counts;
         g.position_m[c] = (float)counts * g.params.encoder_m_per_count;
-        in.position_m[c] = g.position_m[c];
+        in->position_m[c] = g.position_m[c];
     }
     for (uint8_t c = 0; !motor && c < g.params.n_chambers; ++c) {
         uint16_t counts = 0u;
@@ -624,30 +834,22 @@ void fw_tick(void)
         } else if (hal_adc_read(c, &counts) != SL_OK) {
             counts = 0u; /* outside the valid band: SENSOR_RANGE */
         }
-        in.adc[c] = counts;
-        in.pressure_pa[c] = (float)counts * g_pa_per_count + g_pa_offset;
-        g.pressure_pa[c] = in.pressure_pa[c];
+        in->adc[c] = counts;
+        in->pressure_pa[c] = (float)counts * g_pa_per_count + g_pa_offset;
+        g.pressure_pa[c] = in->pressure_pa[c];
     }
-    in.heartbeat_seen = g.heartbeat_seen;
-    in.ms_since_heartbeat = g.tick - g.last_heartbeat_tick;
+    in->heartbeat_seen = g.heartbeat_seen;
+    in->ms_since_heartbeat = g.tick - g.last_heartbeat_tick;
 
-    const sl_safety_config_t cfg = {
-        { g.params.cap_pa[0], g.params.cap_pa[1], g.params.cap_pa[2], g.params.cap_pa[3],
-          g.params.cap_pa[4], g.params.cap_pa[5], g.params.cap_pa[6], g.params.cap_pa[7] },
-        g.params.adc_min_counts, g.params.adc_max_counts, g.params.heartbeat_timeout_ms,
-        g.params.n_chambers, motor,
-        { g.params.travel_max_m[0], g.params.travel_max_m[1], g.params.travel_max_m[2],
-          g.params.travel_max_m[3], g.params.travel_max_m[4], g.params.travel_max_m[5],
-          g.params.travel_max_m[6], g.params.travel_max_m[7] } };
     {
         const sl_state_t before = g.sup.state;
-        if (sl_sup_check(&g.sup, &cfg, &in) > 0) {
+        if (sl_sup_check(&g.sup, &g_safety_cfg, in) > 0) {
             send_fault();
         }
         after_state_change(before);
     }
-    if (g.sup.state == SL_STATE_PREDICTIVE && (int32_t)(g.tick - g_pred_next_tick) >= 0) {
-        predictive_step();
+    if (g.sup.state == SL_STATE_PREDICTIVE) {
+        pred_tick();
     }
     run_actuators();
     (void)sl_sched_run(g_jobs, (uint8_t)(sizeof g_jobs / sizeof g_jobs[0]), g.tick);
@@ -932,11 +1134,8 @@ static const rx_entry_t k_rx[] = {
     { SOFTLOOP_DBC_HIL_IMU_FRAME_ID, on_hil_imu },
 };
 
-void fw_on_message(const sl_msg_t *msg)
+static void dispatch(const sl_msg_t *msg)
 {
-    if (msg == NULL) {
-        return;
-    }
     const int dbc_len = sl_msg_dbc_length(msg->id);
     if (dbc_len < 0 || msg->len != (uint8_t)dbc_len) {
         g.counters.rx_dropped++;
@@ -955,8 +1154,27 @@ void fw_on_message(const sl_msg_t *msg)
     g.counters.rx_dropped++;
 }
 
+void fw_on_message(const sl_msg_t *msg)
+{
+    if (msg == NULL) {
+        return;
+    }
+    /* the frame's dispatch and the tick never interleave (firmware.h) */
+    const uint32_t lk = hal_tick_lock();
+    pred_sync();
+    dispatch(msg);
+    const bool bg = g_pred_lockstep_bg;
+    g_pred_lockstep_bg = false;
+    hal_tick_unlock(lk);
+    if (bg) {
+        /* lockstep: the step this frame's tick requested, solved before the next frame */
+        fw_background();
+    }
+}
+
 void fw_on_link_error(sl_err_t reason)
 {
+    const uint32_t lk = hal_tick_lock();
     g.counters.rx_dropped++;
     /* The receiver discarded bytes that were not a frame to find the next boundary (a 0x00, an
      * slcan line end): garbage, a frame cut short, an over-long run, bytes lost in the UART.
@@ -965,4 +1183,5 @@ void fw_on_link_error(sl_err_t reason)
         reason == SL_ERR_CRC || reason == SL_ERR_RANGE || reason == SL_ERR_IO) {
         g.counters.resync++;
     }
+    hal_tick_unlock(lk);
 }

@@ -40,8 +40,24 @@ sl_err_t hal_link_send(const sl_msg_t *msg);
  * once per reset (an EEPROM boot counter on the AVR, the RNG on the STM32F405); the emulator
  * draws a new one at every call (fw_init is its boot), never equal to the one before. */
 uint8_t hal_boot_id(void);
-/* Free-running cycle counter (for solve-time statistics). */
+/* Free-running cycle counter (solve-time statistics and the predictive step's deadline). It
+ * counts wall time: the cycles of the interrupts that preempt the solve (the control tick's
+ * included) count too. Wrap-around is fine (elapsed = unsigned difference). */
 uint32_t hal_cycle_count(void);
+/* hal_cycle_count() units per millisecond: the core clock / 1000 on a board (STM32F405: DWT
+ * CYCCNT at SYSCLK, 168,000 with the PLL, 16,000 on HSI; ATmega2560: 16,000), 1,000,000 on the
+ * host (its counter is CLOCK_MONOTONIC in ns). The deadline of the predictive step (core/
+ * firmware.c) is derived from it and the model's period. */
+uint32_t hal_cycles_per_ms(void);
+/* Critical section against the control tick. On a board whose tick runs in its 1 kHz timer
+ * interrupt (the real-time images), fw_tick() cannot start between hal_tick_lock() and the
+ * matching hal_tick_unlock(): the tick's interrupt is masked, not lost (it runs at the unlock,
+ * late by at most the section's length); the link's interrupts stay enabled. Nestable: unlock
+ * with the value lock returned. Host and lockstep images: the tick never preempts, the pair
+ * costs nothing. Used by core/firmware.c around a frame's dispatch and the predictive step's
+ * hand-off; keep the sections short. */
+uint32_t hal_tick_lock(void);
+void hal_tick_unlock(uint32_t saved);
 
 #ifdef __cplusplus
 }

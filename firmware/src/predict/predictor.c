@@ -51,6 +51,12 @@ typedef struct {
     uint16_t ref_tag[PRED_RING];        /* the step (mod 2^16) a slot holds */
     uint16_t ref_mask[PRED_RING];       /* pairs of that step received (bit per pair) */
     float window[(SL_MODEL_HORIZON) * (SL_MODEL_NY)]; /* this step's y_ref, time-major */
+    /* the last step's pair (u(k), y(k)), pushed into the windows / the observer at the start
+     * of the next step (or replaced first by sl_pred_reject_last: u(k) was not applied) */
+    bool pending;
+    float pend_u[PRED_NU];
+    float pend_u_held[PRED_NU];         /* the input held before it (u(k-1)) */
+    float pend_y[PRED_NY];
 #if defined(PRED_KIND_DEEPC)
     sl_deepc_workspace_t ws;
 #else
@@ -81,22 +87,38 @@ uint32_t sl_pred_period_ms(void)
 
 uint32_t sl_pred_model_hash(void) { return (uint32_t)SL_MODEL_HASH; }
 
-sl_err_t sl_pred_init(void)
+uint32_t sl_pred_deadline_cycles(uint32_t cycles_per_ms)
+{
+    const uint64_t c = (uint64_t)sl_pred_period_ms() * cycles_per_ms * SL_PRED_DEADLINE_PCT / 100u;
+    return c > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)c;
+}
+
+sl_err_t sl_pred_init_deadline(uint32_t (*cycle_fn)(void), uint32_t max_cycles)
 {
     memset(&s_p, 0, sizeof s_p);
+    if (cycle_fn != NULL && max_cycles == 0u) {
+        return SL_ERR_RANGE; /* a budget of 0 cycles would allow no iteration at all */
+    }
     sl_err_t e;
 #if defined(PRED_KIND_DEEPC)
     sl_deepc_settings_t st;
     sl_deepc_settings_default(&st);
-    e = sl_deepc_init(&s_p.ws, &st);
 #else
     sl_rom_mpc_settings_t st;
     sl_rom_mpc_settings_default(&st);
+#endif
+    st.qp.cycle_fn = cycle_fn;
+    st.qp.max_cycles = cycle_fn != NULL ? max_cycles : 0u;
+#if defined(PRED_KIND_DEEPC)
+    e = sl_deepc_init(&s_p.ws, &st);
+#else
     e = sl_rom_mpc_init(&s_p.ws, &st);
 #endif
     s_p.ok = (e == SL_OK);
     return e;
 }
+
+sl_err_t sl_pred_init(void) { return sl_pred_init_deadline(NULL, 0u); }
 
 void sl_pred_begin(const float *u_now)
 {
@@ -112,6 +134,7 @@ void sl_pred_begin(const float *u_now)
     s_p.fail_streak = 0u;
     s_p.ref_short = 0u;
     s_p.have_y = false;
+    s_p.pending = false;
     for (uint32_t j = 0; j < PRED_NU; ++j) {
         const float v = (u_now != NULL) ? u_now[j] : 0.0f;
         s_p.u_safe[j] = isfinite(v) ? v : 0.0f;
@@ -122,6 +145,36 @@ void sl_pred_end(void)
 {
     memset(s_p.ref_mask, 0, sizeof s_p.ref_mask);
     s_p.step = 0u; /* the next session's uploads count from its step 0 */
+    s_p.pending = false;
+}
+
+uint32_t sl_pred_next_step(void) { return s_p.step; }
+
+bool sl_pred_reject_last(void)
+{
+    if (!s_p.ok || !s_p.pending) {
+        return false;
+    }
+    memcpy(s_p.pend_u, s_p.pend_u_held, sizeof s_p.pend_u);
+    memcpy(s_p.u_safe, s_p.pend_u_held, sizeof s_p.u_safe);
+    if (s_p.fail_streak < 255u) {
+        s_p.fail_streak++;
+    }
+    return true;
+}
+
+/* The last step's pair joins the past windows (DeePC) / corrects the observer (ROM-MPC). */
+static void push_pending(void)
+{
+    if (!s_p.pending) {
+        return;
+    }
+    s_p.pending = false;
+#if defined(PRED_KIND_DEEPC)
+    (void)sl_deepc_push(&s_p.ws, s_p.pend_u, s_p.pend_y);
+#else
+    (void)sl_rom_mpc_observe(&s_p.ws, s_p.pend_u, s_p.pend_y);
+#endif
 }
 
 uint32_t sl_pred_ring_steps(void) { return PRED_RING; }
@@ -195,6 +248,7 @@ sl_pred_status_t sl_pred_step(const float *y, bool y_fresh, float *u_out, sl_pre
     }
     inf.step = s_p.step;
     inf.err = SL_OK;
+    push_pending(); /* step k-1's pair, with the input that was applied */
     float u[PRED_NU];
     memcpy(u, s_p.u_safe, sizeof u);
     const bool y_ok = (y != NULL) && y_fresh && all_finite(y, PRED_NY);
@@ -229,24 +283,23 @@ sl_pred_status_t sl_pred_step(const float *y, bool y_fresh, float *u_out, sl_pre
             memcpy(u, s_p.u_safe, sizeof u);
         }
     }
-    /* the pair (u(k), y(k)) joins the past. A missing measurement is held (the last one
-     * received stands in for it, so that the windows stay aligned in time and one dropout does
-     * not refuse the next T_INI steps); the step itself already counted as a failure. Before any
-     * measurement, NaN: the DeePC steps are refused until it has left the window. */
+    /* the pair (u(k), y(k)) joins the past at the start of the next step (push_pending), so
+     * that a u(k) the caller could not apply in time is replaced first (sl_pred_reject_last).
+     * A missing measurement is held (the last one received stands in for it, so that the
+     * windows stay aligned in time and one dropout does not refuse the next T_INI steps); the
+     * step itself already counted as a failure. Before any measurement, NaN: the DeePC steps
+     * are refused until it has left the window. */
     {
-        float y_push[PRED_NY];
         if (y_ok) {
             memcpy(s_p.y_last, y, sizeof s_p.y_last);
             s_p.have_y = true;
         }
         for (uint32_t i = 0; i < PRED_NY; ++i) {
-            y_push[i] = s_p.have_y ? s_p.y_last[i] : (float)NAN;
+            s_p.pend_y[i] = s_p.have_y ? s_p.y_last[i] : (float)NAN;
         }
-#if defined(PRED_KIND_DEEPC)
-        (void)sl_deepc_push(&s_p.ws, u, y_push);
-#else
-        (void)sl_rom_mpc_observe(&s_p.ws, u, y_push);
-#endif
+        memcpy(s_p.pend_u, u, sizeof s_p.pend_u);
+        memcpy(s_p.pend_u_held, s_p.u_safe, sizeof s_p.pend_u_held);
+        s_p.pending = true;
     }
     inf.held = (inf.status != SL_PRED_SOLVED);
     if (inf.status == SL_PRED_SOLVED || inf.status == SL_PRED_WARMUP) {
@@ -270,8 +323,16 @@ uint8_t sl_pred_n_outputs(void) { return 0u; }
 uint32_t sl_pred_period_ms(void) { return 0u; }
 uint32_t sl_pred_model_hash(void) { return 0u; }
 sl_err_t sl_pred_init(void) { return SL_ERR_STATE; }
+sl_err_t sl_pred_init_deadline(uint32_t (*cycle_fn)(void), uint32_t max_cycles)
+{
+    (void)cycle_fn; (void)max_cycles;
+    return SL_ERR_STATE;
+}
+uint32_t sl_pred_deadline_cycles(uint32_t cycles_per_ms) { (void)cycles_per_ms; return 0u; }
 void sl_pred_begin(const float *u_now) { (void)u_now; }
 void sl_pred_end(void) {}
+uint32_t sl_pred_next_step(void) { return 0u; }
+bool sl_pred_reject_last(void) { return false; }
 bool sl_pred_set_reference(uint16_t step, uint8_t pair, float y_a, float y_b)
 {
     (void)step; (void)pair; (void)y_a; (void)y_b;

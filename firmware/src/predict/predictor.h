@@ -12,7 +12,10 @@
  *      finite reference) repeats the last one present and is counted in ref_short;
  *   3. the model's step gives u(k) (DeePC: from the past windows; ROM-MPC: from the observer's
  *      state), then the pair (u(k), y(k)) joins the DeePC windows / corrects the observer (a
- *      missing measurement is replaced by the last one received: zero-order hold);
+ *      missing measurement is replaced by the last one received: zero-order hold). The pair
+ *      is pushed at the start of step k+1, so that a caller who could not apply u(k) in time
+ *      (core/firmware.c: a result that missed its deadline) replaces it first with the input
+ *      it held (sl_pred_reject_last): the windows always hold the inputs that were applied;
  *   4. during the first T_INI steps of DeePC (T_INI + 1 for the offset-free DeePC:
  *      SL_DEEPC_WINDOW) the windows fill (WARMUP): the input is held.
  * A step without a solved input (any status but SOLVED and WARMUP) holds the last safe input
@@ -37,6 +40,18 @@ extern "C" {
 /* Consecutive failed steps that latch the SOLVER fault (at 8 Hz .. 20 Hz: 0.25 .. 0.6 s). */
 #ifndef SL_PREDICT_FAIL_LIMIT
 #define SL_PREDICT_FAIL_LIMIT 5u
+#endif
+
+/* The step's deadline, in percent of the model's period (sl_pred_deadline_cycles). The solve
+ * runs in the background (core/firmware.c: fw_background) from the tick that requests step k;
+ * its result must be back by the tick that requests step k+1, one period later. Half the period
+ * leaves the other half for what follows the deadline check: the solver's last iteration and
+ * residual evaluation, the input's post-processing, the hand-off, the link's dispatch in the
+ * same main loop. The budget is wall time: hal_cycle_count() also counts the cycles of the
+ * interrupts that preempt the solve (the 1 kHz tick's included), so the solve returns by then
+ * whatever the tick's load; the solver's own share of it is (1 - the tick's load). */
+#ifndef SL_PRED_DEADLINE_PCT
+#define SL_PRED_DEADLINE_PCT 50u
 #endif
 
 /* Step status: the values 0..5 are the QP solver's (sl_qp_status_t); 6.. are the reasons the
@@ -73,22 +88,37 @@ uint8_t sl_pred_n_inputs(void);
 uint8_t sl_pred_n_outputs(void);
 uint32_t sl_pred_period_ms(void);
 /* Sets up the model's workspace (checks the model, factors the QP): once at boot. Errors as
- * the model's init; SL_ERR_STATE without a model. */
+ * the model's init; SL_ERR_STATE without a model. sl_pred_init: no cycle deadline (the
+ * iteration cap only); sl_pred_init_deadline: the QP stops at max_cycles of cycle_fn
+ * (status DEADLINE_REACHED, the input held); cycle_fn NULL = no deadline, a zero budget with
+ * a cycle_fn is SL_ERR_RANGE. */
 sl_err_t sl_pred_init(void);
+sl_err_t sl_pred_init_deadline(uint32_t (*cycle_fn)(void), uint32_t max_cycles);
+/* The deadline budget of one step: SL_PRED_DEADLINE_PCT % of the model's period in cycles of a
+ * counter with cycles_per_ms per ms (hal_cycles_per_ms()), saturating at 2^32 - 1; 0 without a
+ * model. */
+uint32_t sl_pred_deadline_cycles(uint32_t cycles_per_ms);
 /* A predictive session starts: empty windows / zero state estimate, step counter 0, last safe
  * input = u_now (n_inputs values, the set-points in force; non-finite ones become 0). The
  * reference ring is kept (the host uploads it before the mode command). */
 void sl_pred_begin(const float *u_now);
 /* The session ends: the reference ring is emptied. */
 void sl_pred_end(void);
+/* Index of the next step sl_pred_step will run (0 after sl_pred_begin / sl_pred_end). */
+uint32_t sl_pred_next_step(void);
+/* The last step's input was not applied (its result came too late): the input held before it
+ * takes its place in the past windows / the observer's input and as the last safe input, and
+ * the failure streak grows by one. false (nothing done) when no step ran since sl_pred_begin or
+ * the last call, or without a model. */
+bool sl_pred_reject_last(void);
 /* Stores y_ref(step) outputs 2*pair and 2*pair+1 (the second ignored past n_outputs).
  * Returns false (nothing stored) for a pair beyond the outputs, a non-finite value, a step
  * outside [next step, next step + sl_pred_ring_steps()) (modulo 2^16; before a session the
  * next step is 0), or no model. */
 bool sl_pred_set_reference(uint16_t step, uint8_t pair, float y_a, float y_b);
 /* One step (see the top). y (n_outputs) the latest measurement, y_fresh whether all of it
- * arrived since the previous step; u_out (n_inputs): this step's input (the last safe input
- * when info->held). Returns info->status. */
+ * arrived since the previous step (y NULL: none, as y_fresh false); u_out (n_inputs): this
+ * step's input (the last safe input when info->held). Returns info->status. */
 sl_pred_status_t sl_pred_step(const float *y, bool y_fresh, float *u_out, sl_pred_info_t *info);
 /* Capacity of the reference ring in steps (a power of two >= 2 (N + 2)); 0 without a model. */
 uint32_t sl_pred_ring_steps(void);

@@ -1,7 +1,10 @@
 // The PREDICTIVE state end to end, in the firmware built with the committed default model
 // header (src/models/default_deepc.h: DeePC, NU 1, NY 2, T_INI 4, N 10, dt 50 ms): mode command,
-// reference ring, measurement freshness, the DeePC step in the tick, SOLVER_STATUS and
-// PREDICT_INPUT, held set-points, the failure streak that latches the SOLVER fault.
+// reference ring, measurement freshness, the DeePC step (requested by the tick, solved by
+// fw_background, applied at the next tick), SOLVER_STATUS and PREDICT_INPUT, held set-points,
+// the failure streak that latches the SOLVER fault. The fixture's tick() is a board's main
+// loop with time to spare: fw_tick() then fw_background(), so each step's result lands one tick
+// after its request (test_background.cpp: a solve held pending, missed deadlines).
 // The expected inputs come from the model's own step functions (predict/deepc.h) called by the
 // test on its own workspace with the same data: this checks the firmware's wiring (time
 // alignment of the past windows, the reference window, u_prev); the numerics of the step
@@ -86,16 +89,23 @@ protected:
     void SetUp() override {
         g_sent.clear();
         hal_host_set_link(capture, nullptr);
+        hal_host_virtual_cycles(1);  // the real-time deadline on a clock this machine's load cannot move
         fw_init(SL_CLOCK_REALTIME);
         heartbeat();
     }
-    void TearDown() override { hal_host_set_link(nullptr, nullptr); }
-    // one tick; the host's heartbeat every 100 ms keeps the watchdog quiet
+    void TearDown() override {
+        hal_host_virtual_cycles(0);
+        hal_host_set_link(nullptr, nullptr);
+    }
+    // one tick and the main loop's background work after it; the host's heartbeat every 100 ms
+    // keeps the watchdog quiet
     void tick() {
         if (fw_state()->tick % 100u == 0u) heartbeat();
         fw_tick();
+        fw_background();
     }
-    // runs up to and including the tick of the next predictive step
+    // runs up to and including the tick that applies the next predictive step (one tick after
+    // the tick that requests it)
     void to_next_step(bool with_measurement, float y0, float y1) {
         const uint32_t before = fw_state()->pred_steps;
         for (uint32_t i = 0; i < 2 * kPeriod && fw_state()->pred_steps == before; ++i) {

@@ -1,6 +1,12 @@
 /* ATmega2560 HAL (Arduino Mega 2560 class board, 16 MHz). The only file with AVR register code.
  *
- *   Timer0   CTC, /64, OCR0A = 249: the 1 kHz control tick; with TCNT0 also the cycle counter
+ *   Timer0   CTC, /64, OCR0A = 249: the 1 kHz control tick; with TCNT0 also the cycle counter.
+ *            After hal_avr_run_ticks() (the real-time image) its compare interrupt runs fw_tick()
+ *            with interrupts re-enabled (the USART's and the ADC's interrupts preempt the tick:
+ *            at 1 Mbaud a byte arrives every 160 cycles, the tick takes ~15,700); a compare that
+ *            comes while the tick still runs makes it run once more right after (late; a
+ *            second one meanwhile is skipped and counted in the overruns). hal_tick_lock
+ *            masks the compare interrupt (OCIE0A): a match in the section runs at the unlock.
  *   ADC      AVcc reference, /128 (125 kHz), interrupt-driven scan of ADC0..ADC7 (PF0..PF7 =
  *            A0..A7, chamber c on ADCc); each channel is refreshed every ~0.83 ms
  *   Timers   1/3/4/5 fast PWM mode 14 (TOP = ICRn), non-inverting, OCRnx double-buffered: a new
@@ -53,16 +59,72 @@ SL_STATIC_ASSERT(F_CPU / TICK_PRESCALE / TICK_COUNTS == SL_TICK_HZ, tick_rate);
 static volatile uint32_t g_ms;
 static volatile uint8_t g_tick_pending;
 static volatile uint16_t g_overruns;
+static volatile uint8_t g_run_fw_tick; /* hal_avr_run_ticks: the compare interrupt runs fw_tick() */
+static volatile uint8_t g_in_tick;     /* fw_tick() is running (in an outer instance of the ISR) */
 
 ISR(TIMER0_COMPA_vect)
 {
     g_ms++;
+    if (g_run_fw_tick) {
+        if (g_in_tick) {
+            /* the running tick took over 1 ms: this one runs right after it (late), a second
+             * one meanwhile is skipped and counted */
+            if (g_tick_pending) {
+                if (g_overruns != 0xFFFFu) g_overruns++;
+            } else {
+                g_tick_pending = 1u;
+            }
+            return;
+        }
+        g_in_tick = 1u;
+        uint8_t again;
+        do {
+            sei(); /* the link's and the ADC's interrupts (and a late compare) may preempt the tick */
+            fw_tick();
+            cli();
+            again = g_tick_pending;
+            g_tick_pending = 0u;
+        } while (again);
+        g_in_tick = 0u;
+        return;
+    }
     if (g_tick_pending) {
         if (g_overruns != 0xFFFFu) g_overruns++;
     } else {
         g_tick_pending = 1u;
     }
 }
+
+void hal_avr_run_ticks(void)
+{
+    const uint8_t sreg = SREG;
+    cli();
+    g_tick_pending = 0u;
+    g_run_fw_tick = 1u;
+    SREG = sreg;
+}
+
+uint32_t hal_tick_lock(void)
+{
+    const uint8_t sreg = SREG;
+    cli();
+    const uint8_t old = (uint8_t)(TIMSK0 & (1u << OCIE0A));
+    TIMSK0 = (uint8_t)(TIMSK0 & ~(1u << OCIE0A));
+    SREG = sreg;
+    return old;
+}
+
+void hal_tick_unlock(uint32_t saved)
+{
+    if (saved != 0u) {
+        const uint8_t sreg = SREG;
+        cli();
+        TIMSK0 = (uint8_t)(TIMSK0 | (1u << OCIE0A));
+        SREG = sreg;
+    }
+}
+
+uint32_t hal_cycles_per_ms(void) { return (uint32_t)(F_CPU / 1000UL); }
 
 bool hal_avr_take_tick(void)
 {
@@ -75,6 +137,15 @@ bool hal_avr_take_tick(void)
     }
     SREG = sreg;
     return due;
+}
+
+uint32_t hal_avr_timer_interrupts(void)
+{
+    const uint8_t sreg = SREG;
+    cli();
+    const uint32_t n = g_ms;
+    SREG = sreg;
+    return n;
 }
 
 uint16_t hal_avr_overruns(void)

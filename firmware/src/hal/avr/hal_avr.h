@@ -19,10 +19,15 @@
 void hal_avr_init(void);
 /* True once per elapsed 1 ms tick (set by the timer interrupt, consumed here). */
 bool hal_avr_take_tick(void);
+/* From now on the Timer0 compare interrupt runs fw_tick() every ms (the real-time image, after
+ * fw_init; hal_avr_take_tick then stays false). Before, it only raises the flag. */
+void hal_avr_run_ticks(void);
 /* Moves received bytes from the USART0 ring into the frame decoder -> fw_on_message(). */
 void hal_avr_poll_link(void);
 /* Ticks the timer raised while the previous tick was still running (overruns). */
 uint16_t hal_avr_overruns(void);
+/* Timer0 compare interrupts taken since boot (one per ms). */
+uint32_t hal_avr_timer_interrupts(void);
 
 /* Bench builds: fixed sensor readings instead of the ADC, link messages discarded, and a
  * polled text output on USART0. */

@@ -1,8 +1,10 @@
 /* SoftLoop firmware image for the ATmega2560: init, then the control loop.
  *
- * The Timer0 interrupt only raises a flag once per millisecond; fw_tick() runs here, in the main
- * loop, as does the frame decoding of the bytes the USART0 interrupt has queued. So the
- * portable firmware never runs in interrupt context and needs no locking.
+ * The Timer0 compare interrupt runs fw_tick() once per millisecond (hal_avr_run_ticks, with
+ * the link's interrupts still enabled); this main loop decodes the frames from the bytes the
+ * USART0 interrupt has queued (fw_on_message masks the tick while it dispatches one:
+ * hal_tick_lock) and runs fw_background(), so no predictive work can stop the pressure loop
+ * (core/firmware.h).
  *
  * SENSOR_ADC_BITS: this part's ADC has 10 bits. The image is built with
  * SL_SENSOR_ADC_BITS_DEFAULT=10 (cmake/targets.cmake), so sl_params_default() already gives
@@ -11,7 +13,9 @@
  * PARAM_SET like a host would (sl_params_set, which refuses an inconsistent set).
  *
  * With -DSL_BENCH_TICKS=N the image instead runs N ticks in pressure mode with synthetic sensor
- * readings, prints one JSON line on USART0 and stops (cli; sleep: simavr exits there).
+ * readings, then lets Timer0 run the ticks while the main loop busy-waits 200 ms (busy_*: the
+ * compare interrupts of that time and the ticks they ran, which must be equal), prints one JSON
+ * line on USART0 and stops (cli; sleep: simavr exits there).
  *
  * With -DSL_BOARD_HIL (the softloop_atmega2560_hil image) it runs in lockstep with the HIL
  * simulator over USART0 (processor in the loop): the HIL_SENSOR frames run the ticks and carry
@@ -63,20 +67,51 @@ static void ensure_adc_bits(void)
 static void run_bench(void)
 {
     sl_bench_start();
-    /* fw_emu's bench readings (410 + k % 200 of 12 bits) at 10 bits */
+    /* fw_emu's bench readings (410 + k % 200 of 12 bits) at 10 bits: sl_bench_counts(c, k, 103,
+     * 50), made incrementally (103 + k % 50 and 103 + 7 k % 25), so that the cycles counted are the
+     * tick's and not two 32-bit divisions of the synthetic input per tick (~1,200 cycles here; the
+     * real image's readings come from the ADC); checked against sl_bench_counts after the loop */
+    uint16_t r0 = 0u, r1 = 0u;
     const uint32_t c0 = hal_cycle_count();
     for (uint32_t k = 0; k < (uint32_t)SL_BENCH_TICKS; ++k) {
-        hal_avr_bench_set_adc(0, sl_bench_counts(0, k, 103u, 50u));
-        hal_avr_bench_set_adc(1, sl_bench_counts(1, k, 103u, 50u));
+        hal_avr_bench_set_adc(0, (uint16_t)(103u + r0));
+        hal_avr_bench_set_adc(1, (uint16_t)(103u + r1));
         sl_bench_host_heartbeat();
         fw_tick();
+        if (++r0 == 50u) r0 = 0u;
+        r1 = (uint16_t)(r1 + 7u);
+        if (r1 >= 25u) r1 = (uint16_t)(r1 - 25u);
     }
     const uint32_t cycles = hal_cycle_count() - c0;
-    static char line[256];
+    if (sl_bench_counts(0, (uint32_t)SL_BENCH_TICKS, 103u, 50u) != (uint16_t)(103u + r0) ||
+        sl_bench_counts(1, (uint32_t)SL_BENCH_TICKS, 103u, 50u) != (uint16_t)(103u + r1)) {
+        hal_avr_bench_puts("{\"error\": \"bench readings differ from sl_bench_counts\"}\n");
+        return;
+    }
+    static char line[320];
     char *o = line;
     o = sl_bench_put_common(o, "atmega2560", (uint32_t)SL_BENCH_TICKS);
     o = sl_bench_put_s(o, ", \"cycles_per_tick\": ");
     o = sl_bench_put_u64(o, cycles / (uint32_t)SL_BENCH_TICKS);
+    {
+        /* The real-time image's split (core/firmware.h): Timer0 runs fw_tick() while the main
+         * loop is busy for BUSY_MS ms (a long predictive solve stands for it): the ticks run
+         * and the compare interrupts of that time, which are equal unless a tick overran. */
+        const uint32_t busy_ms = 200u;
+        const uint32_t tick0 = fw_state()->tick, irq0 = hal_avr_timer_interrupts();
+        const uint16_t over0 = hal_avr_overruns();
+        hal_avr_run_ticks();
+        while (hal_avr_timer_interrupts() - irq0 < busy_ms) {
+        }
+        const uint32_t irq1 = hal_avr_timer_interrupts();
+        const uint32_t tick1 = fw_state()->tick;
+        o = sl_bench_put_s(o, ", \"busy_timer_interrupts\": ");
+        o = sl_bench_put_u64(o, irq1 - irq0);
+        o = sl_bench_put_s(o, ", \"busy_ticks_run\": ");
+        o = sl_bench_put_u64(o, tick1 - tick0);
+        o = sl_bench_put_s(o, ", \"busy_overruns\": ");
+        o = sl_bench_put_u64(o, (uint16_t)(hal_avr_overruns() - over0));
+    }
     o = sl_bench_put_s(o, "}\n");
     *o = '\0';
     hal_avr_bench_puts(line);
@@ -105,16 +140,16 @@ int main(void)
     for (;;) {
         hal_avr_poll_link();
         (void)hal_avr_take_tick(); /* the 1 kHz flag is not the clock here */
+        fw_background();           /* nothing left: fw_on_message solved what its frame requested */
         /* no SLEEP between frames: simavr 1.6 simulates an idle-sleeping ATmega2560 about 2.5x
          * slower than this polling loop (measured: 5.8 vs 15 M cycles per wall second; a cycle
          * timer fires every cycle while it sleeps), and that time is the loop's latency */
     }
 #else
+    hal_avr_run_ticks(); /* from here fw_tick() runs in the Timer0 compare interrupt */
     for (;;) {
         hal_avr_poll_link();
-        if (hal_avr_take_tick()) {
-            fw_tick();
-        }
+        fw_background();
     }
 #endif
 }

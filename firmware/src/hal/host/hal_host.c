@@ -137,9 +137,40 @@ uint8_t hal_boot_id(void)
     return id;
 }
 
+static hal_host_cycle_hook_fn g_cycle_hook;
+static void *g_cycle_ctx;
+static uint32_t g_cycle_offset; /* hal_host_advance_cycles: ns added to the clock */
+static int g_cycle_virtual;     /* hal_host_virtual_cycles: the clock is g_cycle_offset alone */
+
+void hal_host_set_cycle_hook(hal_host_cycle_hook_fn fn, void *ctx)
+{
+    g_cycle_hook = fn;
+    g_cycle_ctx = ctx;
+}
+
+void hal_host_advance_cycles(uint32_t ns) { g_cycle_offset += ns; }
+
+void hal_host_virtual_cycles(int on) { g_cycle_virtual = on; }
+
 uint32_t hal_cycle_count(void)
 {
+    static int in_hook;
+    if (g_cycle_hook != NULL && !in_hook) {
+        in_hook = 1;
+        g_cycle_hook(g_cycle_ctx); /* a test's stand-in for the interrupts that preempt a solve */
+        in_hook = 0;
+    }
+    if (g_cycle_virtual) {
+        return g_cycle_offset;
+    }
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (uint32_t)((uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec);
+    return (uint32_t)((uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec) + g_cycle_offset;
 }
+
+uint32_t hal_cycles_per_ms(void) { return 1000000u; /* hal_cycle_count is in ns */ }
+
+/* One thread: the tick never preempts the dispatch or fw_background (hal.h). */
+uint32_t hal_tick_lock(void) { return 0u; }
+
+void hal_tick_unlock(uint32_t saved) { (void)saved; }

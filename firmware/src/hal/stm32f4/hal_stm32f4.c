@@ -3,7 +3,12 @@
  *   clocks   HSE SL_HSE_HZ -> PLL 168 MHz, AHB 168, APB1 42 (timers 84), APB2 84 (timers 168),
  *            flash 5 wait states + caches; every wait is bounded: if HSE or the PLL does not
  *            start the part stays on HSI 16 MHz (all buses 16 MHz) and says so (pll_ok)
- *   SysTick  1 kHz from the core clock: raises the tick flag; fw_tick() runs in main()
+ *   SysTick  1 kHz from the core clock, priority 0x80 (below USART2's 0x40): after
+ *            hal_stm32_run_ticks() (the real-time image) the handler runs fw_tick() itself,
+ *            preempting the main loop (link decoding, fw_background's solve); before it (boot,
+ *            the bench, the HIL image) it only raises the tick flag. hal_tick_lock masks it with
+ *            BASEPRI 0x80 (the UART's interrupt stays live; a SysTick that falls in the section
+ *            pends and runs at the unlock)
  *   DWT      CYCCNT: hal_cycle_count()
  *   ADC1     12 bits, /4, 84-cycle sampling, one blocking conversion per read (~4.6 us)
  *            chamber 0..7 -> PC0 PC1 PC2 PC3 PC4 PC5 PA4 PA5 (IN10..IN15, IN4, IN5)
@@ -155,16 +160,51 @@ static void gpio_mode(uint32_t port, uint8_t pin, uint32_t mode, uint32_t af)
 static volatile uint32_t g_ms;
 static volatile uint32_t g_tick_pending;
 static volatile uint32_t g_overruns;
+static volatile bool g_run_fw_tick; /* hal_stm32_run_ticks: SysTick runs fw_tick() */
+
+#define SCB_ICSR REG32(0xE000ED04u)
+#define SCB_ICSR_PENDSTSET (1u << 26)
+#define TICK_BASEPRI 0x80u /* SysTick's priority (SCB_SHPR3 below) */
 
 void SysTick_Handler(void)
 {
     g_ms++;
+    if (g_run_fw_tick) {
+        fw_tick();
+        if (SCB_ICSR & SCB_ICSR_PENDSTSET) {
+            g_overruns++; /* the tick took longer than 1 ms: the next one starts late */
+        }
+        return;
+    }
     if (g_tick_pending) {
         g_overruns++;
     } else {
         g_tick_pending = 1u;
     }
 }
+
+void hal_stm32_run_ticks(void)
+{
+    const uint32_t s = irq_save();
+    g_tick_pending = 0u;
+    g_run_fw_tick = true;
+    irq_restore(s);
+}
+
+uint32_t hal_tick_lock(void)
+{
+    uint32_t old;
+    __asm__ volatile("mrs %0, basepri" : "=r"(old)::"memory");
+    __asm__ volatile("msr basepri_max, %0" ::"r"(TICK_BASEPRI) : "memory"); /* raises only */
+    return old;
+}
+
+void hal_tick_unlock(uint32_t saved)
+{
+    __asm__ volatile("msr basepri, %0" ::"r"(saved) : "memory");
+}
+
+uint32_t hal_cycles_per_ms(void) { return g_clk.sysclk_hz / 1000u; /* DWT CYCCNT counts SYSCLK */ }
 
 bool hal_stm32_take_tick(void)
 {
@@ -176,6 +216,8 @@ bool hal_stm32_take_tick(void)
 }
 
 uint32_t hal_stm32_overruns(void) { return g_overruns; }
+
+uint32_t hal_stm32_systick_interrupts(void) { return g_ms; }
 
 uint64_t hal_stm32_systick_count(void)
 {
@@ -787,7 +829,7 @@ void hal_stm32_init(void)
 #if SL_STM32_CAN
     can_init();
 #endif
-    SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu) | (0x80u << 24); /* SysTick below the UART */
+    SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu) | (TICK_BASEPRI << 24); /* SysTick below the UART */
     SYST_RVR = g_clk.sysclk_hz / SL_TICK_HZ - 1u;
     SYST_CVR = 0u;
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;

@@ -30,9 +30,14 @@ typedef struct {
 void hal_stm32_init(void);
 const hal_stm32_clocks_t *hal_stm32_clocks(void);
 bool hal_stm32_take_tick(void);
+/* From now on the SysTick interrupt runs fw_tick() every ms (the real-time image, after fw_init;
+ * hal_stm32_take_tick then stays false). Before, SysTick only raises the flag. */
+void hal_stm32_run_ticks(void);
 /* Serial ring and CAN FIFO 0 -> fw_on_message(). */
 void hal_stm32_poll_links(void);
 uint32_t hal_stm32_overruns(void);
+/* SysTick interrupts taken since boot (one per ms). */
+uint32_t hal_stm32_systick_interrupts(void);
 /* Work for hal_stm32_poll_links: received bytes (or CAN frames) to decode, or bytes of a
  * polled TX ring to send (the HIL image sleeps in WFI only while there is none). */
 bool hal_stm32_io_pending(void);

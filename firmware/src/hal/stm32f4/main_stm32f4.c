@@ -1,13 +1,20 @@
-/* SoftLoop firmware image for the STM32F405: init, then the control loop. SysTick only raises
- * a flag; fw_tick() and the link decoding run here, so the portable firmware never runs in
- * interrupt context. SENSOR_ADC_BITS keeps its default, 12 = ADC1's resolution.
+/* SoftLoop firmware image for the STM32F405: init, then the control loop. The SysTick
+ * interrupt runs fw_tick() every ms (hal_stm32_run_ticks); this main loop decodes the link
+ * (fw_on_message, which masks the tick while it dispatches a frame: hal_tick_lock) and runs
+ * fw_background(), the predictive step's solve, which the tick preempts: the 1 kHz pressure
+ * loop runs on time while a step is being solved (core/firmware.h). SENSOR_ADC_BITS keeps its
+ * default, 12 = ADC1's resolution.
  *
  * With -DSL_BENCH_TICKS=N the image runs N ticks in pressure mode with synthetic sensor
- * readings (fw_emu --bench-ticks' workload), prints one JSON line over semihosting and exits
- * with SYS_EXIT (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native).
+ * readings (fw_emu --bench-ticks' workload), then lets SysTick run the ticks while the main loop
+ * is busy for 20 M instructions (busy_*: the SysTick interrupts of that time and the ticks they
+ * ran, which must be equal), prints one JSON line over semihosting and exits with SYS_EXIT
+ * (qemu-system-arm -M netduinoplus2 -semihosting-config enable=on,target=native).
  *
  * With -DSL_BOARD_HIL (the softloop_stm32f405_hil image) it runs in lockstep with the HIL
- * simulator over USART2 (processor in the loop; see hil_wait_for_input below). */
+ * simulator over USART2 (processor in the loop; see hil_wait_for_input below): there the
+ * HIL_SENSOR frame runs the tick, in this main loop, and the firmware solves a requested
+ * predictive step before it decodes the next frame. */
 #include <stdint.h>
 
 #include "../../core/bench.h"
@@ -80,7 +87,8 @@ static void run_bench(void)
     const uint64_t insn_per_tick = ((t1 - t0) * 2u * calib_iters + calib * SL_BENCH_TICKS / 2u) /
                                    (calib * (uint64_t)SL_BENCH_TICKS);
     const sl_fw_state_t *s = fw_state();
-    static char line[256];
+    const int bench_ok = s->sup.state == SL_STATE_PRESSURE; /* the bench's ticks (before the busy phase) */
+    static char line[512];
     char *o = line;
     o = sl_bench_put_common(o, "stm32f405", (uint32_t)SL_BENCH_TICKS);
     o = sl_bench_put_s(o, ", \"sysclk_hz\": ");
@@ -93,10 +101,30 @@ static void run_bench(void)
     o = sl_bench_put_u64(o, (t1 - t0) / (uint32_t)SL_BENCH_TICKS);
     o = sl_bench_put_s(o, ", \"icount_insn_per_tick\": ");
     o = sl_bench_put_u64(o, insn_per_tick);
+    {
+        /* The real-time image's split (core/firmware.h): SysTick runs fw_tick() while the main
+         * loop is busy for BUSY_ITERS x 2 instructions (a long predictive solve stands for it):
+         * every SysTick interrupt of that time must have run one tick (none skipped). */
+        const uint32_t busy_iters = 10000000u;
+        const uint32_t tick0 = s->tick, irq0 = hal_stm32_systick_interrupts(), over0 = hal_stm32_overruns();
+        hal_stm32_run_ticks();
+        uint32_t b = busy_iters;
+        __asm__ volatile("1: subs %0, %0, #1\n\tbne 1b" : "+r"(b)::"cc", "memory"); /* the ticks write fw_state() */
+        const uint32_t irq1 = hal_stm32_systick_interrupts();
+        const uint32_t tick1 = s->tick;
+        o = sl_bench_put_s(o, ", \"busy_insn\": ");
+        o = sl_bench_put_u64(o, 2u * (uint64_t)busy_iters);
+        o = sl_bench_put_s(o, ", \"busy_systick_interrupts\": ");
+        o = sl_bench_put_u64(o, irq1 - irq0);
+        o = sl_bench_put_s(o, ", \"busy_ticks_run\": ");
+        o = sl_bench_put_u64(o, tick1 - tick0);
+        o = sl_bench_put_s(o, ", \"busy_overruns\": ");
+        o = sl_bench_put_u64(o, hal_stm32_overruns() - over0);
+    }
     o = sl_bench_put_s(o, "}\n");
     *o = '\0';
     (void)semihost(SYS_WRITE0, line);
-    semihost_exit(s->sup.state == SL_STATE_PRESSURE);
+    semihost_exit(bench_ok);
 }
 #endif
 
@@ -126,6 +154,7 @@ int main(void)
     for (;;) {
         hal_stm32_poll_links();
         (void)hal_stm32_take_tick(); /* the 1 kHz flag is not the clock here */
+        fw_background(); /* nothing left: fw_on_message solved the step its frame requested */
         hil_wait_for_input();
     }
 #else
@@ -133,11 +162,10 @@ int main(void)
 #ifdef SL_BENCH_TICKS
     run_bench();
 #endif
+    hal_stm32_run_ticks(); /* from here fw_tick() runs in the SysTick interrupt */
     for (;;) {
         hal_stm32_poll_links();
-        if (hal_stm32_take_tick()) {
-            fw_tick();
-        }
+        fw_background();
     }
 #endif
 }
