@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -208,7 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=POS_FLOAT, default=5.0, metavar="S", help="simulated seconds per run (default 5)")
     b.add_argument("--link", default=None,
                    help="only this link (default: serial-socket, then the serial and slcan ptys)")
-    b.add_argument("--repeats", type=POS_INT, default=3, help="runs per link; the median is reported (default 3)")
+    b.add_argument("--repeats", type=POS_INT, default=None,
+                   help="hil: runs per link, the median and the spread (min, max) are reported (default 5); "
+                        "learn: fits per method, the best is reported (default 3)")
+    b.add_argument("--load", action=argparse.BooleanOptionalAction, default=True,
+                   help="hil, learn: also measure each figure beside one CPU-bound process (a python busy "
+                        "loop, killed after): the loaded figures and their ratio to the unloaded ones "
+                        "(default on; --no-load skips them)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     from host.bench import add_bench_solver_args
@@ -466,9 +473,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: BLAS threads for the host's numerical work, set at start unless the user chose: one OpenBLAS
+#: thread. The problems are small (least squares on 10^4 x 10^2 snapshots, DeePC's dense solves
+#: of a few hundred unknowns): a threaded BLAS gains little on them even on an idle machine and,
+#: on cores shared with other work, its spinning threads made `softloop bench learn` 2.5-7x slower.
+#: OPENBLAS_NUM_THREADS (or GOTO_NUM_THREADS / OMP_NUM_THREADS, which OpenBLAS also reads) in the
+#: environment keeps the user's choice; torch's own threads are not touched.
+BLAS_THREADS_DEFAULT = "1"
+
+
+def set_blas_threads(environ=None) -> None:
+    """Set :data:`BLAS_THREADS_DEFAULT` for OpenBLAS in ``environ`` (default ``os.environ``)
+    unless a thread count is set there already; takes effect for the BLAS libraries loaded after
+    it (``softloop`` calls it before NumPy is imported) and in child processes."""
+    env = os.environ if environ is None else environ
+    if not any(env.get(k) for k in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
+        env["OPENBLAS_NUM_THREADS"] = BLAS_THREADS_DEFAULT
+
+
 def main(argv=None) -> int:
     from host.hil_sim.robot_config import RobotConfigError
 
+    set_blas_threads()
     args = build_parser().parse_args(argv)  # a usage error exits 2 (argparse)
     try:
         return args.fn(args)

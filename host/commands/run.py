@@ -163,11 +163,12 @@ def cmd_bench(args) -> int:
 
     if args.what == "hil":
         links = [args.link] if args.link else ["serial-socket", "serial", "slcan"]
-        res = bench_hil(args.robot, args.duration, links, seed=args.seed, repeats=args.repeats)
+        reps = {} if args.repeats is None else {"repeats": args.repeats}
+        res = bench_hil(args.robot, args.duration, links, seed=args.seed, load=args.load, **reps)
     elif args.what == "learn":
         from host.bench import bench_learn
 
-        res = bench_learn(repeats=args.repeats)
+        res = bench_learn(load=args.load, **({} if args.repeats is None else {"repeats": args.repeats}))
     elif args.what == "solver":
         from host.bench import bench_solver
 

@@ -1,7 +1,10 @@
 """Encode and decode SoftLoop messages through cantools and the DBC.
 
 Every message is described once, in ``protocol/softloop.dbc``; this module only binds names to
-the cantools database and offers python-can :class:`can.Message` objects.
+the cantools database and offers python-can :class:`can.Message` objects. The per-tick path
+(HIL_SENSOR / HIL_ENCODER encoding, HIL_ACTUATOR and telemetry decoding in :meth:`decode_raw`)
+uses packers compiled from the same DBC, once per database (:mod:`host.protocol.packers`,
+bit-exact with cantools); a message they do not cover stays on cantools' encode / decode.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import can
 from cantools.database.errors import DecodeError
 
 from host.protocol.dbc import load_db
+from host.protocol.packers import compile_database
 
 
 class Codec:
@@ -50,6 +54,28 @@ class Codec:
         sig = self._by_name["MEASUREMENT"].get_signal_by_name("Y_0")
         #: physical range of one MEASUREMENT element, m
         self.measurement_range = (float(sig.minimum), float(sig.maximum))
+        #: frame id -> the packers compiled from the DBC (:mod:`host.protocol.packers`) for every
+        #: message they cover; :meth:`decode_raw` and the HIL hot path use them (shared between
+        #: codecs of the same database: do not modify)
+        self.packers = compile_database(self.db)
+        act = self.packers.get(self._actuator_id)
+        self._actuator_decode = act.decode_raw if act is not None else None
+        # the HIL encoders called positionally, where the DBC's layout is the one the hot path
+        # passes (else, or for a group outside the table, cantools' encode)
+        self._sensor_enc = self._positional(self._sensor, lambda g: ("TICK", "LAST") + tuple(
+            f"ADC_{3 * g + j}" for j in range(3)))
+        self._encoder_enc = self._positional(self._encoder, lambda g: ("TICK", "LAST") + tuple(
+            f"COUNTS_{2 * g + j}" for j in range(2)))
+
+    def _positional(self, message, names_of) -> dict:
+        """``{group: encoder}`` of a HIL message's compiled packers whose call order is
+        ``names_of(group)``; {} when the message did not compile or its layout differs."""
+        p = self.packers.get(message.frame_id)
+        if p is None or p.multiplexer != "GROUP":
+            return {}
+        if any(p.signals[g] != names_of(g) for g in p.signals):
+            return {}
+        return {g: p.encoder(g) for g in p.signals}
 
     def message(self, name: str):
         """The cantools message object of ``name``."""
@@ -76,6 +102,10 @@ class Codec:
         """``(name, signals)`` for an id and a payload, or ``None`` -- never an exception -- when
         the id is not in the DBC, the payload's length is not the DBC's length for it (as the
         firmware's dispatch checks), or a multiplexer value is outside the message's table."""
+        p = self.packers.get(msg_id)
+        if p is not None:  # compiled from the DBC: the same result as cantools' decode below
+            s = p.decode_scaled(data)
+            return None if s is None else (p.name, s)
         m = self._by_id.get(msg_id)
         if m is None:
             return None
@@ -101,22 +131,28 @@ class Codec:
         n = len(counts)
         groups = (n + 2) // 3
         out = []
-        encode = self._sensor.encode
         lo, hi = self.adc_range
+        tick &= 0xFFFF
+        encs = self._sensor_enc
         for g in range(groups):
-            sig = {"TICK": tick & 0xFFFF, "GROUP": g, "LAST": int(g == groups - 1)}
+            v = [0, 0, 0]
             for j in range(3):
                 c = 3 * g + j
-                v = 0
                 if c < n:
                     x = counts[c]
                     if lo <= x <= hi:  # False for NaN
-                        v = int(x)
+                        v[j] = int(x)
                     else:
-                        v = hi if x > hi else lo  # NaN compares False: the bottom rail
+                        v[j] = hi if x > hi else lo  # NaN compares False: the bottom rail
                         self.adc_saturated += 1
-                sig[f"ADC_{c}"] = v
-            out.append(encode(sig, scaling=False, strict=False))
+            last = int(g == groups - 1)
+            enc = encs.get(g)
+            if enc is not None:
+                out.append(enc(tick, last, v[0], v[1], v[2]))
+            else:  # cantools (a group the DBC has no table for raises its EncodeError)
+                sig = {"TICK": tick, "GROUP": g, "LAST": last}
+                sig.update({f"ADC_{3 * g + j}": v[j] for j in range(3)})
+                out.append(self._sensor.encode(sig, scaling=False, strict=False))
         return out
 
     def hil_sensor_frames(self, tick: int, counts) -> list[can.Message]:
@@ -136,15 +172,24 @@ class Codec:
         n = len(counts)
         lo, hi = self.encoder_range
         out = []
-        encode = self._encoder.encode
+        tick &= 0xFFFF
+        encs = self._encoder_enc
         groups = (n + 1) // 2
         for g in range(groups):
-            sig = {"TICK": tick & 0xFFFF, "GROUP": g, "LAST": int(g == groups - 1)}
+            v = [0, 0]
             for j in range(2):
                 c = 2 * g + j
-                v = int(counts[c]) if c < n else 0
-                sig[f"COUNTS_{c}"] = lo if v < lo else hi if v > hi else v
-            out.append(encode(sig, scaling=False, strict=False))
+                if c < n:
+                    x = int(counts[c])
+                    v[j] = lo if x < lo else hi if x > hi else x
+            last = int(g == groups - 1)
+            enc = encs.get(g)
+            if enc is not None:
+                out.append(enc(tick, last, v[0], v[1]))
+            else:  # cantools (a group the DBC has no table for raises its EncodeError)
+                sig = {"TICK": tick, "GROUP": g, "LAST": last}
+                sig.update({f"COUNTS_{2 * g + j}": v[j] for j in range(2)})
+                out.append(self._encoder.encode(sig, scaling=False, strict=False))
         return out
 
     def hil_encoder_frames(self, tick: int, counts) -> list[can.Message]:
@@ -189,6 +234,8 @@ class Codec:
     def decode_actuator(self, data: bytes):
         """Raw signals of a HIL_ACTUATOR payload, or None (never an exception) for a payload of
         the wrong length or a GROUP outside the table."""
+        if self._actuator_decode is not None:  # compiled from the DBC: cantools' result
+            return self._actuator_decode(data)
         data = bytes(data)
         if len(data) != self._actuator.length:
             return None

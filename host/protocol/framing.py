@@ -84,14 +84,21 @@ class FrameError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
+#: one-byte bytes objects, by value (the COBS code bytes)
+_BYTE = tuple(bytes((i,)) for i in range(256))
+
+
 def cobs_encode(data: bytes) -> bytes:
     """COBS-encode ``data`` (Cheshire & Baker); the result holds no 0x00 and no delimiter.
 
     A final run of 254 non-zero bytes ends with its 0xFF block (no trailing 0x01), as in the
     reference encoder.
     """
+    data = bytes(data)
+    if len(data) < 254:  # every frame: no run reaches a full block, each segment is code + bytes
+        return b"".join([_BYTE[len(seg) + 1] + seg for seg in data.split(b"\x00")])
     out = bytearray()
-    segments = bytes(data).split(b"\x00")
+    segments = data.split(b"\x00")
     last = len(segments) - 1
     for k, seg in enumerate(segments):
         n = len(seg)
@@ -118,6 +125,19 @@ def cobs_decode(block: bytes) -> bytes:
     if b"\x00" in block:
         raise FrameError("cobs_error", "0x00 inside a COBS block")
     n = len(block)
+    if n < 255:  # every frame: a 0xFF code would run past the end, so a 0x00 follows each run
+        parts = []
+        i = 0
+        while i < n:
+            code = block[i]
+            end = i + code
+            if end > n:
+                raise FrameError(
+                    "cobs_error", f"COBS code byte 0x{code:02x} at offset {i} runs past the end ({n} bytes)"
+                )
+            parts.append(block[i + 1 : end])
+            i = end
+        return b"\x00".join(parts)
     out = bytearray()
     i = 0
     while i < n:

@@ -21,6 +21,12 @@ from host.errors import LinkError
 from host.protocol.framing import FrameStream, encode_frame
 
 
+#: the default spin on a Unix socket (fw_emu's lockstep link), seconds: about one read
+SPIN_S_SOCKET = 5e-6
+#: at most this many reads per spin, whatever the clock says
+SPIN_READS_MAX = 256
+
+
 class FramedSerialBus(can.BusABC):
     """python-can Bus over the SoftLoop serial framing.
 
@@ -32,9 +38,12 @@ class FramedSerialBus(can.BusABC):
     baudrate : int
         Line rate for a real UART; ignored by ptys and sockets.
     spin_s : float, optional
-        Busy-poll this long for an answer before sleeping in select (default: 2 ms on a Unix
-        socket, where a lockstep round trip is a few microseconds; 0 on a tty, whose kernel flush
-        work dominates anyway).
+        Read without sleeping for at most this long (and :data:`SPIN_READS_MAX` reads) before
+        sleeping in select: spin briefly, then block (default :data:`SPIN_S_SOCKET` on a Unix
+        socket, 0 on a tty, whose kernel flush work dominates anyway). Kept short on purpose: on
+        shared cores a reader that spins keeps the core the writer's wake-up was placed on, and
+        a spinner that is preempted waits a scheduler slice (milliseconds) where a sleeper is
+        woken at once.
     """
 
     def __init__(self, channel: str, baudrate: int = 1_000_000, spin_s: float | None = None, **kwargs):
@@ -49,7 +58,7 @@ class FramedSerialBus(can.BusABC):
                 self._sock.close()
                 raise LinkError(f"cannot connect to serial socket {path}: {e}") from None
             self._fd = self._sock.fileno()
-            self.spin_s = 0.002 if spin_s is None else spin_s
+            self.spin_s = SPIN_S_SOCKET if spin_s is None else spin_s
         else:
             if not os.path.exists(channel):
                 raise LinkError(f"serial device {channel} does not exist")
@@ -100,13 +109,14 @@ class FramedSerialBus(can.BusABC):
         data = b""
         try:
             if self.spin_s > 0.0:
-                end = time.perf_counter() + (self.spin_s if timeout is None else min(self.spin_s, timeout))
-                while True:
+                clock = time.perf_counter
+                end = clock() + (self.spin_s if timeout is None else min(self.spin_s, timeout))
+                for _ in range(SPIN_READS_MAX):
                     try:
                         data = os.read(fd, 65536)
                         break
                     except BlockingIOError:
-                        if time.perf_counter() >= end:
+                        if clock() >= end:
                             break
             if not data:
                 r, _, _ = select.select([fd], [], [], timeout)
@@ -139,6 +149,17 @@ class FramedSerialBus(can.BusABC):
         """Fast path for the lockstep loop: send one message given as id and payload."""
         self.send_raw(encode_frame(msg_id, data, self._seq))
         self._seq = (self._seq + 1) & 0xFF
+
+    def send_frames(self, frames) -> None:
+        """Fast path for the lockstep loop: several messages, given as ``(id, payload)``, in one
+        write (one wake-up of the reader per tick); the bytes of :meth:`send_frame` each."""
+        seq = self._seq
+        wire = []
+        for msg_id, data in frames:
+            wire.append(encode_frame(msg_id, data, seq))
+            seq = (seq + 1) & 0xFF
+        self.send_raw(b"".join(wire))
+        self._seq = seq
 
     def _recv_internal(self, timeout: float | None):
         raw = self._raw

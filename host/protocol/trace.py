@@ -6,7 +6,7 @@ suffix -- ``.asc`` (Vector ASCII), ``.blf`` (Vector binary logging format) or ``
 Frames the host sent are marked Tx (``is_rx`` False), frames it received Rx.
 
 :func:`attach` taps one open python-can Bus: its ``send`` and ``recv`` (and, on the framed
-serial link, the lockstep fast paths ``send_frame`` / ``recv_frame``) record each frame after it
+serial link, the lockstep fast paths ``send_frame`` / ``send_frames`` / ``recv_frame``) record each frame after it
 went out / came in, and its ``shutdown`` closes the file. A bus without a trace is not touched,
 so the hot path costs nothing when tracing is off.
 
@@ -159,8 +159,8 @@ class CanTrace:
 def attach(bus: can.BusABC, trace: CanTrace) -> can.BusABC:
     """Record every frame ``bus`` sends and receives in ``trace``; returns the same bus.
 
-    The bus's ``send`` / ``recv`` (and ``send_frame`` / ``recv_frame`` where it has them) are
-    replaced on the instance by recording ones, its ``shutdown`` closes the trace after the bus,
+    The bus's ``send`` / ``recv`` (and ``send_frame`` / ``send_frames`` / ``recv_frame`` where it
+    has them) are replaced on the instance by recording ones, its ``shutdown`` closes the trace after the bus,
     and ``bus.can_trace`` is the trace. A frame is recorded once it was sent (a send that raises
     put nothing on the wire) or once ``recv`` handed it over.
     """
@@ -190,6 +190,16 @@ def attach(bus: can.BusABC, trace: CanTrace) -> can.BusABC:
             sent(msg_id, data)
 
         bus.send_frame = traced_send_frame
+    if hasattr(bus, "send_frames"):
+        send_frames = bus.send_frames
+
+        def traced_send_frames(frames):
+            frames = list(frames)
+            send_frames(frames)
+            for msg_id, data in frames:
+                sent(msg_id, data)
+
+        bus.send_frames = traced_send_frames
     if hasattr(bus, "recv_frame"):
         recv_frame = bus.recv_frame
 

@@ -510,20 +510,26 @@ class FirmwareLink:
             raise self.rebooted
         # a bus with the raw fast path (the framed serial link) skips python-can Message objects
         fast = hasattr(bus, "recv_frame")
+        batch = getattr(bus, "send_frames", None)  # the serial link: the tick's frames in one write
+        if batch is not None:
+            frames = frames + [(sensor_id, d) for d in payloads]
         reopen = getattr(bus, "reopen", None)  # slcan: re-send O after noise (idempotent)
         for attempt in range(retries + 1):
             if attempt and reopen is not None:
                 reopen()
-            for fid, d in frames:  # HIL_ENCODER first: the HIL_SENSOR LAST frame runs the tick
-                if fast:
-                    bus.send_frame(fid, d)
-                else:
-                    bus.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
-            for d in payloads:
-                if fast:
-                    bus.send_frame(sensor_id, d)
-                else:
-                    bus.send(can.Message(arbitration_id=sensor_id, data=d, is_extended_id=False))
+            if batch is not None:
+                batch(frames)  # HIL_ENCODER first: the HIL_SENSOR LAST frame runs the tick
+            else:
+                for fid, d in frames:  # HIL_ENCODER first: the HIL_SENSOR LAST frame runs the tick
+                    if fast:
+                        bus.send_frame(fid, d)
+                    else:
+                        bus.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
+                for d in payloads:
+                    if fast:
+                        bus.send_frame(sensor_id, d)
+                    else:
+                        bus.send(can.Message(arbitration_id=sensor_id, data=d, is_extended_id=False))
             deadline = time.monotonic() + timeout
             while True:
                 remaining = max(0.0, deadline - time.monotonic())

@@ -1,4 +1,5 @@
-/* Emulator links: slcan (Lawicel ASCII) on a pty, the framed serial link on a pty, SocketCAN. */
+/* Emulator links: slcan (Lawicel ASCII) on a pty, the framed serial link on a pty or a Unix
+ * socket, SocketCAN. */
 #include "link.h"
 
 #include <errno.h>
@@ -11,6 +12,7 @@
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <termios.h>
+#include <time.h>
 #include <unistd.h>
 #include <linux/can.h>
 #include <linux/can/raw.h>
@@ -390,8 +392,57 @@ sl_err_t sl_link_send(const sl_msg_t *msg, void *ctx)
     }
 }
 
+static sl_err_t poll_rx(sl_link_t *l, size_t *nread);
+
 sl_err_t sl_link_poll_rx(sl_link_t *l)
 {
+    size_t n = 0;
+    return poll_rx(l, &n);
+}
+
+long sl_link_spin_ns(char *err, size_t errlen)
+{
+    const char *s = getenv("SOFTLOOP_EMU_SPIN_US");
+    if (s == NULL || s[0] == '\0') return SL_LINK_SPIN_NS_DEFAULT;
+    char *end = NULL;
+    errno = 0;
+    const long us = strtol(s, &end, 10);
+    if (errno != 0 || end == s || *end != '\0' || us < 0 || us > 1000000L) {
+        snprintf(err, errlen, "SOFTLOOP_EMU_SPIN_US must be microseconds, 0..1000000, got '%s'", s);
+        return -1;
+    }
+    return us * 1000L;
+}
+
+static long elapsed_ns(const struct timespec *a, const struct timespec *b)
+{
+    return (b->tv_sec - a->tv_sec) * 1000000000L + (b->tv_nsec - a->tv_nsec);
+}
+
+sl_err_t sl_link_spin_rx(sl_link_t *l, long spin_ns, int *got)
+{
+    *got = 0;
+    if (spin_ns <= 0) return SL_OK;
+    struct timespec t0, now;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (unsigned k = 0; k < SL_LINK_SPIN_POLLS_MAX && l->fd >= 0; ++k) {
+        size_t n = 0;
+        const sl_err_t err = poll_rx(l, &n);
+        if (err != SL_OK) return err;
+        if (n > 0) {
+            *got = 1;
+            return SL_OK;
+        }
+        clock_gettime(CLOCK_MONOTONIC, &now);
+        if (elapsed_ns(&t0, &now) >= spin_ns) break;
+    }
+    return SL_OK;
+}
+
+/* Reads what is available, dispatches it; *nread: the bytes read. */
+static sl_err_t poll_rx(sl_link_t *l, size_t *nread)
+{
+    *nread = 0;
     if (l->fd < 0) {
         return SL_OK;
     }
@@ -403,6 +454,7 @@ sl_err_t sl_link_poll_rx(sl_link_t *l)
                 if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) return SL_OK;
                 return SL_ERR_IO;
             }
+            *nread += (size_t)r;
             if (r != (ssize_t)sizeof f || (f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) ||
                 f.can_dlc > 8u) {
                 fw_on_link_error(SL_ERR_UNKNOWN_ID);
@@ -435,6 +487,7 @@ sl_err_t sl_link_poll_rx(sl_link_t *l)
             }
             return SL_OK;
         }
+        *nread += (size_t)r;
         if (l->kind == SL_LINK_SLCAN_PTY) slcan_rx(l, buf, (size_t)r);
         else serial_rx(l, buf, (size_t)r);
         if ((size_t)r < sizeof buf) return SL_OK;

@@ -56,6 +56,25 @@ sl_err_t sl_link_flush(sl_link_t *l);
 /* Serial socket: accepts a waiting client (replacing a previous one). */
 void sl_link_accept(sl_link_t *l);
 
+/* Lockstep on the serial socket: spin briefly (or not at all), then block. fw_emu may read the
+ * socket without sleeping -- for at most spin_ns nanoseconds and SL_LINK_SPIN_POLLS_MAX reads --
+ * before it sleeps in poll(). Bounded, so that on shared cores the spinning end never holds a
+ * core its peer (or other work) needs: a spinner that is preempted waits a scheduler slice
+ * (milliseconds) for its turn, a sleeper is woken at once. The default is 0, block at once: the
+ * host needs tens of microseconds (its codec and plant) before the next tick's frames, which it
+ * writes in one piece, so a short spin never catches them, and a spin long enough to (the old
+ * 20 ms busy-poll) collapsed the real-time factor from 13.6 to 0.1-0.8 on shared cores. */
+#define SL_LINK_SPIN_NS_DEFAULT 0L
+#define SL_LINK_SPIN_POLLS_MAX 4096u    /* reads per spin, whatever the clock says */
+/* The spin of this run: SL_LINK_SPIN_NS_DEFAULT, or $SOFTLOOP_EMU_SPIN_US microseconds
+ * (0: block at once; at most 1 s). Returns -1 and writes a message into err for a value that
+ * is not a number in that range. */
+long sl_link_spin_ns(char *err, size_t errlen);
+/* Reads the link without sleeping until bytes arrive (dispatched as sl_link_poll_rx does, and
+ * *got set to 1), the spin ends (spin_ns or SL_LINK_SPIN_POLLS_MAX reads: *got 0), or the
+ * client leaves (*got 0, fd -1). Returns SL_ERR_IO on a fatal link error. */
+sl_err_t sl_link_spin_rx(sl_link_t *l, long spin_ns, int *got);
+
 /* slcan line handling (exposed for unit tests): one line without its '\r'. Returns the reply
  * the adapter writes ('\r' ok, '\a' error, or a version string) via the link's tx buffer, and
  * dispatches a 't' frame to the firmware. */

@@ -10,8 +10,11 @@
  *   fw_emu --wire-layout                       print the wiring file's layout (JSON) and exit
  *
  * The first line printed is the pty path (or socketcan:IFACE). With --lockstep the HIL
- * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick. Otherwise a 1 kHz
- * monotonic timer runs the ticks. SIGINT/SIGTERM exit cleanly. SIGUSR1 reboots the firmware
+ * simulator owns the clock: each HIL_SENSOR frame with LAST=1 runs one tick, and a predictive
+ * step that tick requests is solved before the next frame (applied at the next tick; no
+ * wall-clock deadline: runs are reproducible). Otherwise a 1 kHz monotonic timer runs the
+ * ticks and the loop solves a requested step after them (deadline: half the model's period of
+ * CLOCK_MONOTONIC time). SIGINT/SIGTERM exit cleanly. SIGUSR1 reboots the firmware
  * (fault injection: a board's watchdog reset) on the same link: fw_init again with default
  * parameters, a new BOOT_ID, uptime and tick back to 0, IDLE with no host heard, the serial
  * receiver's framing state cleared; what was queued for sending is sent first. */
@@ -60,7 +63,9 @@ static void usage(FILE *out)
             "  --can socketcan:IFACE  use a SocketCAN interface, e.g. socketcan:vcan0\n"
             "  --serial pty           open a pty with the framed serial link (COBS + CRC-16); prints its path\n"
             "  --serial socket        the framed serial link on a Unix-domain socket; prints its path\n"
-            "                         (in lockstep it busy-polls between ticks: the fastest HIL link)\n"
+            "                         (the fastest HIL link; in lockstep fw_emu sleeps in poll() between\n"
+            "                         frames, fair on shared cores; SOFTLOOP_EMU_SPIN_US=N: read the\n"
+            "                         socket without sleeping for up to N us first, default 0)\n"
             "  --lockstep             HIL lockstep: HIL_SENSOR frames (LAST=1) run the 1 kHz tick\n"
             "                         (default: a real-time 1 kHz timer)\n"
             "  --bench-ticks N        no link: run N ticks in pressure mode and exit (instruction counts)\n"
@@ -196,6 +201,12 @@ int main(int argc, char **argv)
             return 1;
         }
     }
+    /* lockstep on the socket link: the spin before fw_emu blocks (see the main loop) */
+    const long spin_ns = lockstep && kind == SL_LINK_SERIAL_SOCKET ? sl_link_spin_ns(err, sizeof err) : 0;
+    if (spin_ns < 0) {
+        fprintf(stderr, "fw_emu: %s\n", err);
+        return 2;
+    }
     if (sl_link_open(&link, kind, iface, err, sizeof err) != SL_OK) {
         fprintf(stderr, "fw_emu: %s\n", err);
         return 1;
@@ -216,14 +227,10 @@ int main(int argc, char **argv)
         }
     }
 
-    /* Lockstep on the socket link: the next HIL frame follows within microseconds, so poll
-     * without sleeping for up to SPIN_NS after the last traffic; waking a sleeping process on a
-     * virtual machine costs more than the whole tick. (The pty's own flush work costs ~60 us
-     * per round trip whatever the reader does, so the pty links always sleep in poll().) */
-    const int spin = lockstep && kind == SL_LINK_SERIAL_SOCKET;
-    const long SPIN_NS = 20L * 1000L * 1000L;
-    struct timespec last_io;
-    clock_gettime(CLOCK_MONOTONIC, &last_io);
+    /* Lockstep on the socket link: spin briefly, then block (link.h, sl_link_spin_rx): after
+     * each frame the socket is read without sleeping for up to spin_ns (default 0), then fw_emu
+     * sleeps in poll(). (The pty's own flush work costs ~60 us per round trip whatever the
+     * reader does, so the pty links always sleep in poll().) */
     int rc = 0;
     while (!g_stop) {
         if (g_reboot) {
@@ -237,23 +244,16 @@ int main(int argc, char **argv)
             fprintf(stderr, "fw_emu: SIGUSR1: firmware rebooted (boot id %u)\n",
                     (unsigned)fw_state()->boot_id);
         }
-        if (spin && link.fd >= 0) {
-            const ssize_t before = (ssize_t)fw_state()->counters.rx_ok + (ssize_t)fw_state()->counters.rx_dropped;
-            if (sl_link_poll_rx(&link) != SL_OK) {
+        if (spin_ns > 0 && link.fd >= 0) {
+            int got = 0;
+            if (sl_link_spin_rx(&link, spin_ns, &got) != SL_OK) {
                 fprintf(stderr, "fw_emu: link read failed: %s\n", strerror(errno));
                 rc = 1;
                 break;
             }
             (void)sl_link_flush(&link);
-            struct timespec now;
-            clock_gettime(CLOCK_MONOTONIC, &now);
-            const ssize_t after = (ssize_t)fw_state()->counters.rx_ok + (ssize_t)fw_state()->counters.rx_dropped;
-            if (after != before) {
-                last_io = now;
-                continue;
-            }
-            if ((now.tv_sec - last_io.tv_sec) * 1000000000L + (now.tv_nsec - last_io.tv_nsec) < SPIN_NS) {
-                continue;
+            if (got) {
+                continue; /* traffic: spin again for the next frame */
             }
         }
         struct pollfd pfd[3] = { { link.fd, POLLIN, 0 }, { tfd, POLLIN, 0 }, { link.listen_fd, POLLIN, 0 } };
@@ -273,7 +273,6 @@ int main(int argc, char **argv)
                 rc = 1;
                 break;
             }
-            clock_gettime(CLOCK_MONOTONIC, &last_io);
         }
         if (tfd >= 0 && (pfd[1].revents & POLLIN)) {
             uint64_t expirations = 0;
@@ -286,6 +285,10 @@ int main(int argc, char **argv)
                 }
             }
         }
+        /* the predictive step requested by these ticks (core/firmware.h): one thread here, so a
+         * solve delays the ticks behind it (the timer's expirations catch them up); its deadline
+         * is CLOCK_MONOTONIC time. In lockstep fw_on_message already solved it. */
+        fw_background();
         (void)sl_link_flush(&link);
     }
     sl_link_close(&link);
