@@ -103,3 +103,90 @@ def test_m4_parity_in_qemu():
         for k in ("insn_sum", "insn_max", "insn_min"):
             v = res[f"{backend}_{k}"]
             assert isinstance(v, int) and v > 0 and math.isfinite(v), f"{backend}_{k} = {v}"
+
+
+# ------------------------------------------------- issue 20: rate limits, ROM-MPC, OSQP grid --
+
+SHORT = 5  # steps of the short problem sets below
+
+
+def test_qp_exact_matches_osqp_polished():
+    """The host's exact optimum (dense primal active set, double) on a small QP with box and
+    bidiagonal rate rows agrees with OSQP polished at eps 1e-10 (both KKT solutions of a strictly
+    convex QP: unique; 1e-6 of the span covers OSQP's tolerance)."""
+    import numpy as np
+    import osqp
+    import scipy.sparse as sp
+
+    from host.codegen.solver_bench import qp_exact
+
+    rng = np.random.default_rng(3)
+    n = 12
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    q = 20 * rng.standard_normal(n)
+    D = np.eye(n) - np.eye(n, k=-1)
+    dlo, dhi = np.full(n, -0.3), np.full(n, 0.3)
+    lb, ub = np.full(n, -1.0), np.full(n, 1.0)
+    x, y = qp_exact(H, q, lb, ub, D, dlo, dhi, np.zeros(n))
+    s = osqp.OSQP()
+    s.setup(P=sp.triu(sp.csc_matrix(H), format="csc"), q=q, A=sp.vstack([sp.csc_matrix(D), sp.eye(n)], format="csc"),
+            l=np.concatenate([dlo, lb]), u=np.concatenate([dhi, ub]), eps_abs=1e-10, eps_rel=1e-10,
+            polishing=True, max_iter=200000, verbose=False)
+    r = s.solve()
+    assert np.max(np.abs(x - r.x)) < 1e-6 * 2.0
+    assert np.sum(np.abs(y) > 0) > 0, "the test QP should have active rows"
+
+
+def test_rate_problem_set():
+    _need("cmake")
+    info = bench.solver_bench_generate(BROOT / "solver-bench" / "gen-deepc-rate", SHORT, 0, "deepc-rate")
+    assert (info["case"], info["n"], info["m"], info["du_max"]) == ("deepc-rate", 45, 45, 31e3)
+    assert info["rate_bidiagonal_rows"] == 44  # row 0 is u(t) - u_prev
+    assert info["active_rate_steps"] > 0, "the sequence should exercise the rate rows"
+    # the condensation agrees with the uncondensed eq. 13 problem, rate rows included
+    assert info["uncondensed_exact_max_diff_rel"] < 1e-5
+    names = [p["name"] for p in info["osqp_grid"]]
+    assert len(names) == 12 and len(set(names)) == 12
+    for p in info["osqp_grid"]:
+        st = p["settings"]
+        assert st["warm_starting"] == 1 and st["scaling"] == 10 and st["eps_abs"] == st["eps_rel"]
+        assert st["adaptive_rho"] == (1 if p["mode"] == "matrices" else 0)
+
+
+def test_bench_solver_json_shape():
+    """softloop bench solver --json's shape (C4) on a short rate-limited set, our solver alone."""
+    import argparse
+
+    _need("cmake")
+    args = argparse.Namespace(case="deepc-rate", problems=SHORT, seed=0, no_osqp=True, no_callgrind=True,
+                              no_whole_horizon=True, build_root=str(BROOT), firmware_src=None, no_tinympc=True,
+                              no_m4=shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None)
+    res = bench.bench_solver(args)
+    assert isinstance(res["cases"], list) and [c["name"] for c in res["cases"]] == ["deepc-rate"]
+    c = res["cases"][0]
+    for k in ("name", "m4_instructions_mean", "m4_instructions_max", "unsolved_steps", "steps", "u0_error_max",
+              "osqp_ratio_matched_mean", "osqp_ratio_matched_max", "osqp_settings"):
+        assert k in c, k
+    assert c["steps"] == SHORT and c["osqp_ratio_matched_mean"] is None  # --no-osqp
+    assert set(res["osqp_grid"]) >= {"eps_abs_eq_eps_rel", "check_termination", "points", "table"}
+    assert "whole_horizon" in res
+    if not args.no_m4:
+        assert c["m4_instructions_max"] >= c["m4_instructions_mean"] > 0
+        assert 0 <= c["unsolved_steps"] <= SHORT
+        assert c["u0_error_max"] is not None and math.isfinite(c["u0_error_max"])
+
+
+def test_osqp_grid_points_on_rom_mpc():
+    """Two OSQP grid points (fixed rho, adaptive rho) on a short swimmer-size ROM-MPC set, in QEMU:
+    counts per step, and the matched flag is the 1e-3 test on the applied input."""
+    _need("cmake", "arm-none-eabi-gcc", "qemu-system-arm")
+    info = bench.solver_bench_generate(BROOT / "solver-bench" / "gen-rom-mpc-swimmer", 3, 0, "rom-mpc-swimmer")
+    assert (info["n"], info["m"], info["nx"], info["ny"], info["nu"], info["nu_phys"]) == (30, 30, 18, 40, 3, 6)
+    rows = bench.solver_bench_grid("rom-mpc-swimmer", BROOT, info, points=["v-e3-c25", "m-e3-c10"])
+    assert [r["name"] for r in rows] == ["v-e3-c25", "m-e3-c10"]
+    for r in rows:
+        assert r["m4_instructions_max"] >= r["m4_instructions_mean"] > 0
+        assert r["matched"] == (r["u0_error_max"] < bench.MATCHED_U0)
+        assert 1 <= r["iterations_mean"] <= r["settings"]["max_iter"]
+    assert rows[1]["adaptive_rho"] and not rows[0]["adaptive_rho"]

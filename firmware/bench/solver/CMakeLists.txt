@@ -1,10 +1,17 @@
-# softloop bench solver: our DeePC step vs OSQP embedded on the paper-size DeePC problem set.
+# softloop bench solver: our predictive step vs OSQP embedded on a generated problem set.
 #   host: cmake -S firmware/bench/solver -B build/solver-bench-host -DSB_GEN_DIR=<gen> [-DSL_PYTHON=.venv/bin/python]
 #   M4:   cmake -S firmware/bench/solver -B build/solver-bench-m4 -DSB_GEN_DIR=<gen> \
 #               -DCMAKE_TOOLCHAIN_FILE=firmware/cmake/toolchain-stm32f405.cmake
-# SB_GEN_DIR is what `python -m host.codegen.solver_bench --out <gen>` writes (model header,
-# problems, OSQP embedded sources: build outputs, never committed). Without SB_GEN_DIR the
-# configure step runs that generator itself into <build>/gen (needs SL_PYTHON).
+# SB_GEN_DIR is what `python -m host.codegen.solver_bench --out <gen> [--case C]` writes (model
+# header: paper_deepc.h for the DeePC cases, rom_swimmer.h for the ROM-MPC case; problems;
+# OSQP embedded sources: build outputs, never committed). Without SB_GEN_DIR the configure
+# step runs that generator itself into <build>/gen (needs SL_PYTHON; the DeePC box case).
+# Images:
+#   default                  solver_bench_{host,m4}: ours and OSQP (gen/osqp: the whole-horizon settings)
+#   -DSB_WITH_OSQP=OFF       the same image with our solver alone (no OSQP sources needed)
+#   -DSB_OSQP_GRID=ON        only OSQP, one image per grid point gen/osqp-grid/NAME:
+#                            sb_osqp_NAME{,.elf}; the solver sources are compiled once per
+#                            code-generation mode (the generator checks they are identical)
 # host.bench.bench_solver does all of this.
 cmake_minimum_required(VERSION 3.16)
 project(softloop_solver_bench C)
@@ -13,7 +20,12 @@ set(SB_FW "${CMAKE_CURRENT_SOURCE_DIR}/../..")
 get_filename_component(SB_FW "${SB_FW}" ABSOLUTE)
 get_filename_component(SB_ROOT "${SB_FW}/.." ABSOLUTE)
 set(SB_GEN_DIR "" CACHE PATH "generated model header, problems and OSQP sources")
+# the firmware sources (predict/qp.c, deepc.c, rom_mpc.c and their headers): the tree's by default
+set(SB_SRC_DIR "${SB_FW}/src" CACHE PATH "firmware source directory holding predict/ and core/")
 set(SB_PROBLEMS 100 CACHE STRING "problems to generate when SB_GEN_DIR is not given")
+option(SB_WITH_OSQP "build OSQP embedded beside our solver" ON)
+option(SB_OSQP_GRID "build one OSQP-only image per grid point instead" OFF)
+set(SB_OSQP_POINTS "" CACHE STRING "with SB_OSQP_GRID: only these grid points (names; empty: all)")
 if(NOT SB_GEN_DIR)
   if(NOT SL_PYTHON)
     message(FATAL_ERROR "give -DSB_GEN_DIR=<dir> (python -m host.codegen.solver_bench --out <dir>) or -DSL_PYTHON")
@@ -25,37 +37,107 @@ if(NOT SB_GEN_DIR)
     message(FATAL_ERROR "host.codegen.solver_bench failed (${sb_rc})")
   endif()
 endif()
-foreach(f paper_deepc.h problems.h osqp/sb_workspace.c osqp/osqp_configure.h)
-  if(NOT EXISTS "${SB_GEN_DIR}/${f}")
-    message(FATAL_ERROR "${SB_GEN_DIR}/${f} is missing: run python -m host.codegen.solver_bench --out ${SB_GEN_DIR}")
+if(EXISTS "${SB_GEN_DIR}/rom_swimmer.h")
+  set(SB_MODEL "${SB_GEN_DIR}/rom_swimmer.h")
+  set(SB_CASE_SOURCES "${SB_SRC_DIR}/predict/rom_mpc.c")
+  set(SB_CASE_DEFS SB_CASE_ROM_MPC=1)
+else()
+  set(SB_MODEL "${SB_GEN_DIR}/paper_deepc.h")
+  set(SB_CASE_SOURCES "${SB_SRC_DIR}/predict/deepc.c")
+  set(SB_CASE_DEFS "")
+endif()
+set(SB_NEEDED "${SB_MODEL}" "${SB_GEN_DIR}/problems.h")
+if(SB_WITH_OSQP AND NOT SB_OSQP_GRID)
+  list(APPEND SB_NEEDED "${SB_GEN_DIR}/osqp/sb_workspace.c" "${SB_GEN_DIR}/osqp/osqp_configure.h")
+endif()
+foreach(f ${SB_NEEDED})
+  if(NOT EXISTS "${f}")
+    message(FATAL_ERROR "${f} is missing: run python -m host.codegen.solver_bench --out ${SB_GEN_DIR}")
   endif()
 endforeach()
 
-file(GLOB SB_OSQP_SOURCES CONFIGURE_DEPENDS "${SB_GEN_DIR}/osqp/src/*.c")
-add_library(sb_osqp STATIC ${SB_OSQP_SOURCES} "${SB_GEN_DIR}/osqp/sb_workspace.c")
-target_include_directories(sb_osqp PUBLIC "${SB_GEN_DIR}/osqp" "${SB_GEN_DIR}/osqp/inc/public"
-                                          "${SB_GEN_DIR}/osqp/inc/private")
-# -fsingle-precision-constant: OSQP's float32 build has double literals (e.g. 1.0) that would
-# otherwise promote float arithmetic to software double on the Cortex-M4.
-target_compile_options(sb_osqp PRIVATE -O2 -w -fsingle-precision-constant)
-
-set(SB_SOURCES "${CMAKE_CURRENT_SOURCE_DIR}/sb_harness.c" "${SB_FW}/src/predict/qp.c"
-               "${SB_FW}/src/predict/deepc.c")
+set(SB_IS_ARM OFF)
 if(CMAKE_SYSTEM_PROCESSOR STREQUAL "arm")
+  set(SB_IS_ARM ON)
+endif()
+
+# OSQP's solver sources of one generated directory as a static library (without the workspace)
+function(sb_osqp_library name dir)
+  file(GLOB srcs CONFIGURE_DEPENDS "${dir}/src/*.c")
+  add_library(${name} STATIC ${srcs})
+  target_include_directories(${name} PUBLIC "${dir}" "${dir}/inc/public" "${dir}/inc/private")
+  # -fsingle-precision-constant: OSQP's float32 build has double literals (e.g. 1.0) that would
+  # otherwise promote float arithmetic to software double on the Cortex-M4.
+  target_compile_options(${name} PRIVATE -O2 -w -fsingle-precision-constant)
+  if(NOT SB_IS_ARM)
+    target_compile_options(${name} PRIVATE -g)
+  endif()
+endfunction()
+
+# one harness image: exe name, extra sources, compile definitions, libraries
+function(sb_image exe srcs defs libs)
+  set(all ${srcs})
+  if(SB_IS_ARM)
+    list(APPEND all "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.c")
+    add_executable(${exe} ${all})
+    set_target_properties(${exe} PROPERTIES SUFFIX ".elf")
+    target_link_options(${exe} PRIVATE -nostartfiles -T "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.ld"
+                        "-Wl,-Map=${CMAKE_CURRENT_BINARY_DIR}/${exe}.map")
+    set_target_properties(${exe} PROPERTIES LINK_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.ld")
+  else()
+    list(APPEND all "${CMAKE_CURRENT_SOURCE_DIR}/sb_host.c")
+    add_executable(${exe} ${all})
+    target_compile_options(${exe} PRIVATE -g)
+  endif()
+  # -O2 as the STM32 firmware builds its sources (cmake/targets.cmake)
+  target_compile_options(${exe} PRIVATE -O2 -std=c99 -Wall -Wextra)
+  target_compile_definitions(${exe} PRIVATE "SL_MODEL_HEADER=\"${SB_MODEL}\"" ${SB_CASE_DEFS} ${defs})
+  target_include_directories(${exe} PRIVATE "${SB_SRC_DIR}" "${SB_GEN_DIR}")
+  target_link_libraries(${exe} PRIVATE ${libs} m)
+endfunction()
+
+set(SB_OURS_SOURCES "${CMAKE_CURRENT_SOURCE_DIR}/sb_harness.c" "${SB_SRC_DIR}/predict/qp.c" ${SB_CASE_SOURCES})
+if(SB_IS_ARM)
   set(SB_EXE solver_bench_m4)
-  add_executable(${SB_EXE} ${SB_SOURCES} "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.c")
-  set_target_properties(${SB_EXE} PROPERTIES SUFFIX ".elf")
-  target_link_options(${SB_EXE} PRIVATE -nostartfiles -T "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.ld"
-                      "-Wl,-Map=${CMAKE_CURRENT_BINARY_DIR}/${SB_EXE}.map")
-  set_target_properties(${SB_EXE} PROPERTIES LINK_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/m4/sb_m4.ld")
 else()
   set(SB_EXE solver_bench_host)
-  add_executable(${SB_EXE} ${SB_SOURCES} "${CMAKE_CURRENT_SOURCE_DIR}/sb_host.c")
-  target_compile_options(${SB_EXE} PRIVATE -g)
-  target_compile_options(sb_osqp PRIVATE -g)
 endif()
-# -O2 as the STM32 firmware builds its sources (cmake/targets.cmake)
-target_compile_options(${SB_EXE} PRIVATE -O2 -std=c99 -Wall -Wextra)
-target_compile_definitions(${SB_EXE} PRIVATE "SL_MODEL_HEADER=\"${SB_GEN_DIR}/paper_deepc.h\"")
-target_include_directories(${SB_EXE} PRIVATE "${SB_FW}/src" "${SB_GEN_DIR}")
-target_link_libraries(${SB_EXE} PRIVATE sb_osqp m)
+
+if(SB_OSQP_GRID)
+  # qp.c for sl_qp_dot (the same dot product as the firmware's q); our controller is not run
+  set(SB_GRID_SOURCES "${CMAKE_CURRENT_SOURCE_DIR}/sb_harness.c" "${SB_SRC_DIR}/predict/qp.c")
+  file(GLOB SB_POINTS LIST_DIRECTORIES true "${SB_GEN_DIR}/osqp-grid/*")
+  set(SB_LIBS "")
+  foreach(dir ${SB_POINTS})
+    if(NOT IS_DIRECTORY "${dir}")
+      continue()
+    endif()
+    get_filename_component(pt "${dir}" NAME)
+    if(SB_OSQP_POINTS AND NOT pt IN_LIST SB_OSQP_POINTS)
+      continue()
+    endif()
+    # the configuration's #define lines (not its "autogenerated on DATE" comment) name the library
+    file(STRINGS "${dir}/osqp_configure.h" cfg REGEX "^#define")
+    string(MD5 cfg "${cfg}")
+    string(SUBSTRING "${cfg}" 0 10 cfg)
+    set(lib "sb_osqp_src_${cfg}")
+    if(NOT TARGET ${lib})
+      sb_osqp_library(${lib} "${dir}")
+    endif()
+    add_library(sb_ws_${pt} STATIC "${dir}/sb_workspace.c")
+    target_include_directories(sb_ws_${pt} PUBLIC "${dir}" "${dir}/inc/public" "${dir}/inc/private")
+    target_compile_options(sb_ws_${pt} PRIVATE -O2 -w -fsingle-precision-constant)
+    sb_image(sb_osqp_${pt} "${SB_GRID_SOURCES}" "SB_WITH_OSQP=1;SB_WITH_OURS=0" "sb_ws_${pt};${lib}")
+    # the workspace's own headers first (sb_workspace.h, osqp_configure.h of this point)
+    target_include_directories(sb_osqp_${pt} BEFORE PRIVATE "${dir}" "${dir}/inc/public" "${dir}/inc/private")
+  endforeach()
+elseif(SB_WITH_OSQP)
+  sb_osqp_library(sb_osqp_src "${SB_GEN_DIR}/osqp")
+  add_library(sb_osqp STATIC "${SB_GEN_DIR}/osqp/sb_workspace.c")
+  target_include_directories(sb_osqp PUBLIC "${SB_GEN_DIR}/osqp" "${SB_GEN_DIR}/osqp/inc/public"
+                                            "${SB_GEN_DIR}/osqp/inc/private")
+  target_compile_options(sb_osqp PRIVATE -O2 -w -fsingle-precision-constant)
+  sb_image(${SB_EXE} "${SB_OURS_SOURCES}" "SB_WITH_OSQP=1;SB_WITH_OURS=1" "sb_osqp;sb_osqp_src")
+else()
+  sb_image(${SB_EXE} "${SB_OURS_SOURCES}" "SB_WITH_OSQP=0;SB_WITH_OURS=1" "")
+endif()
