@@ -44,16 +44,9 @@ bool sl_deepc_available(void) { return false; }
  * them (sl_qp_setup_factored; nothing O(n^3) at init, no factor arrays in the workspace when the
  * header sets SL_QP_RAM_FACTORS 0), with the header's rho and sigma. A header without them: the
  * factor is computed at init (sl_qp_setup), as before. */
-#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS
-#define DC_FACTORS 1
-#if SL_QP_ACTIVE_SET && defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
-#define DC_FACTORS_G 1
-#else
-#define DC_FACTORS_G 0
-#endif
-#else
-#define DC_FACTORS 0
-#endif
+#include "model_factors.h"
+#define DC_FACTORS SL_MODEL_FACTORS_USED
+#define DC_FACTORS_G SL_MODEL_FACTORS_G
 
 SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NY >= 1 && SL_MODEL_T_INI >= 1 &&
                      SL_MODEL_HORIZON >= 1,
@@ -241,21 +234,7 @@ sl_err_t sl_deepc_init(sl_deepc_workspace_t *ws, const sl_deepc_settings_t *sett
     }
     st = *settings;
 #if DC_FACTORS
-    /* rho and sigma are in the header's factor: the settings take the header's values */
-    st.qp.rho = SL_MODEL_QP_RHO;
-    st.qp.sigma = SL_MODEL_QP_SIGMA;
-    f.L = sl_model_qp_L;
-#if DC_FACTORS_G
-    f.G = sl_model_qp_G;
-    f.LH = sl_model_qp_LH;
-    f.habs = sl_model_qp_habs;
-#else
-    f.G = NULL;
-    f.LH = NULL;
-    f.habs = NULL;
-#endif
-    f.rho = SL_MODEL_QP_RHO;
-    f.sigma = SL_MODEL_QP_SIGMA;
+    sl_model_qp_factors(&f, &st.qp); /* rho and sigma: the header's (they are in the factor) */
     err = sl_qp_setup_factored(&ws->qp, sl_model_H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp, &f);
 #else
     err = sl_qp_setup(&ws->qp, sl_model_H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp);

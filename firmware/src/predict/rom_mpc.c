@@ -45,16 +45,9 @@ bool sl_rom_mpc_available(void) { return false; }
  * header sets SL_QP_RAM_FACTORS 0), with the header's rho and sigma. Not on the AVR: there the
  * header's arrays are in PROGMEM, which qp.c's plain pointers cannot read, so init copies H and
  * A_con to RAM and sl_qp_setup computes the factor there, as for a header without factors. */
-#if defined(SL_MODEL_QP_FACTORS) && SL_MODEL_QP_FACTORS && !defined(__AVR__)
-#define RM_FACTORS 1
-#if SL_QP_ACTIVE_SET && defined(SL_MODEL_QP_HAS_G) && SL_MODEL_QP_HAS_G
-#define RM_FACTORS_G 1
-#else
-#define RM_FACTORS_G 0
-#endif
-#else
-#define RM_FACTORS 0
-#endif
+#include "model_factors.h"
+#define RM_FACTORS SL_MODEL_FACTORS_USED
+#define RM_FACTORS_G SL_MODEL_FACTORS_G
 
 SL_STATIC_ASSERT(SL_MODEL_NU >= 1 && SL_MODEL_NU_PHYS >= SL_MODEL_NU && SL_MODEL_NY >= 1 &&
                      SL_MODEL_NX >= 1 && SL_MODEL_HORIZON >= 1 && SL_MODEL_T_INI == 0,
@@ -298,21 +291,7 @@ sl_err_t sl_rom_mpc_init(sl_rom_mpc_workspace_t *ws, const sl_rom_mpc_settings_t
 #endif
     st = *settings;
 #if RM_FACTORS
-    /* rho and sigma are in the header's factor: the settings take the header's values */
-    st.qp.rho = SL_MODEL_QP_RHO;
-    st.qp.sigma = SL_MODEL_QP_SIGMA;
-    f.L = sl_model_qp_L;
-#if RM_FACTORS_G
-    f.G = sl_model_qp_G;
-    f.LH = sl_model_qp_LH;
-    f.habs = sl_model_qp_habs;
-#else
-    f.G = NULL;
-    f.LH = NULL;
-    f.habs = NULL;
-#endif
-    f.rho = SL_MODEL_QP_RHO;
-    f.sigma = SL_MODEL_QP_SIGMA;
+    sl_model_qp_factors(&f, &st.qp); /* rho and sigma: the header's (they are in the factor) */
     err = sl_qp_setup_factored(&ws->qp, H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp, &f);
 #else
     err = sl_qp_setup(&ws->qp, H, A, (uint32_t)SL_QP_N, (uint32_t)SL_QP_M, &st.qp);
