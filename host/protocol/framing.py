@@ -125,20 +125,10 @@ def cobs_decode(block: bytes) -> bytes:
     if b"\x00" in block:
         raise FrameError("cobs_error", "0x00 inside a COBS block")
     n = len(block)
-    if n < 255:  # every frame: a 0xFF code would run past the end, so a 0x00 follows each run
-        parts = []
-        i = 0
-        while i < n:
-            code = block[i]
-            end = i + code
-            if end > n:
-                raise FrameError(
-                    "cobs_error", f"COBS code byte 0x{code:02x} at offset {i} runs past the end ({n} bytes)"
-                )
-            parts.append(block[i + 1 : end])
-            i = end
-        return b"\x00".join(parts)
-    out = bytearray()
+    # Runs joined by the implied zeros: a zero follows every run but the last, except after a
+    # full 0xFF run, whose successor continues it (rare: frames are shorter than 254 bytes).
+    parts = []
+    joined = False  # the previous run was a full 0xFF run: no zero between it and this one
     i = 0
     while i < n:
         code = block[i]
@@ -147,11 +137,13 @@ def cobs_decode(block: bytes) -> bytes:
             raise FrameError(
                 "cobs_error", f"COBS code byte 0x{code:02x} at offset {i} runs past the end ({n} bytes)"
             )
-        out += block[i + 1 : end]
+        if joined:
+            parts[-1] += block[i + 1 : end]
+        else:
+            parts.append(block[i + 1 : end])
+        joined = code == 0xFF
         i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+    return b"\x00".join(parts)
 
 
 # --------------------------------------------------------------------------------------------
