@@ -15,6 +15,7 @@ import threading
 import numpy as np
 import pytest
 
+from host.errors import LinkError
 from host.protocol import serial_bus
 from host.protocol.framing import encode_frame
 from host.protocol.serial_bus import SPIN_READS_MAX, SPIN_S_SOCKET, FramedSerialBus
@@ -95,3 +96,37 @@ def test_host_spin_is_short_and_bounded_then_it_blocks(tmp_path, monkeypatch):
         bus.shutdown()
         peer.close()
         lsock.close()
+
+
+def test_a_socket_bound_before_it_listens_is_connected_once_it_listens(tmp_path):
+    # QEMU's -serial unix:...,server=on binds the file, then listens: a client that connects in
+    # between is refused (the CI failure of stop 26). The bus retries "refused" until listen.
+    path = str(tmp_path / "late.sock")
+    lsock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    lsock.bind(path)
+    t = threading.Timer(0.2, lambda: lsock.listen(1))
+    t.start()
+    try:
+        bus = FramedSerialBus(f"unix:{path}", connect_timeout_s=5.0)
+        peer, _ = lsock.accept()
+        peer.sendall(encode_frame(0x101, bytes(range(8)), 0))
+        msg = bus.recv(timeout=2.0)
+        assert msg is not None and msg.arbitration_id == 0x101 and bytes(msg.data) == bytes(range(8))
+        bus.shutdown()
+        peer.close()
+    finally:
+        t.cancel()
+        lsock.close()
+
+
+def test_a_socket_that_never_listens_fails_after_the_timeout_and_a_missing_one_at_once(tmp_path):
+    path = str(tmp_path / "deaf.sock")
+    lsock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    lsock.bind(path)
+    try:
+        with pytest.raises(LinkError, match=r"deaf\.sock: Connection refused \(retried for 0.3 s\)"):
+            FramedSerialBus(f"unix:{path}", connect_timeout_s=0.3)
+    finally:
+        lsock.close()
+    with pytest.raises(LinkError, match=r"nowhere\.sock: No such file or directory$"):
+        FramedSerialBus(f"unix:{tmp_path / 'nowhere.sock'}", connect_timeout_s=5.0)

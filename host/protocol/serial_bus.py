@@ -9,6 +9,7 @@ never delivered, and the noise among them in ``resync``.
 from __future__ import annotations
 
 import collections
+import errno
 import os
 import select
 import socket
@@ -25,6 +26,8 @@ from host.protocol.framing import FrameStream, encode_frame
 SPIN_S_SOCKET = 5e-6
 #: at most this many reads per spin, whatever the clock says
 SPIN_READS_MAX = 256
+#: how long to retry connecting to a Unix socket whose server is not listening yet, seconds
+CONNECT_TIMEOUT_S = 5.0
 
 
 class FramedSerialBus(can.BusABC):
@@ -44,19 +47,20 @@ class FramedSerialBus(can.BusABC):
         shared cores a reader that spins keeps the core the writer's wake-up was placed on, and
         a spinner that is preempted waits a scheduler slice (milliseconds) where a sleeper is
         woken at once.
+    connect_timeout_s : float
+        On a Unix socket, keep retrying a refused connection for this long before giving up
+        (default :data:`CONNECT_TIMEOUT_S`): an emulator binds its socket file before it
+        listens on it, so a client that connects in between is refused. A missing socket file
+        fails at once.
     """
 
-    def __init__(self, channel: str, baudrate: int = 1_000_000, spin_s: float | None = None, **kwargs):
+    def __init__(self, channel: str, baudrate: int = 1_000_000, spin_s: float | None = None,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S, **kwargs):
         self._port = None
         self._sock = None
         if channel.startswith("unix:"):
             path = channel[len("unix:"):]
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                self._sock.connect(path)
-            except OSError as e:
-                self._sock.close()
-                raise LinkError(f"cannot connect to serial socket {path}: {e}") from None
+            self._sock = self._connect(path, connect_timeout_s)
             self._fd = self._sock.fileno()
             self.spin_s = SPIN_S_SOCKET if spin_s is None else spin_s
         else:
@@ -76,6 +80,23 @@ class FramedSerialBus(can.BusABC):
         self.sequence_gaps = 0
         self._last_rx_seq: int | None = None
         super().__init__(channel=channel, **kwargs)
+
+    @staticmethod
+    def _connect(path: str, timeout_s: float) -> socket.socket:
+        """Connect to a Unix stream socket, retrying "connection refused" until timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                sock.connect(path)
+                return sock
+            except OSError as e:
+                sock.close()
+                retry = e.errno == errno.ECONNREFUSED
+                if not retry or time.monotonic() >= deadline:
+                    waited = f" (retried for {timeout_s:g} s)" if retry and timeout_s > 0 else ""
+                    raise LinkError(f"cannot connect to serial socket {path}: {e.strerror}{waited}") from None
+            time.sleep(0.01)
 
     @property
     def rejected(self) -> dict[str, int]:
