@@ -782,7 +782,8 @@ def solver_bench_tinympc(broot: Path, case: dict, times: dict | None = None, cal
 
 def _main(argv=None) -> int:
     import argparse
-    import json
+
+    from host.jsonout import dumps
 
     ap = argparse.ArgumentParser(prog="python -m host.bench", description="softloop benchmarks")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -794,9 +795,9 @@ def _main(argv=None) -> int:
     args = ap.parse_args(argv)
     res = bench_solver(args)
     if args.json:
-        print(json.dumps(res, default=float))
+        print(dumps(res))
     else:
-        print(json.dumps({k: v for k, v in res.items() if k != "osqp_grid"}, indent=2, default=float))
+        print(dumps({k: v for k, v in res.items() if k != "osqp_grid"}, indent=2))
         print("\n".join(res["osqp_grid"]["table"]))
     return 0 if res["ok"] else 1
 

@@ -67,7 +67,7 @@ def test_run_json_and_files(tmp_path):
     for f in ("log.csv", "pressure.png", "metrics.json"):
         assert (tmp_path / "o" / f).stat().st_size > 0
     header = (tmp_path / "o" / "log.csv").read_text().splitlines()[0].split(",")
-    assert header[:3] == ["t", "sp_0", "sp_1"]
+    assert header[:3] == ["t_s", "sp_0_pa", "sp_1_pa"]  # the units in the names (issue 22)
     assert json.loads((tmp_path / "o" / "metrics.json").read_text())["settle_time_s"] == m["settle_time_s"]
 
 

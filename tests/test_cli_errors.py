@@ -223,7 +223,8 @@ CASES = [
     ("eval-ds-csv", ["evaluate", "--dataset", "{ds_csv}", "--method", "era"], 1, "ds.csv"),
     ("eval-ds-mat", ["evaluate", "--dataset", "{ds_mat}", "--method", "era"], 1, "bad.mat"),
     ("eval-stride-zero", ["evaluate", "--dataset", "{ds}", "--method", "era", "--stride", "0"], 2, "--stride"),
-    ("eval-horizons-neg", ["evaluate", "--dataset", "{ds}", "--method", "era", "--horizons", "1,-5"], 1, "--horizons"),
+    # a list option's bad item is a usage error (argparse checks --horizons, --ranks, --fractions: exit 2)
+    ("eval-horizons-neg", ["evaluate", "--dataset", "{ds}", "--method", "era", "--horizons", "1,-5"], 2, "--horizons"),
     ("eval-save-under-file", ["evaluate", "--dataset", "{ds}", "--method", "era", "--save-model", "{afile}/m.npz"],
      1, "afile"),
     # train
@@ -270,9 +271,9 @@ CASES = [
     # experiment, bench, demo
     ("exp-duration-nan", ["experiment", "rom-sweep", "--duration", "nan", *R], 2, "--duration"),
     ("exp-ranks-word", ["experiment", "rom-sweep", "--dataset", "{ds}", "--ranks", "2,x", "--out", "{tmp}/rs", *R],
-     1, "--ranks"),
+     2, "--ranks"),
     ("exp-fractions-big", ["experiment", "rom-sweep", "--dataset", "{ds}", "--fractions", "0.5,2", "--out",
-                           "{tmp}/rs", *R], 1, "--fractions"),
+                           "{tmp}/rs", *R], 2, "--fractions"),
     ("exp-ds-crc", ["experiment", "rom-sweep", "--dataset", "{ds_crc}", "--out", "{tmp}/rs", *R], 1, "ds_crc.npz"),
     ("exp-node-period-zero", ["experiment", "node", "--quick", "--period", "0", *R], 2, "--period"),
     ("exp-visuo-horizon-nan", ["experiment", "visuo-static", "--no-loop", "--horizon-s", "nan", *R], 2, "--horizon-s"),
@@ -461,7 +462,7 @@ def test_a_run_on_a_disk_that_fills_keeps_its_results(tmp_path, monkeypatch, cap
     m = json.loads((rescue[0] / "metrics.json").read_text())
     assert m["duration_s"] == pytest.approx(0.2)
     log = (rescue[0] / "log.csv").read_text().splitlines()
-    assert log[0].startswith("t,") and len(log) == 1 + 200  # a header, then 0.2 s of the planar arm's 1 ms ticks
+    assert log[0].startswith("t_s,") and len(log) == 1 + 200  # a header, then 0.2 s of the planar arm's 1 ms ticks
     assert (rescue[0] / "pressure.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -27,12 +27,14 @@ ALLOWED = {
     "target": {"core", "protocol", "codegen"},       # firmware link, fw_emu, flashing
     "loop": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target"},
     "experiments": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop"},
+    "sweep": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop",
+              "experiments"},                       # sweeps of runs and fits on Ray
     "commands": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop",
-                 "experiments"},                    # the command handlers, host.bench
+                 "experiments", "sweep"},           # the command handlers, host.bench
     "top": {"core", "protocol", "sense", "hil_sim", "learn", "control", "codegen", "target", "loop",
-            "experiments", "commands"},               # host.cli: argument parsing and dispatch
+            "experiments", "sweep", "commands"},      # host.cli: argument parsing and dispatch
 }
-CORE = {"host", "host.errors", "host.fileio"}
+CORE = {"host", "host.errors", "host.fileio", "host.jsonout", "host.plots"}
 TOP = {"host.cli"}
 #: modules outside a layer's folder: the benchmarks serve the bench command
 OTHER = {"host.bench": "commands"}

@@ -39,7 +39,9 @@ def _numbers(row):
 
 def test_quick_run_writes_the_files_atomically(quick):
     out, res = quick
-    assert sorted(p.name for p in out.iterdir()) == ["node.json", "node.md"]     # no temporary left
+    assert sorted(p.name for p in out.iterdir()) == ["node.json", "node.md", "trajectories.png"]  # no temporary left
+    assert (out / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
+    assert res["paths"]["trajectories"].endswith("trajectories.png")
     data = json.loads((out / "node.json").read_text())
     assert data["rows"] == json.loads(json.dumps(res["rows"]))
     assert res["paths"]["md"].endswith("node.md")

@@ -190,7 +190,6 @@ def test_bad_real_robot_arguments_are_one_line_errors(tmp_path, robot):
         (["--sensor", f"wire:{tmp_path / 'w'}"], "--sensor is for a real robot"),  # the emulator's link
         (["--link", f"serial:{tmp_path / 'ttyNONE'}", "--sensor", f"wire:{tmp_path / 'w'}"], "no board at"),
         (["--link", f"serial:{tmp_path / 'ttyNONE'}"], "--sensor"),
-        (["--baud", "115200"], "--baud"),
     ):
         p = cli(["collect", "--robot", robot, "--trials", "2", "--duration", "1", "--no-progress",
                  "--out", str(tmp_path / "x.npz"), *args])
@@ -198,3 +197,10 @@ def test_bad_real_robot_arguments_are_one_line_errors(tmp_path, robot):
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and want in lines[0], (args, p.stderr)
         assert not (tmp_path / "x.npz").exists()
+    # --baud without a board's serial link: options that do not go together, a usage error (the
+    # usage, then the one line naming --baud; exit 2)
+    p = cli(["collect", "--robot", robot, "--trials", "2", "--duration", "1", "--no-progress",
+             "--out", str(tmp_path / "x.npz"), "--baud", "115200"])
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and "--baud" in lines[-1] and "Traceback" not in p.stderr, p.stderr
+    assert not (tmp_path / "x.npz").exists()

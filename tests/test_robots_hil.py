@@ -91,7 +91,7 @@ def test_unstable_run_stops_with_a_clear_message_and_keeps_its_log(tmp_path):
     assert re.search("sanity limit|velocity limit", r.stderr)
     rows = list(csv.DictReader((out / "log.csv").open()))
     assert 10 < len(rows) < 3000                            # up to the moment it stopped
-    assert all(math.isfinite(float(rw["tip_x"])) for rw in rows)
+    assert all(math.isfinite(float(rw["tip_x_m"])) for rw in rows)
     m = json.loads((out / "metrics.json").read_text())
     assert re.search("sanity limit|velocity limit", m["aborted"])
 

@@ -87,6 +87,6 @@ def test_experiment_visuo_static_closes_the_loop_on_the_simulator(tiny_model, tm
 def test_experiment_visuo_refuses_zero_knots_and_a_missing_model(tiny_model, tmp_path):
     ds, model, _ = tiny_model
     r = _cli("experiment", "visuo-static", "--model", model, "--dataset", ds, "--knots", "0", check=False)
-    assert r.returncode == 1 and "--knots" in r.stderr
+    assert r.returncode == 2 and "--knots" in r.stderr  # a usage error (argparse checks it, as --maxiter)
     r = _cli("experiment", "visuo-static", "--model", tmp_path / "none.pt", "--dataset", ds, check=False)
     assert r.returncode == 1 and "softloop train visuo" in r.stderr

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-import json
-import sys
+import logging
 from pathlib import Path
 
 from host.errors import SoftLoopError
+from host.jsonout import dumps
 from host.commands.common import DEFAULT_OUT, import_pybullet_quietly, stdout_to_stderr
 
 __all__ = ["cmd_experiment", "cmd_experiment_visuo"]
+
+log = logging.getLogger(__name__)
 
 
 def cmd_experiment(args) -> int:
@@ -18,12 +20,19 @@ def cmd_experiment(args) -> int:
     if args.name == "node":
         import_pybullet_quietly()
         from host.experiments.node_experiment import run_node_experiment
+        from host.loop.drives import drives_link
+        from host.loop.node_rig import motor_loop
 
-        res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
-                                  progress=not args.no_progress, loop=args.loop, feedback=args.feedback,
-                                  period_s=args.period)
+        drives = drives_link(getattr(args, "drives", None))   # CiA 402 drives instead of the firmware's motor loop
+        if drives is not None and drives.split(":")[1:2] not in ([], ["virtual"]):
+            raise SoftLoopError(f"--drives {drives}: the experiment runs on the simulated arm; real drives move a "
+                                f"real one (use --drives epos4)")
+        with motor_loop(drives):
+            res = run_node_experiment(args.out or DEFAULT_OUT / "node", seed=args.seed, quick=args.quick,
+                                      progress=not args.no_progress, loop=args.loop, feedback=args.feedback,
+                                      period_s=args.period, device=getattr(args, "device", "auto"))
         if args.json:
-            print(json.dumps(res["rows"], default=lambda o: None))
+            print(dumps(res["rows"]))
         else:
             print(Path(res["paths"]["md"]).read_text() if "md" in res.get("paths", {}) else res.get("goal", ""))
             for k, v in res.get("paths", {}).items():
@@ -35,7 +44,7 @@ def cmd_experiment(args) -> int:
 
         out = args.out or DEFAULT_OUT / "deepc-table"
         if args.seeds:
-            from host.experiments.deepc_table import run_deepc_table_seeds
+            from host.sweep.routes import deepc_table_seeds  # each seed a point of a sweep (Ray)
 
             if args.dataset is not None:
                 raise SoftLoopError("--seeds collects new babbling data for every seed: drop --dataset")
@@ -44,10 +53,10 @@ def cmd_experiment(args) -> int:
             except ValueError:
                 raise SoftLoopError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
             with stdout_to_stderr():
-                summ = run_deepc_table_seeds(out, seeds, quick=args.quick, link=args.link,
-                                             progress=not args.no_progress)
+                summ = deepc_table_seeds(out, seeds, quick=args.quick, link=args.link,
+                                         progress=not args.no_progress, **_sweep_options(args))
             if args.json:
-                print(json.dumps({k: v for k, v in summ.items() if k != "markdown"}, default=lambda o: None))
+                print(dumps({k: v for k, v in summ.items() if k != "markdown"}))
             else:
                 print(summ["markdown"])
                 for k, v in summ["paths"].items():
@@ -57,13 +66,14 @@ def cmd_experiment(args) -> int:
             res = run_deepc_table(out, quick=args.quick, seed=args.seed,
                                   link=args.link, dataset=args.dataset, progress=not args.no_progress)
         if args.json:
-            print(json.dumps({k: res.get(k) for k in ("rows", "goal", "reference", "static_curve")},
-                             default=lambda o: None))
+            print(dumps({k: res.get(k) for k in ("rows", "goal", "reference", "static_curve")}))
         else:
             print(Path(res["paths"]["md"]).read_text())
             for k, v in res["paths"].items():
                 print(f"{k}: {v}")
         return 0
+    if args.name == "robustness":
+        return cmd_experiment_robustness(args)
     if args.name == "hybrid":
         import_pybullet_quietly()
         from host.experiments.hybrid import run_hybrid_experiment
@@ -71,7 +81,7 @@ def cmd_experiment(args) -> int:
         res = run_hybrid_experiment(args.out or DEFAULT_OUT / "hybrid", seed=args.seed, quick=args.quick,
                                     progress=not args.no_progress)
         if args.json:
-            print(json.dumps(res["rows"]))
+            print(dumps(res["rows"]))
         else:
             print(res["table"])
             for k, v in res.get("files", {}).items():
@@ -81,7 +91,8 @@ def cmd_experiment(args) -> int:
         raise SoftLoopError(f"unknown experiment {args.name}")
     from host.loop.collect import collect
     from host.learn.datasets import load_dataset, save_dataset
-    from host.learn.sweep import plot_sweep, rom_sweep, sweep_table
+    from host.learn.sweep import plot_sweep, sweep_table
+    from host.sweep.routes import rom_sweep_points
     from host.loop.runner import write_json
 
     from host.fileio import check_writable
@@ -101,30 +112,57 @@ def cmd_experiment(args) -> int:
     if args.dataset:
         ds = load_dataset(args.dataset)
     else:
-        print(f"rom-sweep: collecting {args.trials} babbling trials of {args.duration:.0f} s on {args.robot} "
-              "(give --dataset to reuse one)", file=sys.stderr)
+        log.info(f"rom-sweep: collecting {args.trials} babbling trials of {args.duration:.0f} s on {args.robot} "
+                 "(give --dataset to reuse one)")
         ds = collect(robot=args.robot, duration_s=args.duration, trials=args.trials, val_trials=1,
                      progress=not args.no_progress)
         save_dataset(ds, out / "dataset.npz")
-    bar = None
-    if not args.no_progress and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=(len(ranks) + len(fractions)) * 4, unit="fit", file=sys.stderr, leave=False)
-    res = rom_sweep(ds, ranks=ranks, fractions=fractions, fraction_rank=args.fraction_rank,
-                    progress=(lambda: bar.update(1)) if bar else None)
-    if bar:
-        bar.close()
+    # each fit a point of a sweep (Ray): OUT/points/<fit>/, a rerun keeps the fits it finished
+    res = rom_sweep_points(args.dataset or out / "dataset.npz", ranks, fractions, out / "points",
+                           fraction_rank=args.fraction_rank, progress=not args.no_progress, **_sweep_options(args))
     res["dataset"] = str(args.dataset or out / "dataset.npz")
-    plot_sweep(res, out / "rom_sweep.png", f"ROM sweep on {ds.robot}")
+    plot_sweep(res, out / "rom_sweep.png", f"ROM sweep on {ds.robot}", robot=ds.robot)
     res["plot"] = str(out / "rom_sweep.png")
     write_json(res, out / "rom_sweep.json")
     if args.json:
-        print(json.dumps(res))
+        print(dumps(res))
     else:
         print(sweep_table(res))
         print(f"\nplot: {res['plot']}\ntable: {out / 'rom_sweep.json'}")
     return 0
+
+
+def cmd_experiment_robustness(args) -> int:
+    """``softloop experiment robustness``: the models once, the grid through the sweep engine."""
+    import_pybullet_quietly()
+    from host.experiments.robustness import CONTROLLERS, run_robustness
+    from host.sweep.engine import run_points
+
+    ctl = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = [c for c in ctl if c not in CONTROLLERS]
+    if bad or not ctl or len(set(ctl)) != len(ctl):
+        raise SoftLoopError(f"--controllers takes distinct names of {', '.join(CONTROLLERS)}, got {args.controllers!r}")
+    floats = {k: sorted({float(v) for v in getattr(args, k).split(",")}) for k in ("stiffness", "payload_g", "noise")}
+    out = args.out or DEFAULT_OUT / "robustness"
+    with stdout_to_stderr():
+        res = run_robustness(out, run_points=run_points, quick=args.quick, controllers=ctl,
+                             stiffness=floats["stiffness"], payload_kg=[v / 1e3 for v in floats["payload_g"]],
+                             noise=floats["noise"], seed=args.seed, link=args.link, progress=not args.no_progress,
+                             address=args.address, num_cpus=args.num_cpus, resume=not args.no_resume,
+                             floor=not args.no_floor)
+    if args.json:
+        print(dumps({k: res[k] for k in ("quick", "seed", "controllers", "grid", "cells", "summary", "paths")}))
+    else:
+        print(Path(res["paths"]["md"]).read_text())
+        for k, v in res["paths"].items():
+            print(f"{k}: {', '.join(v.values()) if isinstance(v, dict) else v}")
+    return 0
+
+
+def _sweep_options(args) -> dict:
+    """The experiment's sweep-engine options (--address, --num-cpus, --no-resume) where given."""
+    return {"address": getattr(args, "address", None), "num_cpus": getattr(args, "num_cpus", None),
+            "resume": not getattr(args, "no_resume", False)}
 
 
 def cmd_experiment_visuo(args) -> int:
@@ -139,7 +177,7 @@ def cmd_experiment_visuo(args) -> int:
                              loop=not args.no_loop, progress=not args.no_progress)
     res = run_visuo_experiment(args.name, opts)
     if args.json:
-        print(json.dumps(res["rows"]))
+        print(dumps(res["rows"]))
     else:
         print(res["table"])
         for k, v in res["files"].items():

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import json
-
 from host.errors import SoftLoopError
+from host.jsonout import dumps as json_dumps
 from host.commands.common import DEFAULT_OUT, parse_floats, parse_options, results_table, load_model
 
 __all__ = ["cmd_evaluate", "cmd_train", "cmd_train_visuo", "cmd_codegen", "cmd_flash"]
@@ -42,7 +41,7 @@ def cmd_evaluate(args) -> int:
         if not args.json:
             print(results_table(res) + "\n")
     if args.json:
-        print(json.dumps(results[0] if len(results) == 1 else results))
+        print(json_dumps(results[0] if len(results) == 1 else results))
     return 0
 
 
@@ -96,7 +95,7 @@ def cmd_train(args) -> int:
             "eig_H": meta["eig_H"], "cond_H": meta["cond_H"],
             "reference_curve": "static" if "curve" in meta.get("workspace", {}) else "cubic fit"}
     if args.json:
-        print(json.dumps(info))
+        print(json_dumps(info))
     else:
         st = meta["settings"]
         red = f"r {st['r']}" if st["r"] else (f"truncated to {st['truncate']}" if st.get("truncate")
@@ -125,15 +124,22 @@ def cmd_train_visuo(args) -> int:
     from host.fileio import check_writable
 
     check_writable(out)  # before the training, not after it
+    from host.learn.devices import device_name
+    from host.learn.visuo import resolve_device
+
+    dev = resolve_device(cfg.device)  # a GPU asked for where there is none: refused before the data load
+    if not args.json:
+        print(f"training on {device_name(dev)} (--device {cfg.device})", flush=True)
     ds = load_dataset(args.dataset)
     res = train_visuo(ds, cfg, out_dir=out, resume=args.resume, progress=not args.no_progress)
     info = {"model": str(res.paths["model"]), "checkpoint": str(res.paths["checkpoint"]),
             "history": str(res.paths["history"]), "frames_png": str(res.paths["frames"]),
             "epochs": len(res.history), "val_mse": res.val_mse, "train_mse": res.history[-1]["train_mse"],
             "baseline_mean_image_mse": res.baseline_mean_image_mse, "image_size": cfg.image_size,
-            "seconds": sum(h["seconds"] for h in res.history)}
+            "seconds": sum(h["seconds"] for h in res.history), "device": res.device,
+            "device_name": res.device_name}
     if args.json:
-        print(json.dumps(info))
+        print(json_dumps(info))
         return 0
     print("| epoch | train MSE | val MSE | s |\n|---|---|---|---|")
     for h in res.history:
@@ -154,7 +160,7 @@ def cmd_codegen(args) -> int:
     summary["model"] = str(args.model)
     summary["name"] = name
     if args.json:
-        print(json.dumps(summary))
+        print(json_dumps(summary))
     else:
         d = summary["dims"]
         print(f"wrote {args.out}: {summary['kind']} model {name}, hash {summary['hash']}, NU {d['nu']}, NY {d['ny']}, "
@@ -171,7 +177,7 @@ def cmd_flash(args) -> int:
     summary = flash(args.target, args.header, build_dir=args.build_dir,
                     log=None if args.json else (lambda s: print(s, flush=True)))
     if args.json:
-        print(json.dumps(summary))
+        print(json_dumps(summary))
     else:
         print(format_summary(summary))
     return 0

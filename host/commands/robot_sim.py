@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import sys
+
+from host.jsonout import dumps as json_dumps
 
 __all__ = ["cmd_robot_sim", "add_robot_sim_parser"]
 
@@ -18,7 +19,7 @@ def cmd_robot_sim(args) -> int:
         summary = rs.run(duration_s=args.duration)
     finally:
         rs.close()
-    print(json.dumps(summary) if args.json else
+    print(json_dumps(summary) if args.json else
           f"robot-sim stopped: {summary['steps']} steps ({summary['simulated_s']:.2f} s), {summary['late_steps']} late "
           f"(max {summary['max_late_s'] * 1e3:.1f} ms), {summary['mocap_samples']} mocap samples, "
           f"board ticks seen {summary['board_ticks']}", file=sys.stdout, flush=True)

@@ -7,15 +7,18 @@ the output says that the scoring is on the measured tip and gives the live runti
 
 from __future__ import annotations
 
-import json
+import logging
 import math
 import sys
 from pathlib import Path
 
 from host.errors import SoftLoopError
+from host.jsonout import dumps as json_dumps
 from host.commands.common import DEFAULT_CAN_LOG, DEFAULT_OUT, can_log_path, fmt_value, print_run, load_model
 
 __all__ = ["cmd_run_predictive", "cmd_run", "cmd_bench", "robots_table", "cmd_robots", "cmd_collect"]
+
+log = logging.getLogger(__name__)
 
 
 def print_live(m: dict) -> None:
@@ -59,6 +62,8 @@ def cmd_run_predictive(args) -> int:
     require_hash(art["meta"], args.model)
     out = args.out or DEFAULT_OUT / f"run-{args.robot}-{args.controller}"
     check_writable(out)  # before the runs, not after them
+    log.debug("%s run of %s (model %s, header %s) on %s, output in %s", args.controller, args.robot, args.model,
+              args.header, args.link, out)
     m = run_tracking(args.robot, args.link, args.header, art["meta"], duration_s=args.duration,
                      period_s=args.period, seed=args.seed, baseline=not args.no_baseline,
                      progress=not args.no_progress and sys.stderr.isatty(), out=out,
@@ -66,7 +71,7 @@ def cmd_run_predictive(args) -> int:
                      sensor=getattr(args, "sensor", None), baud=getattr(args, "baud", None),
                      **({"target": args.target} if getattr(args, "target", None) not in (None, "fw_emu") else {}))
     if args.json:
-        print(json.dumps(m))
+        print(json_dumps(m))
         return 0
     print(f"robot {m['robot']}  link {m['link']}  {m['controller']} in the firmware (model {m['model_hash']}, "
           f"{m['model_dt_s'] * 1e3:.0f} ms steps), sine reference period {args.period:g} s, "
@@ -88,13 +93,39 @@ def cmd_run_predictive(args) -> int:
     return 0
 
 
+def _drives_link(args, cmd: str):
+    """``--drives``: the session link of the CiA 402 drives (:mod:`host.loop.drives`), which takes
+    --link's place; None without it. The options that need the firmware are refused with it."""
+    from host.loop.drives import drives_link, parse_drives
+
+    link = drives_link(getattr(args, "drives", None))
+    if link is None:
+        return None
+    for opt, bad in (("--sensor", getattr(args, "sensor", None) is not None),
+                     ("--target", getattr(args, "target", None) not in (None, "fw_emu")),
+                     ("--controller", getattr(args, "controller", "pressure") != "pressure"),
+                     ("--baud", getattr(args, "baud", None) is not None)):
+        if bad:
+            raise SoftLoopError(f"--drives {link} runs the rods without the firmware: {opt} needs the firmware "
+                                f"(softloop {cmd} without --drives)")
+    if not parse_drives(link).virtual:
+        raise SoftLoopError(f"--drives {link}: softloop {cmd} drives the simulated arm (--drives epos4); real "
+                            f"drives need a real robot's measurements, which the {cmd} command does not yet pass "
+                            f"to them (the master, host.target.cia402, opens any python-can interface)")
+    return link
+
+
 def cmd_run(args) -> int:
     from host import fileio
     from host.loop import runner
     from host.loop.program import CsvProgram
     from host.hil_sim.robot_config import load_robot
     from host.loop.runner import RunConfig, plot_run, write_json, write_log_csv
+    from host.loop.mcap_log import write_result_mcap
 
+    drives = _drives_link(args, "run")
+    if drives is not None:
+        args.link = drives   # the session runs the drives (CiA 402 over CANopen) instead of fw_emu
     if getattr(args, "baud", None) is not None and not args.link.startswith("serial:"):
         raise SoftLoopError(f"--baud is the line rate of a serial board (--link serial:PATH), not of {args.link}")
     if getattr(args, "controller", "pressure") != "pressure":
@@ -119,11 +150,17 @@ def cmd_run(args) -> int:
     can_log = can_log_path(getattr(args, "can_log", DEFAULT_CAN_LOG), out)
     sensor = getattr(args, "sensor", None)
     baud = getattr(args, "baud", None)
+    images = bool(getattr(args, "images", False))
+    if images and (getattr(cfg, "camera", None) is None or sensor is not None):
+        raise SoftLoopError(f"--images renders the simulated camera: {cfg.robot.name} has none"
+                            if sensor is None else "--images renders the simulated camera, not a real robot's")
     rc = RunConfig(robot=args.robot, link=args.link, duration_s=args.duration, program=program,
                    program_label=label, seed=args.seed, progress=not args.no_progress and sys.stderr.isatty(),
-                   can_log=can_log, sensor=sensor, baud=baud, target=getattr(args, "target", None))
+                   can_log=can_log, sensor=sensor, baud=baud, target=getattr(args, "target", None),
+                   images=images, sample_hz=cfg.camera.rate_hz if images else None)
     from host.hil_sim.errors import SimulationUnstableError
 
+    log.debug("run %s, output in %s", rc, out)
     fileio.check_writable(out)  # a folder that cannot be written is refused before the run, not after
     try:
         res = runner.run_hil(rc)
@@ -131,27 +168,34 @@ def cmd_run(args) -> int:
         part = getattr(exc, "result", None)
         if part is not None:
             files = fileio.write_results(out, {"log.csv": lambda p: write_log_csv(part.log, p),
+                                               "run.mcap": lambda p: write_result_mcap(p, part, cfg),
                                                "metrics.json": lambda p: write_json(dict(part.metrics), p)},
                                          "partial results")
             raise SoftLoopError(f"the simulation went unstable and was stopped: {exc}; the log up to then is in "
                                 f"{files['log.csv']}") from None
         raise
-    n = len(cfg.chambers)
+    n = len(cfg.rods) if kind == "position" else len(cfg.chambers)  # rods on a motor robot
     png = "position.png" if kind == "position" else "pressure.png"
     m = dict(res.metrics)
 
     def metrics(path):
-        m["files"] = {"log": str(path.parent / "log.csv"), "plot": str(path.parent / png), "metrics": str(path)}
+        m["files"] = {"log": str(path.parent / "log.csv"), "mcap": str(path.parent / "run.mcap"),
+                      "plot": str(path.parent / png), "metrics": str(path)}
         if can_log is not None:
             m["files"]["can_log"] = str(can_log)
         write_json(m, path)
 
     fileio.write_results(out, {"log.csv": lambda p: write_log_csv(res.log, p),
+                               "run.mcap": lambda p: write_result_mcap(p, res, cfg),
                                png: lambda p: plot_run(res.log, n, p, f"{cfg.robot.name}: "
-                                                       f"{'live' if sensor else 'HIL'} {kind} run over {args.link}"),
+                                                       f"{'live' if sensor else 'HIL'} {kind} run over {args.link}",
+                                                       robot=cfg.robot.name, model_hash=None,
+                                                       controller=(f"EPOS4 drives (CiA 402 profile position), "
+                                                                   f"program {label}" if drives else
+                                                                   f"firmware {kind} loop, program {label}")),
                                "metrics.json": metrics}, "run's log, plot and metrics")
     if args.json:
-        print(json.dumps(m))
+        print(json_dumps(m))
     else:
         print_run(m)
         print_live(m)
@@ -176,7 +220,7 @@ def cmd_bench(args) -> int:
     else:  # pragma: no cover - argparse restricts choices
         raise SoftLoopError(f"unknown benchmark {args.what}")
     if args.json:
-        print(json.dumps(res))
+        print(json_dumps(res))
     else:
         for k, v in res.items():
             print(f"{k}: {v}")
@@ -234,7 +278,7 @@ def robots_table() -> list[dict]:
 def cmd_robots(args) -> int:
     rows = robots_table()
     if args.json:
-        print(json.dumps(rows))
+        print(json_dumps(rows))
         return 0
     for r in rows:
         outs = r["outputs"]
@@ -253,22 +297,30 @@ def cmd_collect(args) -> int:
     from host.fileio import check_target, write_results
     from host.hil_sim.robot_config import load_robot
     from host.loop.collect import collect, trial_can_logs
-    from host.learn.datasets import save_dataset
+    from host.learn.datasets import H5_SUFFIXES, SUFFIXES, default_suffix, save_dataset
     from host.learn.errors import DataError
 
     out = args.out
     if out is not None:  # refused before the trials run, not after them
-        if out.suffix != ".npz":
-            raise DataError(f"dataset files end in .npz (got --out {out})")
+        if out.suffix not in SUFFIXES:
+            raise DataError(f"dataset files end in .npz or .h5 (got --out {out}): .npz for small data, .h5 "
+                            "(HDF5, frames read lazily) for datasets with images")
         check_target(out)
     else:
         from host.fileio import check_writable
 
         check_writable(DEFAULT_OUT / "datasets")
-    target = out or DEFAULT_OUT / "datasets" / f"{load_robot(args.robot).robot.name}_babble.npz"
+    # the container follows --out's suffix; by default HDF5 with --images, .npz without
+    target = out or DEFAULT_OUT / "datasets" / f"{load_robot(args.robot).robot.name}_babble{default_suffix(args.images)}"
     from host.protocol.bus import parse_link
 
-    if getattr(args, "sensor", None) is not None or not parse_link(args.link).emulated:
+    drives = _drives_link(args, "collect")
+    if drives is not None:
+        args.link = drives   # the session runs the drives (CiA 402 over CANopen) instead of fw_emu
+    elif getattr(args, "sensor", None) is not None or not parse_link(args.link).emulated:
+        if out is not None and out.suffix in H5_SUFFIXES:
+            raise DataError(f"--out {out}: a real robot's dataset holds no camera frames and is written as .npz "
+                            "(with its measured timing): give a .npz file")
         if out is None:  # beside, not over, a simulated robot's dataset
             target = target.with_name(f"{target.stem.removesuffix('_babble')}_real_babble.npz")
         return _collect_real(args, target)
@@ -287,7 +339,7 @@ def cmd_collect(args) -> int:
             "outputs": ds.output_names, "states": len(ds.state_names),
             "images": list(ds.trials[0].images.shape[1:]) if ds.has_images else None,
             "can_logs": [str(p) for p in trial_can_logs(can_log, args.trials)] if can_log is not None else None}
-    print(json.dumps(info) if args.json else
+    print(json_dumps(info) if args.json else
           f"wrote {path}: {len(ds.train)} train + {len(ds.val)} val trials, {n} samples at {1 / ds.dt:.0f} Hz, "
           f"inputs {ds.input_names}, outputs {ds.output_names if len(ds.output_names) <= 6 else str(len(ds.output_names)) + ' outputs'}, "
           f"{len(ds.state_names)} state components"
@@ -318,7 +370,7 @@ def _collect_real(args, target: Path) -> int:
                                   baud=args.baud, can_log=can_log, partial_path=partial)
     except RealCollectError as exc:
         if args.json and exc.partial is not None:
-            print(json.dumps({"partial": str(exc.partial), "trials": exc.trials_done, "error": str(exc)}))
+            print(json_dumps({"partial": str(exc.partial), "trials": exc.trials_done, "error": str(exc)}))
         raise
     path = write_results(target.parent, {target.name: lambda p: save_real_dataset(ds, p, timing)},
                          "dataset")[target.name]
@@ -330,7 +382,7 @@ def _collect_real(args, target: Path) -> int:
             "states": 0, "images": None, "can_log": str(can_log) if can_log is not None else None,
             "timing": timing}
     if args.json:
-        print(json.dumps(info))
+        print(json_dumps(info))
         return 0
 
     def ms(v):

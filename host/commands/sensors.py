@@ -3,11 +3,11 @@
 
 from __future__ import annotations
 
-import json
 import re
 import time
 from pathlib import Path
 
+from host.jsonout import dumps as json_dumps
 from host.errors import SoftLoopError
 
 __all__ = ["board_size", "cmd_calibrate_camera", "cmd_sensor_check", "add_sensor_args"]
@@ -84,7 +84,7 @@ def cmd_calibrate_camera(args) -> int:
                "std_px": dict(zip(("fx", "fy", "cx", "cy"), res.std_px)), "dist_coeffs": res.dist.tolist(),
                "camera_pose": pose is not None}
     if args.json:
-        print(json.dumps(summary, indent=1))
+        print(json_dumps(summary, indent=1))
         return 0
     sd = dict(zip(("fx", "fy", "cx", "cy"), res.std_px))
     print(f"calibrated {res.image_size[0]}x{res.image_size[1]} from {len(res.used)} of {len(images)} images "
@@ -123,7 +123,7 @@ def cmd_sensor_check(args) -> int:
     st["outputs"] = list(src.outputs)
     st["last"] = None if last is None else list(last.value)
     if args.json:
-        print(json.dumps(st, indent=1))
+        print(json_dumps(st, indent=1))
         return 0
     ms = lambda v: "-" if v is None else f"{v * 1e3:.2f} ms"  # noqa: E731
     print(f"{st['sensor']}: {st['samples']} samples in {args.duration:g} s ({st['frames']} frames; "

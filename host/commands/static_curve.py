@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 from host.errors import SoftLoopError
+from host.jsonout import dumps as json_dumps
 from host.learn.errors import DataError
 
 __all__ = ["cmd_static_curve", "read_static_curve"]
@@ -34,7 +35,7 @@ def cmd_static_curve(args) -> int:
     with_static_curve(ws, sweep)  # refuses a sweep that is not single-valued in z or misses the range
     sweep["dataset"] = str(args.dataset)
     sweep["seed"] = int(args.seed)
-    atomic_write_text(args.out, json.dumps(sweep, indent=1))
+    atomic_write_text(args.out, json_dumps(sweep, indent=1))
     print(f"wrote {args.out}: {len(sweep['u'])} settled points (train deepc --static-curve {args.out})")
     return 0
 

@@ -4,11 +4,11 @@ artifact, :func:`host.codegen.rom_artifact.train_rom`)."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from host.jsonout import dumps as json_dumps
 from host.codegen.header import INFTY
 from host.codegen.rom_artifact import ROM_DEFAULTS, train_rom
 from host.learn.errors import ModelError
@@ -97,7 +97,7 @@ def cmd_train_rom(args) -> int:
             "observer_spectral_radius": meta["observer_spectral_radius"],
             "model_spectral_radius": meta["model_spectral_radius"]}
     if getattr(args, "json", False):
-        print(json.dumps(info))
+        print(json_dumps(info))
     else:
         print(f"wrote {path}: ROM-MPC on {meta['method']} (n {meta['nx']}, {meta['nu_phys']} inputs, "
               f"{meta['nu']} independent, outputs {meta['output_names']}), N {meta['horizon']}; QP {meta['qp_n']} "

@@ -31,7 +31,6 @@ overlap costs more so the search has a direction.
 from __future__ import annotations
 
 import inspect
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -42,6 +41,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult, dual_annealing
 
 from host.fileio import atomic_write_text, save_figure
+from host.jsonout import dumps
 from host.control.visuo_targets import (ControlError, Target, check_mask, otsu_mask, otsu_masks)
 
 __all__ = ["ControlError", "VisuoModel", "PiecewiseLinearInputs", "VisuoObjective", "VisuoControlResult",
@@ -631,14 +631,20 @@ def compare_run(target: Target, predicted_frames, real_frames, dt: float, obstac
 
 
 def plot_target_prediction_result(path, target_mask, predicted_frame, real_frame=None, cost_curves=None,
-                                  dt: float | None = None, obstacles=(), title: str | None = None) -> Path:
+                                  dt: float | None = None, obstacles=(), title: str | None = None, *,
+                                  robot=None, controller: str = "visuo control", model_hash=None,
+                                  when=None) -> Path:
     """PNG: target (cyan) over the predicted frame's and the real frame's robot (red), obstacles
-    grey; and the cost curves (a dict name -> per-frame values, or one array) against time (s
-    when dt is given, else frames). Written atomically (temp file + os.replace)."""
+    grey; and the cost curves (a dict name -> per-frame values, or one array: the error to the
+    target) against time (s when dt is given, else frames), mean and max in the legend. Stamped
+    (:func:`host.plots.stamp`) with ``robot``, ``controller``, ``model_hash``. Written atomically
+    (temp file + os.replace)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from host.plots import error_panel, stamp
 
     tm = np.asarray(target_mask, bool)
     n = tm.shape[0]
@@ -669,14 +675,14 @@ def plot_target_prediction_result(path, target_mask, predicted_frame, real_frame
         for name, c in curves.items():
             c = np.asarray(c, dtype=float)
             x = np.arange(c.size) * dt if dt else np.arange(c.size)
-            ax.plot(x, c, lw=1.2, label=name)
+            error_panel(ax, x, c, name, unit="", lw=1.2)
         ax.set_xlabel("time from horizon start (s)" if dt else "frame")
         ax.set_ylabel("thresholded MSE to next target")
         ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     return save_figure(fig, path, dpi=100)
 
 
@@ -717,12 +723,8 @@ def markdown_table(rows) -> str:
 
 
 def rows_json(rows) -> str:
-    """The experiments as JSON (a list of rows; extra keys kept)."""
-    def conv(v):
-        if isinstance(v, (np.floating, np.integer)):
-            return v.item()
-        return v
-    return json.dumps([{k: conv(v) for k, v in r.items()} for r in _check_rows(rows)], indent=1)
+    """The experiments as JSON (a list of rows; extra keys kept; strict: NaN as null)."""
+    return dumps(list(_check_rows(rows)), indent=1)
 
 
 def write_rows_json(path, rows) -> Path:

@@ -54,10 +54,9 @@ controller's (the paper: 4.29 against 10.75 mm), reported as met or not.
 from __future__ import annotations
 
 import dataclasses
-import json
+import logging
 import math
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -66,8 +65,12 @@ import numpy as np
 from host.errors import SoftLoopError
 from host.learn.errors import ModelError
 from host.fileio import atomic_write_text, save_figure
+from host.jsonout import dumps
 
-__all__ = ["run_deepc_table", "run_deepc_table_seeds", "seeds_summary", "FULL", "QUICK", "GOAL_RATIO"]
+__all__ = ["run_deepc_table", "run_deepc_table_seeds", "check_seeds", "seeds_summary", "write_seeds_summary", "FULL",
+           "QUICK", "GOAL_RATIO"]
+
+_log = logging.getLogger(__name__)  # progress lines (softloop: info: ...; -q hides them)
 
 GOAL_RATIO = 0.5
 #: the "after the start" column: mean error from this many seconds into the reference
@@ -195,7 +198,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
 
     def say(msg):
         if progress:
-            print(f"[deepc-table {time.perf_counter() - wall0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+            _log.info(f"[deepc-table {time.perf_counter() - wall0:6.0f} s] {msg}")
 
     # ---------------------------------------------------------------- data
     if dataset is not None:
@@ -227,7 +230,7 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     # its own noise stream (seed + 11), apart from the babbling's (seed) and the identification's (seed + 7)
     sweep = static_sweep("planar_arm", u_range=(ws["u_min"][0], ws["u_max"][0]), levels=p["sweep_levels"],
                          settle_s=p["sweep_settle_s"], average_s=p["sweep_average_s"], link=link, seed=seed + 11)
-    atomic_write_text(out / "static_sweep.json", json.dumps(sweep, indent=1))
+    atomic_write_text(out / "static_sweep.json", dumps(sweep, indent=1))
     ws = with_static_curve(ws, sweep)
     ref = SineReference(ws, period_s=p["period_s"])
     rows = []
@@ -334,10 +337,10 @@ def run_deepc_table(out_dir, quick: bool = False, seed: int = 0, link: str = "se
     paths = {"md": str(out / "deepc_table.md"), "json": str(out / "deepc_table.json"),
              "compute_time": str(out / "compute_time.png"), "tracking": str(out / "tracking.png")}
     res["paths"] = paths
-    _plot_time(rows, Path(paths["compute_time"]))
-    _plot_tracking(rows, out, ref, t_ref0, Path(paths["tracking"]))
+    _plot_time(rows, Path(paths["compute_time"]), **_stamp_args(rows, quick, seed))
+    _plot_tracking(rows, out, ref, t_ref0, Path(paths["tracking"]), **_stamp_args(rows, quick, seed))
     atomic_write_text(paths["md"], markdown(res))
-    atomic_write_text(paths["json"], json.dumps(res, indent=1, default=_json_default))
+    atomic_write_text(paths["json"], dumps(res, indent=1))
     say(f"done: {paths['md']}")
     return res
 
@@ -354,20 +357,34 @@ def run_deepc_table_seeds(out_dir, seeds, quick: bool = False, link: str = "seri
     """The comparison once per seed (``out_dir/seed_N``: new babbling, identification record,
     sweep and run noise each time), then ``deepc_table_seeds.md`` / ``.json``: each seed's main
     rows and goal, and how often the goal is met."""
-    seeds = [int(v) for v in seeds]
-    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-        raise SoftLoopError(f"--seeds needs at least two different seeds, got {seeds}")
+    seeds = check_seeds(seeds)
     out = Path(out_dir)
     runs = []
     for i, sd in enumerate(seeds):
         if progress:
-            print(f"[deepc-table] seed {sd} ({i + 1}/{len(seeds)})", file=sys.stderr, flush=True)
+            _log.info(f"[deepc-table] seed {sd} ({i + 1}/{len(seeds)})")
         res = run_deepc_table(out / f"seed_{sd}", quick=quick, seed=sd, link=link, progress=progress)
         runs.append((sd, res))
+    return write_seeds_summary(out, runs)
+
+
+def check_seeds(seeds) -> list[int]:
+    """``--seeds`` as integers: at least two, all different (else a SoftLoopError)."""
+    seeds = [int(v) for v in seeds]
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+        raise SoftLoopError(f"--seeds needs at least two different seeds, got {seeds}")
+    return seeds
+
+
+def write_seeds_summary(out_dir, runs) -> dict:
+    """:func:`seeds_summary` of ``runs`` ([(seed, result), ...]) written as ``deepc_table_seeds.md``
+    / ``.json`` into ``out_dir``; returns it with its ``paths``. (``softloop experiment deepc-table
+    --seeds`` runs the seeds as points of a sweep, :mod:`host.sweep`, then writes them here.)"""
+    out = Path(out_dir)
     summ = seeds_summary(runs)
     summ["paths"] = {"md": str(out / "deepc_table_seeds.md"), "json": str(out / "deepc_table_seeds.json")}
     atomic_write_text(summ["paths"]["md"], summ["markdown"])
-    atomic_write_text(summ["paths"]["json"], json.dumps(summ, indent=1, default=_json_default))
+    atomic_write_text(summ["paths"]["json"], dumps(summ, indent=1))
     return summ
 
 
@@ -429,12 +446,6 @@ def seeds_summary(runs) -> dict:
             "offset_free_met": of_met, "offset_free_all_met": bool(of_ratios) and of_met == len(per),
             "offset_free_ratio_median": statistics.median(of_ratios) if of_ratios else None, "offset_free_text": of_text,
             "markdown": "\n".join(lines) + "\n"}
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return None
 
 
 def _write_log(log: dict, path: Path) -> None:
@@ -543,11 +554,24 @@ def markdown(res: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def _plot_time(rows: list[dict], path: Path) -> None:
+def _stamp_args(rows: list[dict], quick: bool = False, seed: int = 0) -> dict:
+    """What the table's PNGs are stamped with (:func:`host.plots.stamp`): the planar arm, the
+    experiment (quick or full, its seed) and the hash of its first DeePC model (the full matrix)."""
+    first = next((r for r in rows if r.get("model_hash")), None)
+    what = f"deepc-table{' --quick' if quick else ''} seed {seed}"
+    if first is not None:
+        what += f" (model: {first['controller']} {first['variant']})"
+    return {"robot": "planar_arm", "controller": what, "model_hash": first["model_hash"] if first else None}
+
+
+def _plot_time(rows: list[dict], path: Path, *, robot="planar_arm", controller="deepc-table", model_hash=None,
+               when=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from host.plots import stamp
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for fam, mk in (("full", "o"), ("truncated", "s"), ("svd", "^")):
@@ -584,6 +608,7 @@ def _plot_time(rows: list[dict], path: Path) -> None:
     ax[1].set_title("tracking error (paper Table I)")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     save_figure(fig, path)
     plt.close(fig)
 
@@ -621,30 +646,65 @@ def _mean_error_after(log_path, ref, t0: float, skip_s: float):
     return 1e3 * float(np.mean(e))
 
 
-def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path) -> None:
+def _error_against_time(t, x, z, ref, t0: float):
+    """(times, Euclidean error in mm) of a run's tip against y_ref at every logged sample from the
+    reference's start ``t0`` (a firmware run's every tick, a host run's every 10 ms): the samples
+    its row's mean and max error score (the 10 ms instants alone would miss the ticks' ripple)."""
+    keep = t - t0 >= 0
+    xi, zi = ref.ws["x_index"], ref.ws["z_index"]
+    e = [1e3 * math.hypot(a - ref(v - t0)[xi], b - ref(v - t0)[zi]) for a, b, v in zip(x[keep], z[keep], t[keep])]
+    return t[keep], np.array(e)
+
+
+def _plot_tracking(rows: list[dict], out: Path, ref, t0: float, path: Path, *, robot="planar_arm",
+                   controller="deepc-table", model_hash=None, when=None) -> None:
+    """PNG: each controller's tip p_z against the sine reference (the paper's Figs. 5-6), and
+    below it each one's Euclidean tracking error against time (mean and max in the legend; the
+    baseline's too); stamped (:func:`host.plots.stamp`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(10, 4))
+    from host.plots import error_panel, stamp
+
+    fig, (ax, ae) = plt.subplots(2, 1, figsize=(10, 8.5), sharex=True)
     dee = [r for r in rows if r["family"] in ("full", "truncated", "svd", "offset_free") and r.get("log")]
     biggest = max((r["g_dim"] for r in dee if r["family"] == "full"), default=None)
+    runs = []  # (label, log, the reference's start for that run)
     for r in dee:  # the paper's Figs. 5-6: the full matrix, every truncation, every reduction
         if r["family"] != "full" or r["g_dim"] == biggest:
-            t, _, z = _read_log(r["log"])
-            ax.plot(t, -1e3 * z, lw=1, label=f"DeePC {r['variant']}".replace("DeePC offset-free", "offset-free DeePC"))
+            runs.append((f"DeePC {r['variant']}".replace("DeePC offset-free", "offset-free DeePC"), r["log"],
+                         r.get("t_ref0", t0)))
     for name, sub in (("KMPC", "kmpc"), ("model-based", "model_based"), ("model-based, bumpless", "model_based_bumpless")):
-        f = out / sub / "log.csv"
-        if f.is_file():
-            t, _, z = _read_log(f)
-            ax.plot(t, -1e3 * z, lw=1, label=name)
+        runs.append((name, out / sub / "log.csv", t0))
+    runs += [("open-loop baseline", r["log"], t0) for r in rows if r["family"] == "baseline" and r.get("log")]
+    i = 0
+    for name, f, tr in runs:
+        if not Path(f).is_file():
+            continue
+        t, x, z = _read_log(f)
+        colour = "0.45" if name == "open-loop baseline" else f"C{i}"
+        i += name != "open-loop baseline"
+        ax.plot(t, -1e3 * z, lw=1, label=name, color=colour, ls=":" if colour == "0.45" else "-")
+        te, ee = _error_against_time(t, x, z, ref, tr)
+        # the baseline thin and pale: its per-tick valve ripple would cover the others
+        error_panel(ae, te, ee, name, color=colour, **({"lw": 0.5, "alpha": 0.6} if colour == "0.45" else {}))
     tt = np.linspace(t0, t0 + ref.period_s, 400)
     ax.plot(tt, [-1e3 * ref(t - t0)[ref.ws["z_index"]] for t in tt], "k--", lw=1.5, label="reference")
-    ax.set_xlabel("t (s)")
     ax.set_ylabel("p_z = -z (mm)")
     ax.set_title("tip p_z against the sine reference (paper Figs. 5-6)")
     ax.legend(fontsize=7, ncol=2)
+    ae.set_title("Euclidean tracking error against time (every logged sample from the reference's start; "
+                 "log scale)", fontsize=9)
+    pos = np.concatenate([np.asarray(ln.get_ydata(), dtype=float) for ln in ae.get_lines()] or [np.empty(0)])
+    pos = pos[np.isfinite(pos) & (pos > 0)]
+    if pos.size:  # the errors span decades (the printed model-based law's start): a log axis keeps all readable
+        ae.set_yscale("log")
+        ae.set_ylim(max(1e-3, 0.5 * float(np.percentile(pos, 1))), 1.5 * float(pos.max()))
+    ae.legend(fontsize=7, ncol=2, loc="upper right")
+    ae.set_xlabel("t (s)")
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     save_figure(fig, path)
     plt.close(fig)

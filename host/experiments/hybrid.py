@@ -60,9 +60,8 @@ plane lies on one chamber; those points are clipped (counted per row) and keep a
 
 from __future__ import annotations
 
-import json
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Sequence
@@ -70,12 +69,15 @@ from typing import Sequence
 import numpy as np
 
 from host.fileio import atomic_write_bytes
+from host.jsonout import dumps
 from host.control.hybrid import HybridController, desired_q
 from host.experiments.hybrid_rig import SessionRig
 from host.learn.gp import N_CANDIDATES, TAU_MAX_NM, GPCorrection
 from host.learn.pcc import forward_kinematics, identify_actuation, stiffness_load_test
 
 __all__ = ["collect_training_data", "run_path", "run_hybrid_experiment", "PATHS_DEG"]
+
+_log = logging.getLogger(__name__)  # progress lines (softloop: info: ...; -q hides them)
 
 PATHS_DEG = (10.0, 12.0, 15.0)
 
@@ -150,14 +152,21 @@ def run_path(rig: SessionRig, ctrl: HybridController, theta_deg: float, n_points
 # ----------------------------------------------------------------------------- experiment
 
 
-def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str = "") -> None:
-    import io
-
+def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str = "", *,
+              robot: str = "eight_chamber_arm", controller: str = "hybrid (PCC + GPR) vs feedforward",
+              when=None) -> None:
+    """PNG: the bending angle reached on each circular path, feedforward against hybrid (box
+    plots, the target dashed), and below each path's tip error at each point along the circle
+    (mean and max in the legend); stamped (:func:`host.plots.stamp`, no model hash:
+    the GP is fitted in the run)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    from host.fileio import save_figure
+    from host.plots import error_panel, stamp
+
+    fig, (ax, ae) = plt.subplots(2, 1, figsize=(7, 7.6), height_ratios=[1.1, 1])
     data, pos, labels, colours = [], [], [], []
     for i, th in enumerate(theta_list):
         for j, c in enumerate(("feedforward", "hybrid")):
@@ -175,11 +184,18 @@ def _box_plot(path: Path, paths: dict, theta_list: Sequence[float], title: str =
     ax.set_title("Eight-chamber arm (simulated): feedforward vs hybrid (PCC + GPR)"
                  + (f"\n{title}" if title else ""), fontsize=10)
     ax.grid(axis="y", alpha=0.3)
+    for i, th in enumerate(theta_list):
+        for c in ("feedforward", "hybrid"):
+            e = paths[(th, c)]["tip_err_mm"]
+            error_panel(ae, list(range(1, len(e) + 1)), e, f"{th:g} deg {'FF' if c == 'feedforward' else 'hybrid'}",
+                        color="#d08050" if c == "feedforward" else "#5080d0", marker=".",
+                        alpha=1.0 if i == 0 else 0.6)
+    ae.set_ylabel("tip error (mm)")
+    ae.set_xlabel("point along the circular path (held, then averaged)")
+    ae.set_title("Euclidean tip error at each point of the path", fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    stamp(fig, robot=robot, controller=controller, model_hash=None, when=when)
+    save_figure(fig, path, dpi=110)
 
 
 def _identify(rig: SessionRig, mode: str, forces, levels, load_hold: float, id_hold: float, say) -> tuple:
@@ -216,7 +232,7 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
     t0 = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    say = (lambda s: print(s, file=sys.stderr, flush=True)) if progress else (lambda s: None)
+    say = _log.info if progress else (lambda s: None)
 
     if quick:
         forces = (0.3, 0.6, 0.9, 1.2)
@@ -316,7 +332,9 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
              "boxplot": str(out / "hybrid_boxplot.png")}
     _box_plot(Path(files["boxplot"]), {(th, c): results[(modes[0], th, c)] for th in paths_deg
                                        for c in ("feedforward", "hybrid")}, paths_deg,
-              title=f"identification: {modes[0]}")
+              title=f"identification: {modes[0]}",
+              controller=f"hybrid (PCC + GPR) vs feedforward, identification {modes[0]}, "
+                         f"experiment hybrid{' --quick' if quick else ''} seed {seed}")
     res = {
         "experiment": "hybrid", "seed": seed, "quick": quick, "rows": rows, "table": table,
         "goal": goal, "files": files, "filter": filt, "identification": per_mode,
@@ -338,6 +356,6 @@ def run_hybrid_experiment(out_dir, seed: int = 0, quick: bool = False, progress:
                   f"its Fig. 11: RMS error of the bending angle), tip ratio "
                   f"{goal['ratio_tip']:.2f} ({'met' if goal['met_tip'] else 'not met'}).")
     atomic_write_bytes(Path(files["table"]), ("\n".join(md) + "\n").encode())
-    atomic_write_bytes(Path(files["json"]), json.dumps(res, indent=1, default=float).encode())
+    atomic_write_bytes(Path(files["json"]), dumps(res, indent=1).encode())
     say(table)
     return res

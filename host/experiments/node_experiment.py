@@ -65,18 +65,21 @@ when the run ends, also when a task fails (a firmware fault raises ``SoftLoopErr
 
 from __future__ import annotations
 
-import json
+import logging
 import math
 import sys
 import time
 from pathlib import Path
 
 from host.fileio import atomic_write_text
+from host.jsonout import dumps
 
 from host.control.node_control import SCALE_XY, SCALE_Z
 
 __all__ = ["run_node_experiment", "LOST_RMSE_M", "LOST_MAX_M", "LOADS_G", "SEEN", "UNSEEN", "PERIOD_S",
            "FEEDBACK_SPLIT", "Z_OFFSET_M", "LOOPS", "FEEDBACKS"]
+
+_log = logging.getLogger(__name__)  # progress lines (softloop: info: ...; -q hides them)
 
 LOST_RMSE_M = 2e-3          # RMS tracking error above this: control lost
 LOST_MAX_M = 6e-3           # or a peak error above this
@@ -240,7 +243,15 @@ def _markdown(res: dict) -> str:
     cfg = res["config"]
     plan = cfg["feedback_per_table"]
     st = cfg.get("kinematic_settle_s")
-    loop_txt = ("firmware loop (HIL: fw_emu in lockstep with the simulator, the firmware's motor position "
+    motors = cfg.get("motors", "serial-socket")
+    if motors.startswith("epos4"):  # --drives: the rods on CiA 402 drives, no firmware
+        loop_txt = (f"CiA 402 drives ({motors}: EPOS4 profile position over CANopen, each drive's own position "
+                    f"loop moving its rod, no firmware; "
+                    + ("the controller running while the rods move)" if cfg["loop"] == "firmware" else
+                       "each step settled before the tip is measured)"))
+    else:
+        loop_txt = None
+    loop_txt = loop_txt or ("firmware loop (HIL: fw_emu in lockstep with the simulator, the firmware's motor position "
                 "PID driving the rods)" if cfg["loop"] == "firmware" else
                 "kinematic (quasi-static) loop through the firmware (fw_emu in lockstep with the simulator: "
                 "each step's rod set-points sent, the motor position PID moving the rods, the tip measured "
@@ -316,8 +327,10 @@ def _markdown(res: dict) -> str:
            f"run even where the model's reachability check refuses it.", "",
            traj_table(lambda r: r["table"] == "IV", lambda r: r["task"]), ""]
     md += ["## Goal check", "", res["goal"], ""]
+    trained_on = res.get("models_info", {}).get("node", {}).get("device")
     md += [f"Timings (s): {res['timings_s']}; camera frames: {cfg.get('camera_frames', 0)} "
-           f"({cfg.get('camera_missed_frames', 0)} missed the marker).", ""]
+           f"({cfg.get('camera_missed_frames', 0)} missed the marker)"
+           + (f"; models trained on {trained_on}" if trained_on else "") + ".", ""]
     return "\n".join(md)
 
 
@@ -363,10 +376,67 @@ def _feedback_plan(feedback: str) -> dict:
     return {t: feedback for t in FEEDBACK_SPLIT}
 
 
+def _scored_error(log: dict, home_meas_error):
+    """|error| (m) at each step of a run_task log, as run_task scores it: against the true tip
+    (the target less the measurement's rest offset) where the log has it, else the measured tip."""
+    import numpy as np
+
+    if log.get("x_true") is not None and home_meas_error is not None:
+        e = (log["x_d"] - np.asarray(home_meas_error, float)) - log["x_true"]
+    else:
+        e = log["x_d"] - log["x"]
+    return np.linalg.norm(e, axis=1)
+
+
+def _plot_trajectories(logs: dict, lead_s: float, path: Path, *, robot: str = "tendon_arm",
+                       controller: str = "experiment node", model_hash=None, when=None) -> Path:
+    """PNG of Table III's trajectories: per task, the tip path in x-y (the target dashed, each
+    model's true tip) and each model's tracking error against time over the scored period (after
+    ``lead_s``; mean and max in the legend: the table's ``max_error``). ``logs``: (task, model) ->
+    (run_task's log, its ``home_meas_error``). Stamped (:func:`host.plots.stamp`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from host.fileio import save_figure
+    from host.plots import error_panel, stamp
+
+    tasks = list(dict.fromkeys(t for t, _ in logs))
+    fig, axes = plt.subplots(max(1, len(tasks)), 2, figsize=(11, 3.4 * max(1, len(tasks))), squeeze=False,
+                             width_ratios=[1, 2.2], constrained_layout=True)
+    for i, task in enumerate(tasks):
+        ap, ae = axes[i]
+        drawn_target = False
+        for j, m in enumerate(MODELS):
+            if (task, m) not in logs or logs[(task, m)][0] is None:
+                continue
+            log, off = logs[(task, m)]
+            w = log["t"] >= lead_s
+            tip = log["x_true"] if log.get("x_true") is not None else log["x"]
+            if not drawn_target:
+                tgt = log["x_d"] - (np.asarray(off, float) if log.get("x_true") is not None and off is not None else 0.0)
+                ap.plot(1e3 * tgt[w, 0], 1e3 * tgt[w, 1], "k--", lw=1.4, label="target", zorder=3)
+                drawn_target = True
+            ap.plot(1e3 * tip[w, 0], 1e3 * tip[w, 1], lw=1, color=f"C{j}", label=m)
+            error_panel(ae, log["t"][w], 1e3 * _scored_error(log, off)[w], m, color=f"C{j}")
+        ap.set_aspect("equal", adjustable="datalim")
+        ap.set_xlabel("tip x (mm)")
+        ap.set_ylabel("tip y (mm)")
+        ap.set_title(f"{task}: tip path over the scored period", fontsize=9)
+        ap.legend(fontsize=7)
+        ae.set_xlabel(f"time (s; the period scored after the {lead_s:g} s lead)")
+        ae.set_title(f"{task}: |target - tip| against time", fontsize=9)
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
+    return save_figure(fig, path, dpi=100)
+
+
 def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: bool = True,
                         loop: str | None = None, feedback: str | None = None,
-                        period_s: float | None = None) -> dict:
-    """Run the experiments (see the module docstring); write ``node.md`` and ``node.json`` into
+                        period_s: float | None = None, device: str = "auto") -> dict:
+    """Run the experiments (see the module docstring); write ``node.md``, ``node.json`` and
+    ``trajectories.png`` (Table III's paths and tracking errors, :func:`_plot_trajectories`) into
     ``out_dir``; return ``{"rows", "static_targets", "goal", "goal_check", "timings_s",
     "config", "models_info", "paths"}``.
 
@@ -374,14 +444,16 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     ``"kinematic"`` (:class:`KinematicLoop`; the default of ``quick``). ``feedback``:
     ``"split"`` (the default: ``FEEDBACK_SPLIT``, camera for Tables II and IV, mocap for III
     and III-b; quick: mocap everywhere), ``"camera"`` or ``"mocap"`` for every table.
-    ``period_s``: the trajectories' period (default ``PERIOD_S``; quick 6 s)."""
+    ``period_s``: the trajectories' period (default ``PERIOD_S``; quick 6 s). ``device``: where
+    torch trains the three models ("auto": a CUDA GPU where torch sees one, else the CPU; "cpu";
+    "cuda"); the device used is in ``models_info`` (``device``) and said in the progress."""
     import numpy as np
     import torch
 
     from host.control.node_control import STATIC_TARGETS, TASK_DEFAULTS, run_static_targets, run_task
     from host.errors import SoftLoopError
     from host.learn.node import MLPConfig, NodeConfig, pick_indices, train_fnn, train_narx, train_node, training_points
-    from host.loop.node_rig import FirmwareLoop, KinematicLoop, NodeRig, collect_demonstrations
+    from host.loop.node_rig import MOTOR_LINK, FirmwareLoop, KinematicLoop, NodeRig, collect_demonstrations
 
     loop_kind = loop if loop is not None else ("kinematic" if quick else "firmware")
     if loop_kind not in LOOPS:
@@ -394,6 +466,9 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
                                      and period_s > 0):
         raise SoftLoopError(f"period_s must be a positive number of seconds, got {period_s!r}")
     use_camera = "camera" in plan.values()
+    from host.learn.devices import resolve_device
+
+    resolve_device(device)  # a GPU asked for where there is none: refused before the demonstrations
 
     torch.set_num_threads(1)
     out_dir = Path(out_dir)
@@ -403,7 +478,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
 
     def say(msg):
         if progress:
-            print(f"[node-exp {time.perf_counter() - t_all:6.1f}s] {msg}", file=sys.stderr, flush=True)
+            _log.info(f"[node-exp {time.perf_counter() - t_all:6.1f}s] {msg}")
 
     if quick:
         n_demo, tip = 240, "mocap"
@@ -426,7 +501,10 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
 
     t0 = time.perf_counter()
     cam_idx = pick_indices(n_demo, 25, seed=seed + 1) if tip == "camera" else None
-    say(f"collecting {n_demo} demonstration samples through the firmware (fw_emu in lockstep)")
+    motors = MOTOR_LINK.get()
+    drives = motors.startswith("epos4")
+    say(f"collecting {n_demo} demonstration samples "
+        + ("on the CiA 402 drives (" + motors + ")" if drives else "through the firmware (fw_emu in lockstep)"))
     with NodeRig("tendon_arm", seed=seed, camera=(tip == "camera")) as rig:
         demo = collect_demonstrations(rig, n_demo, seed=seed, camera_idx=cam_idx)
     timings["demonstrations"] = time.perf_counter() - t0
@@ -435,10 +513,10 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
 
     t0 = time.perf_counter()
     pts = training_points(demo, 25, tip=tip, seed=seed + 1)
-    node, ninfo = train_node(pts, ncfg)
-    say(f"NODE trained ({ninfo['train_rmse_m'] * 1e3:.3f} mm train RMSE)")
-    fnn, finfo = train_fnn(demo, MLPConfig(**mcfg))
-    narx, rinfo = train_narx(demo, MLPConfig(x_noise_m=3e-4, **mcfg))
+    node, ninfo = train_node(pts, ncfg, device=device)
+    say(f"NODE trained on {ninfo['device']} ({ninfo['train_rmse_m'] * 1e3:.3f} mm train RMSE)")
+    fnn, finfo = train_fnn(demo, MLPConfig(**mcfg), device=device)
+    narx, rinfo = train_narx(demo, MLPConfig(x_noise_m=3e-4, **mcfg), device=device)
     timings["training"] = time.perf_counter() - t0
     models = {"node": node, "fnn": fnn, "narx": narx}
     if loop_kind == "firmware":
@@ -457,6 +535,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
 
     rows: list[dict] = []
     static_rows: list[dict] = []
+    traj_logs: dict = {}  # (task, model) -> (run_task's log, home_meas_error): Table III's plot
     frames0 = 0
     try:
         ctl_loop.set_feedback(plan["II"])
@@ -473,7 +552,8 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
         eight_rows = {}
         for task in tasks:
             for m in MODELS:
-                r = run_task(models[m], task, ctl_loop, **tkw(task))
+                r = run_task(models[m], task, ctl_loop, keep_log=True, **tkw(task))
+                traj_logs[(task, m)] = (r.pop("log", None), r.get("home_meas_error"))
                 rows.append(_traj_row("III", task, m, r))
                 if task == "eight":
                     eight_rows[m] = r
@@ -529,7 +609,7 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
     goal, gcheck = _goal(rows)
     config = {"quick": quick, "seed": seed, "n_demo": n_demo, "node_points": 25, "node_tip": tip,
               "node_iterations": ncfg.iterations, "mlp_iterations": mcfg["iterations"], "rate_hz": RATE_HZ,
-              "demo_lag_rms_mm": lag_mm, "loop": loop_kind, "feedback": fb, "feedback_per_table": plan,
+              "demo_lag_rms_mm": lag_mm, "loop": loop_kind, "motors": motors, "feedback": fb, "feedback_per_table": plan,
               "static_duration_s": static_s, "static_offsets_m": [list(o) for o in static_offsets],
               "trajectory_period_s": period, "lead_s": lead, "loads_g": list(loads),
               "task_sizes_m": {t: {k: v for k, v in TASK_DEFAULTS[t].items() if k != "period_s"} for t in tasks},
@@ -544,8 +624,11 @@ def run_node_experiment(out_dir, seed: int = 0, quick: bool = False, progress: b
            "config": config, "models_info": info}
     md_path, json_path = out_dir / "node.md", out_dir / "node.json"
     atomic_write_text(md_path, _markdown(res))
-    atomic_write_text(json_path, json.dumps(res, indent=1, allow_nan=False) + "\n")
-    res["paths"] = {"md": str(md_path), "json": str(json_path)}
+    atomic_write_text(json_path, dumps(res, indent=1) + "\n")
+    traj_path = _plot_trajectories(traj_logs, lead, out_dir / "trajectories.png", robot="tendon_arm",
+                                   controller=f"experiment node{' --quick' if quick else ''} seed {seed}, "
+                                              f"{loop_kind} loop, Table III {plan['III']} feedback")
+    res["paths"] = {"md": str(md_path), "json": str(json_path), "trajectories": str(traj_path)}
     say(f"wrote {md_path} and {json_path}")
     return res
 

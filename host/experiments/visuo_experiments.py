@@ -12,16 +12,18 @@ simulator's), time to optimise; PNGs of target, prediction and result.
 
 from __future__ import annotations
 
-import json
-import sys
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from host.errors import SoftLoopError
+from host.jsonout import dumps
 
 __all__ = ["ExperimentOptions", "run_visuo_experiment", "EXPERIMENTS"]
+
+_log = logging.getLogger(__name__)  # progress lines (softloop: info: ...; -q hides them)
 
 EXPERIMENTS = ("visuo-static", "visuo-dynamic", "visuo-obstacle", "visuo-analysis")
 
@@ -44,7 +46,7 @@ class ExperimentOptions:
 
 def _say(opts, msg):
     if opts.progress:
-        print(msg, file=sys.stderr, flush=True)
+        _log.info(msg)
 
 
 def _held_out(model, dataset_path):
@@ -119,7 +121,9 @@ def _close_loop(opts, model, res, target, obstacles, name, out: Path):
     mask = target.masks_at([key], len(res.frames), model.dt)[0]
     plot_target_prediction_result(out / f"{name}.png", mask, res.frames[key],
                                   None if real is None else real[key], cost_curves=curves, dt=model.dt,
-                                  obstacles=obstacles, title=f"{name}: target, prediction, result")
+                                  obstacles=obstacles, title=f"{name}: target, prediction, result",
+                                  robot=opts.robot, controller=f"visuo control {name}, model {Path(opts.model).name}, "
+                                  f"seed {opts.seed}")
     achieved = None if cmp is None else float(cmp["real_cost"] - sum(cmp["real_penalty"]))
     note = res.message
     if not res.usable:
@@ -247,7 +251,7 @@ def run_visuo_experiment(name: str, opts: ExperimentOptions) -> dict:
     table = markdown_table(rows)
     (out / "table.md").write_text(table + "\n")
     write_rows_json(out / "table.json", rows)
-    (out / "details.json").write_text(json.dumps(details, indent=1, default=_jsonable))
+    (out / "details.json").write_text(dumps(details, indent=1))
     return {"experiment": name, "rows": rows, "table": table, "details": details,
             "files": {"table": str(out / "table.md"), "json": str(out / "table.json"),
                       "pngs": sorted(str(p) for p in out.glob("[0-9]*_*.png"))}}
@@ -279,7 +283,8 @@ def _analysis(opts, model, out: Path) -> dict:
         real = va.decay_from_images(seqs, dt)
         rows.append(row("decay: simulator, input removed",
                         f"decay rate {real.rate:.2f} 1/s, 99 % MSE drop at {real.t99:.2f} s"))
-    va.plot_decay(dm, out / "decay.png", real=real)
+    va.plot_decay(dm, out / "decay.png", real=real, robot=opts.robot,
+                  controller=f"visuo-analysis: decay, model {Path(opts.model).name}, seed {opts.seed}")
     _say(opts, "visuo-analysis: limit cycle, noisy oscillatory inputs for 5 s then clean ...")
     period, noise_until, dur = 3.0, 5.0, 12.0
     u_clean = va.oscillatory_inputs(dur, dt, period, lo, hi)
@@ -296,7 +301,8 @@ def _analysis(opts, model, out: Path) -> dict:
     if rn is not None:
         note += (f"; simulator: max MSE deviation {lc.real_max_deviation:.4f}, steady after "
                  f"{getattr(lc, 'real_t_steady', float('nan')):.2f} s")
-    va.plot_limit_cycle(lc, out / "limit_cycle.png", noise_until_s=noise_until)
+    va.plot_limit_cycle(lc, out / "limit_cycle.png", noise_until_s=noise_until, robot=opts.robot,
+                        controller=f"visuo-analysis: limit cycle, model {Path(opts.model).name}, seed {opts.seed}")
     rows.append(row(f"limit cycle: {period:g} s period, noise 15 % of the range for {noise_until:g} s", note))
     table = markdown_table(rows)
     (out / "table.md").write_text(table + "\n")
@@ -314,9 +320,3 @@ def _slug(s: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in s.lower()).strip("_")[:40]
 
 
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return str(o)

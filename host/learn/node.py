@@ -19,7 +19,12 @@ Two NODE vector fields (``NodeConfig.field``):
   nine outputs (the 3 x 3 matrix) instead of three.
 
 ``xi = (x - x_0) / x_scale`` and ``nu = u / u_scale`` (per-axis scales from the training
-points). Everything runs in float64 on the CPU.
+points). Everything runs in float64. The trainers take ``device`` ("auto", the default: a CUDA GPU
+where torch sees one, else the CPU; "cpu"; "cuda", refused where torch sees none) and report
+it (``info["device"]``: "cpu" or the GPU's name, also saved in the model file as
+``trained_on``); the trained model is moved back to the CPU, where it predicts and controls.
+On the CPU the same seed gives the same weights; the random batches and noise are drawn on the
+CPU whatever the device, so a GPU sees the same batches.
 
 Data (:class:`Demonstrations`) are recorded elsewhere: on the simulated tendon arm through the
 firmware by :func:`host.loop.node_rig.collect_demonstrations` (slow random input trajectories
@@ -51,6 +56,7 @@ import torch
 from torch import nn
 
 from host.fileio import atomic_file
+from host.learn.devices import device_name, resolve_device, synchronize
 from host.learn.errors import DataError, ModelError
 
 __all__ = [
@@ -195,6 +201,7 @@ class _Scaled:
              "x_scale": [float(v) for v in self.x_scale],
              "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()}}
         p.update(self._payload_extra())
+        p["trained_on"] = getattr(self, "trained_on", None)  # "cpu" or the GPU's name
         box = getattr(self, "train_box", None)
         if box is not None:
             p["train_box"] = [[float(v) for v in box[0]], [float(v) for v in box[1]]]
@@ -253,8 +260,8 @@ class NodeModel(_Scaled):
         import torchdiffeq
 
         self.func.nu = nu
-        xi0 = torch.zeros(nu.shape[0], 3, dtype=DTYPE)
-        t = torch.tensor([0.0, 1.0], dtype=DTYPE)
+        xi0 = torch.zeros(nu.shape[0], 3, dtype=DTYPE, device=nu.device)
+        t = torch.tensor([0.0, 1.0], dtype=DTYPE, device=nu.device)
         solve = torchdiffeq.odeint_adjoint if self.cfg.adjoint else torchdiffeq.odeint
         kw = dict(method="fixed_adams", rtol=self.cfg.rtol, atol=self.cfg.atol,
                   options={"step_size": self.cfg.step_size})
@@ -378,10 +385,13 @@ def _scales(u, x, x0):
     return u_scale, x_scale
 
 
-def train_node(pts: TrainingPoints, cfg: NodeConfig | None = None, n_required: int = N_POINTS):
+def train_node(pts: TrainingPoints, cfg: NodeConfig | None = None, n_required: int = N_POINTS,
+               device: str = "auto"):
     """Train the NODE on exactly ``n_required`` points (the paper: 25) with the boundary loss
-    ``mean || xi_hat(1) - xi_k ||`` (eq. 7). Returns (model, info: time_s, final_loss_m)."""
+    ``mean || xi_hat(1) - xi_k ||`` (eq. 7) on ``device`` (see the module docstring). Returns
+    (model, info: time_s, train_rmse_m, n_points, iterations, device)."""
     cfg = cfg or NodeConfig()
+    dev = resolve_device(device)
     u = np.asarray(pts.u, float)
     x = np.asarray(pts.x, float)
     if u.ndim != 2 or u.shape[1] != 3 or x.shape != u.shape:
@@ -393,47 +403,59 @@ def train_node(pts: TrainingPoints, cfg: NodeConfig | None = None, n_required: i
     u, x = u[:n_required], x[:n_required]
     u_scale, x_scale = _scales(u, x, pts.x0)
     model = NodeModel(pts.x0, u_scale, x_scale, cfg)
-    nu = torch.as_tensor(u / u_scale, dtype=DTYPE)
-    xi = torch.as_tensor((x - pts.x0) / x_scale, dtype=DTYPE)
+    model.func.to(dev)
+    nu = torch.as_tensor(u / u_scale, dtype=DTYPE, device=dev)
+    xi = torch.as_tensor((x - pts.x0) / x_scale, dtype=DTYPE, device=dev)
     opt = torch.optim.Adam(model.func.parameters(), lr=cfg.lr)
-    g = torch.Generator().manual_seed(cfg.seed)
+    g = torch.Generator().manual_seed(cfg.seed)  # on the CPU whatever the device: the same batches
     t0 = time.perf_counter()
     n = len(u)
     for _ in range(cfg.iterations):
         if cfg.batch_size >= n:
             bu, bx = nu, xi
         else:
-            j = torch.randint(0, n, (cfg.batch_size,), generator=g)
+            j = torch.randint(0, n, (cfg.batch_size,), generator=g).to(dev)
             bu, bx = nu[j], xi[j]
         loss = torch.linalg.vector_norm(model._solve(bu) - bx, dim=1).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
+    synchronize(dev)
     dt = time.perf_counter() - t0
+    model.func.to("cpu")
+    model.func.nu = None
+    model.trained_on = device_name(dev)
     model.train_box = (x.min(axis=0), x.max(axis=0))
     err = np.linalg.norm(model.predict(u) - x, axis=1)
     return model, {"time_s": dt, "train_rmse_m": float(np.sqrt(np.mean(err ** 2))), "n_points": n_required,
-                   "iterations": cfg.iterations}
+                   "iterations": cfg.iterations, "device": model.trained_on}
 
 
-def _train_mlp(model, F, Y, cfg: MLPConfig, noise=None):
-    Ft = torch.as_tensor(F, dtype=DTYPE)
-    nz = None if noise is None else torch.as_tensor(noise, dtype=DTYPE)
-    Yt = torch.as_tensor(Y, dtype=DTYPE)
+def _train_mlp(model, F, Y, cfg: MLPConfig, noise=None, device: str = "auto"):
+    """MSE training of ``model.net`` on ``device``; back on the CPU after. Returns the seconds."""
+    dev = resolve_device(device)
+    model.net.to(dev)
+    Ft = torch.as_tensor(F, dtype=DTYPE, device=dev)
+    nz = None if noise is None else torch.as_tensor(noise, dtype=DTYPE, device=dev)
+    Yt = torch.as_tensor(Y, dtype=DTYPE, device=dev)
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    g = torch.Generator().manual_seed(cfg.seed)
+    g = torch.Generator().manual_seed(cfg.seed)  # on the CPU whatever the device: the same batches
     t0 = time.perf_counter()
     n = len(F)
     for _ in range(cfg.iterations):
-        j = torch.randint(0, n, (min(cfg.batch_size, n),), generator=g)
+        j = torch.randint(0, n, (min(cfg.batch_size, n),), generator=g).to(dev)
         Fj = Ft[j]
         if nz is not None:
-            Fj = Fj + torch.randn(Fj.shape, generator=g, dtype=DTYPE) * nz
+            Fj = Fj + torch.randn(Fj.shape, generator=g, dtype=DTYPE).to(dev) * nz
         loss = ((model.net(Fj) - Yt[j]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-    return time.perf_counter() - t0
+    synchronize(dev)
+    secs = time.perf_counter() - t0
+    model.net.to("cpu")
+    model.trained_on = device_name(dev)
+    return secs
 
 
 def _check_demo(demo: Demonstrations, tip: str, n_min: int):
@@ -445,25 +467,27 @@ def _check_demo(demo: Demonstrations, tip: str, n_min: int):
     return X
 
 
-def train_fnn(demo: Demonstrations, cfg: MLPConfig | None = None, tip: str = "mocap"):
-    """FNN ``u -> x`` by MSE on the whole demonstration set."""
+def train_fnn(demo: Demonstrations, cfg: MLPConfig | None = None, tip: str = "mocap", device: str = "auto"):
+    """FNN ``u -> x`` by MSE on the whole demonstration set, on ``device`` (see the module docstring)."""
     cfg = cfg or MLPConfig()
+    resolve_device(device)  # refused before the data are checked
     X = _check_demo(demo, tip, 50)
     x0 = demo.x0(tip)
     u_scale, x_scale = _scales(demo.u, X, x0)
     m = FNNModel(x0, u_scale, x_scale, cfg)
-    t = _train_mlp(m, demo.u / u_scale, (X - x0) / x_scale, cfg)
+    t = _train_mlp(m, demo.u / u_scale, (X - x0) / x_scale, cfg, device=device)
     m.train_box = (X.min(axis=0), X.max(axis=0))
-    return m, {"time_s": t, "n_points": len(demo)}
+    return m, {"time_s": t, "n_points": len(demo), "device": m.trained_on}
 
 
-def train_narx(demo: Demonstrations, cfg: MLPConfig | None = None, tip: str = "mocap"):
+def train_narx(demo: Demonstrations, cfg: MLPConfig | None = None, tip: str = "mocap", device: str = "auto"):
     """NARX ``(x_t, u_t) -> x_{t+1}`` by MSE on the consecutive pairs of the whole set. The
     default config injects 0.3 mm of noise on the ``x_t`` inputs (the camera's level): from
     noise-free slow demonstrations ``x_t`` and ``u_t`` are nearly collinear and the plain fit's
     input Jacobian is wrong enough that the control loop does not converge (measured: 5 mm SSE
-    vs 0 with the noise)."""
+    vs 0 with the noise). ``device``: see the module docstring."""
     cfg = cfg or MLPConfig(x_noise_m=3e-4)
+    resolve_device(device)  # refused before the data are checked
     X = _check_demo(demo, tip, 50)
     x0 = demo.x0(tip)
     u_scale, x_scale = _scales(demo.u, X, x0)
@@ -472,9 +496,9 @@ def train_narx(demo: Demonstrations, cfg: MLPConfig | None = None, tip: str = "m
     noise = None
     if cfg.x_noise_m > 0:
         noise = np.concatenate([cfg.x_noise_m / x_scale, np.zeros(3)])
-    t = _train_mlp(m, F, (X[1:] - x0) / x_scale, cfg, noise)
+    t = _train_mlp(m, F, (X[1:] - x0) / x_scale, cfg, noise, device=device)
     m.train_box = (X.min(axis=0), X.max(axis=0))
-    return m, {"time_s": t, "n_points": len(demo) - 1}
+    return m, {"time_s": t, "n_points": len(demo) - 1, "device": m.trained_on}
 
 
 # ============================================================================ persistence
@@ -504,4 +528,5 @@ def load_model(path):
         raise ModelError(f"{path}: weights do not fit the stored config ({e})") from None
     if "train_box" in p:
         m.train_box = (np.array(p["train_box"][0]), np.array(p["train_box"][1]))
+    m.trained_on = p.get("trained_on")  # "cpu" or the GPU's name; None in older files
     return m

@@ -40,40 +40,73 @@ def _score(method: str, ds: Dataset, horizon: int, stride: int, **opts):
         return None, str(e)
 
 
+def horizon_steps(ds: Dataset, horizon: int | None = None) -> int:
+    """The sweep's prediction horizon in steps: ``horizon``, default 1 s of ``ds``."""
+    return horizon or max(1, int(round(1.0 / ds.dt)))
+
+
+def rom_point(ds: Dataset, method: str, *, r: int | None = None, fraction: float | None = None,
+              fraction_rank: int = 6, horizon: int | None = None, stride: int = 5) -> dict:
+    """One fit of :func:`rom_sweep`: ``method`` at rank ``r`` on all of ``ds``, or at
+    ``fraction_rank`` on the first ``fraction`` of each training trial (exactly one of ``r`` and
+    ``fraction``). Returns {"rmse" (None: the estimator refused), "reason" (why, else None),
+    "train_samples", "horizon_steps", "horizon_s", "units"}."""
+    if (r is None) == (fraction is None):
+        raise SoftLoopError("a ROM-sweep point takes a rank r or a data fraction, one of the two")
+    h = horizon_steps(ds, horizon)
+    sub = ds if fraction is None else truncate(ds, fraction)
+    rmse, why = _score(method, sub, h, stride, **{RANK_OPTION[method]: r if fraction is None else fraction_rank})
+    return {"rmse": rmse, "reason": why, "train_samples": sum(len(tr) for tr in sub.train), "horizon_steps": h,
+            "horizon_s": h * ds.dt, "units": ds.units.get("y", "")}
+
+
+def sweep_points(ranks, fractions, methods=SWEEP_METHODS) -> list[tuple[str, float, str]]:
+    """The sweep's fits in :func:`rom_sweep`'s order: ("r", r, method) for every rank, then
+    ("fraction", f, method) for every fraction."""
+    return [("r", r, m) for r in ranks for m in methods] + [("fraction", f, m) for f in fractions for m in methods]
+
+
+def assemble_sweep(ranks, fractions, fraction_rank: int, methods, results: list[dict], horizon: int,
+                   horizon_s: float, units: str) -> dict:
+    """:func:`rom_sweep`'s result from the :func:`rom_point` results of :func:`sweep_points`
+    (same order)."""
+    pts = sweep_points(ranks, fractions, methods)
+    if len(results) != len(pts):
+        raise SoftLoopError(f"{len(results)} ROM-sweep results for {len(pts)} fits")
+    failures = []
+    rows: dict = {}
+    for (kind, v, m), res in zip(pts, results):
+        row = rows.setdefault((kind, v), {"r": v} if kind == "r" else {"fraction": v,
+                                                                       "train_samples": res["train_samples"]})
+        row[m] = res["rmse"]
+        if res["reason"]:
+            failures.append({"method": m, kind: v, "reason": res["reason"]})
+    by_rank = [rows[("r", r)] for r in ranks]
+    by_data = [rows[("fraction", f)] for f in fractions]
+    return {"horizon_steps": horizon, "horizon_s": horizon_s, "units": units,
+            "fraction_rank": fraction_rank, "methods": list(methods), "by_rank": by_rank, "by_data": by_data,
+            "failures": failures}
+
+
 def rom_sweep(ds: Dataset, ranks=(2, 4, 6, 8, 10, 12), fractions=(0.1, 0.25, 0.5, 1.0), fraction_rank: int = 6,
               horizon: int | None = None, stride: int = 5, methods=SWEEP_METHODS, progress=None) -> dict:
     """Validation RMSE at ``horizon`` steps (default 1 s) against r and against training data.
 
     Returns {"horizon_steps", "horizon_s", "units", "by_rank": [{"r", method: rmse|None, ...}],
     "by_data": [{"fraction", "train_samples", method: rmse|None, ...}], "failures": [...]} where
-    a None marks a fit the estimator refused (its reason is in "failures").
+    a None marks a fit the estimator refused (its reason is in "failures"). The fits one after
+    another here; ``softloop experiment rom-sweep`` runs each as a point of a sweep
+    (:func:`rom_point`, gathered by :func:`assemble_sweep`).
     """
-    horizon = horizon or max(1, int(round(1.0 / ds.dt)))
-    failures = []
-    by_rank = []
-    for r in ranks:
-        row = {"r": r}
-        for m in methods:
-            row[m], why = _score(m, ds, horizon, stride, **{RANK_OPTION[m]: r})
-            if why:
-                failures.append({"method": m, "r": r, "reason": why})
-            if progress:
-                progress()
-        by_rank.append(row)
-    by_data = []
-    for f in fractions:
-        sub = truncate(ds, f)
-        row = {"fraction": f, "train_samples": sum(len(tr) for tr in sub.train)}
-        for m in methods:
-            row[m], why = _score(m, sub, horizon, stride, **{RANK_OPTION[m]: fraction_rank})
-            if why:
-                failures.append({"method": m, "fraction": f, "reason": why})
-            if progress:
-                progress()
-        by_data.append(row)
-    return {"horizon_steps": horizon, "horizon_s": horizon * ds.dt, "units": ds.units.get("y", ""),
-            "fraction_rank": fraction_rank, "methods": list(methods), "by_rank": by_rank, "by_data": by_data,
-            "failures": failures}
+    horizon = horizon_steps(ds, horizon)
+    results = []
+    for kind, v, m in sweep_points(ranks, fractions, methods):
+        results.append(rom_point(ds, m, **({"r": v} if kind == "r" else {"fraction": v}),
+                                 fraction_rank=fraction_rank, horizon=horizon, stride=stride))
+        if progress:
+            progress()
+    return assemble_sweep(ranks, fractions, fraction_rank, methods, results, horizon, horizon * ds.dt,
+                          ds.units.get("y", ""))
 
 
 def sweep_table(res: dict) -> str:
@@ -92,11 +125,17 @@ def sweep_table(res: dict) -> str:
     return "\n".join(lines)
 
 
-def plot_sweep(res: dict, path: Path, title: str) -> None:
+def plot_sweep(res: dict, path: Path, title: str, *, robot=None, controller=None, model_hash=None,
+               when=None) -> None:
+    """PNG: prediction RMSE against the ROM dimension and against the training data, one line a
+    method; stamped (:func:`host.plots.stamp`) with ``robot`` (default ``res["robot"]``) and
+    ``controller`` (default "rom-sweep" and the methods)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from host.plots import stamp
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -115,6 +154,8 @@ def plot_sweep(res: dict, path: Path, title: str) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     fig.suptitle(title)
+    stamp(fig, robot=robot if robot is not None else res.get("robot"),
+          controller=controller or f"rom-sweep: {', '.join(res['methods'])}", model_hash=model_hash, when=when)
     save_figure(fig, path, dpi=110)
 
 

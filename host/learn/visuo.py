@@ -38,7 +38,6 @@ oscillatory inputs) are in :mod:`host.learn.visuo_analysis`.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -48,8 +47,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from host.errors import SoftLoopError
 from host.fileio import atomic_file, atomic_write_text, save_figure
+from host.jsonout import dumps as json_dumps
+from host.learn.devices import DEVICES, DeviceError, device_name
+from host.learn.devices import resolve_device as _resolve_device
 from host.learn.errors import DataError, ModelError
 
 FORMAT = "softloop-visuo"
@@ -57,7 +58,7 @@ FORMAT_VERSION = 1
 CHECKPOINT_FORMAT = "softloop-visuo-checkpoint"
 
 
-class VisuoDeviceError(SoftLoopError):
+class VisuoDeviceError(DeviceError):
     """The asked-for torch device is not available here."""
 
 
@@ -87,7 +88,10 @@ class VisuoConfig:
     lr * lr_decay**e, whatever the total, so resuming is exact), kl_weight (0 = plain MSE),
     logstd_init (initial bias of the log-std head: the latent's sampling noise starts small),
     time_limit_s (0 = none; else stop after the epoch that passes it: not reproducible across
-    machines), seed, device ("cpu" or "cuda"), threads (torch CPU threads; 0 = torch's setting).
+    machines), seed, device ("auto": a CUDA GPU where torch sees one, else the CPU; "cpu";
+    "cuda"), threads (torch CPU threads; 0 = torch's setting). The same seed gives the same
+    weights on the CPU; on a GPU close but not bit for bit (its convolution gradients are summed
+    in no fixed order).
     """
 
     image_size: int = 128
@@ -108,7 +112,7 @@ class VisuoConfig:
     logstd_init: float = -3.0
     time_limit_s: float = 0.0
     seed: int = 0
-    device: str = "cpu"
+    device: str = "auto"
     threads: int = 0
 
     @classmethod
@@ -122,10 +126,11 @@ class VisuoConfig:
 
     @classmethod
     def tiny(cls) -> "VisuoConfig":
-        """For tests: 32x32 frames, ~17k weights, well under a second per epoch on small data."""
+        """For tests: 32x32 frames, ~17k weights, well under a second per epoch on small data; on
+        the CPU (reproducible bit for bit, and faster than a GPU at this size)."""
         return cls(image_size=32, dense=32, lstm=32, latent=8, grid=8, channels=8, decoder_channels=(8,),
                    epochs=4, batch_size=4, seq_len=20, stream_len=60, burn_in=5, lr=3e-3, lr_decay=1.0,
-                   seed=0)
+                   seed=0, device="cpu")
 
     def replace(self, **kw) -> "VisuoConfig":
         d = asdict(self)
@@ -182,22 +187,15 @@ class VisuoConfig:
             raise ModelError(f"stream_len ({self.stream_len}) must exceed burn_in ({self.burn_in})")
         if not (self.lr > 0):
             raise ModelError(f"VisuoConfig.lr must be positive (got {self.lr})")
-        if self.device not in ("cpu", "cuda"):
-            raise ModelError(f"VisuoConfig.device must be 'cpu' or 'cuda' (got {self.device!r})")
+        if self.device not in DEVICES:
+            raise ModelError(f"VisuoConfig.device must be one of {', '.join(DEVICES)} (got {self.device!r})")
         return self
 
 
 def resolve_device(name: str):
-    """A torch.device for ``name``; "cuda" only where torch sees a GPU."""
-    torch = _torch()
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise VisuoDeviceError("device 'cuda' was asked for but torch sees no CUDA GPU here "
-                                   f"(torch {torch.__version__}); use device='cpu'")
-        return torch.device("cuda")
-    if name != "cpu":
-        raise VisuoDeviceError(f"unknown device {name!r}: use 'cpu' or 'cuda'")
-    return torch.device("cpu")
+    """A torch.device for ``name``: "auto" (cuda where torch sees a GPU, else cpu), "cpu", or
+    "cuda" only where torch sees a GPU (:class:`VisuoDeviceError` otherwise)."""
+    return _resolve_device(name, VisuoDeviceError)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -379,6 +377,7 @@ class VisuoDynamicModel(nn.Module):
         return {"format": FORMAT, "version": FORMAT_VERSION, "config": self.cfg.to_dict(),
                 "u_min": [float(x) for x in lo], "u_max": [float(x) for x in hi],
                 "input_names": list(self.input_names), "dt": self.dt, "image_size": self.image_size,
+                "trained_on": getattr(self, "trained_on", None),
                 "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()}}
 
     def save(self, path) -> Path:
@@ -404,6 +403,7 @@ class VisuoDynamicModel(nn.Module):
             model.load_state_dict(p["state_dict"])
         except RuntimeError as e:
             raise ModelError(f"{source}: weights do not fit the stored config ({e})") from None
+        model.trained_on = p.get("trained_on")  # "cpu" or the GPU's name; None in older files
         model.eval()
         return model.to(resolve_device(device))
 
@@ -447,25 +447,32 @@ def _atomic_torch_save(obj, path: Path) -> None:
 # data
 
 
-def prepare_images(images: np.ndarray, image_size: int, label: str = "images") -> np.ndarray:
-    """uint8 (N, H, W) grey frames -> uint8 (N, S, S), downsampled with cv2.INTER_AREA where
-    H = W is a multiple of S. Refuses RGB, non-square frames and sizes that are not multiples."""
-    im = np.asarray(images)
-    if im.ndim == 4 and im.shape[-1] in (3, 4):
-        raise DataError(f"{label}: frames have {im.shape[-1]} colour channels (shape {im.shape}); the visuo "
+def _check_frames(shape, dtype, image_size: int, label: str) -> None:
+    """Refuses frames of ``shape`` / ``dtype`` the model cannot learn at ``image_size``."""
+    shape = tuple(shape)
+    if len(shape) == 4 and shape[-1] in (3, 4):
+        raise DataError(f"{label}: frames have {shape[-1]} colour channels (shape {shape}); the visuo "
                         "model predicts grey frames: convert to (N, H, W) grey first (e.g. cv2.cvtColor "
                         "with COLOR_RGB2GRAY)")
-    if im.ndim != 3:
-        raise DataError(f"{label}: frames must be (N, H, W) grey, got shape {im.shape}")
-    if im.dtype != np.uint8:
-        raise DataError(f"{label}: frames must be uint8 grey levels, got {im.dtype}")
-    n, h, w = im.shape
+    if len(shape) != 3:
+        raise DataError(f"{label}: frames must be (N, H, W) grey, got shape {shape}")
+    if np.dtype(dtype) != np.uint8:
+        raise DataError(f"{label}: frames must be uint8 grey levels, got {dtype}")
+    _, h, w = shape
     if h != w:
         raise DataError(f"{label}: frames are {h}x{w}, not square; crop them to a square first")
     if h % image_size:
         raise DataError(f"{label}: frames are {h}x{w}, which cannot be downsampled to the model's "
                         f"{image_size}x{image_size} (the side must be a multiple of {image_size}); use "
                         "128x128 or 64x64 frames or set VisuoConfig.image_size")
+
+
+def prepare_images(images: np.ndarray, image_size: int, label: str = "images") -> np.ndarray:
+    """uint8 (N, H, W) grey frames -> uint8 (N, S, S), downsampled with cv2.INTER_AREA where
+    H = W is a multiple of S. Refuses RGB, non-square frames and sizes that are not multiples."""
+    im = np.asarray(images)
+    _check_frames(im.shape, im.dtype, image_size, label)
+    n, h, w = im.shape
     if h == image_size:
         return im
     import cv2
@@ -476,8 +483,56 @@ def prepare_images(images: np.ndarray, image_size: int, label: str = "images") -
     return out
 
 
+class LazyPreparedFrames:
+    """A trial's frames read from a lazy source (a dataset's :class:`~host.learn.datasets.LazyFrames`,
+    HDF5) and brought to the model's size (:func:`prepare_images`) only when sliced: training reads
+    one batch of streams at a time, so the dataset never sits whole in memory. ``frames[a:b]`` and
+    ``frames[k]`` give uint8 ndarrays at ``image_size``; shapes are checked when it is made."""
+
+    def __init__(self, frames, image_size: int, label: str = "images"):
+        _check_frames(frames.shape, frames.dtype, image_size, label)
+        self._src = frames
+        self._size = int(image_size)
+        self._label = label
+        self.shape = (len(frames), self._size, self._size)
+        self.dtype = np.dtype(np.uint8)
+        self.ndim = 3
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key) -> np.ndarray:
+        if isinstance(key, (int, np.integer)):
+            k = int(key) + (len(self) if key < 0 else 0)
+            if not 0 <= k < len(self):
+                raise IndexError(f"frame {key} out of range for {len(self)} frames")
+            return prepare_images(self._src[k:k + 1], self._size, self._label)[0]
+        if not isinstance(key, slice):
+            raise TypeError("frames are read by an index or a slice of samples")
+        return prepare_images(self._src[key], self._size, self._label)
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[:]
+        return out if dtype is None else out.astype(dtype)
+
+
+#: frames read at a time where a lazy trial is summed whole (the mean image)
+_BLOCK_FRAMES = 256
+
+
+def _blocks(im):
+    """``im`` itself when in memory, else slices of :data:`_BLOCK_FRAMES` frames."""
+    if isinstance(im, np.ndarray):
+        yield im
+        return
+    for s in range(0, len(im), _BLOCK_FRAMES):
+        yield im[s:s + _BLOCK_FRAMES]
+
+
 def _check_dataset(ds, image_size: int):
-    """(train [(u, img)], val [(u, img)]) with images at ``image_size``; DataError when unusable."""
+    """(train [(u, img)], val [(u, img)]) with images at ``image_size``; DataError when unusable.
+    ``img`` is a uint8 array, or a :class:`LazyPreparedFrames` where the dataset's frames are
+    read lazily (an HDF5 dataset)."""
     ds.validate()
     missing = [f"{i} ({tr.name or 'unnamed'})" for i, tr in enumerate(ds.trials) if tr.images is None]
     if missing:
@@ -486,7 +541,11 @@ def _check_dataset(ds, image_size: int):
                         "per sample)")
     out = {"train": [], "val": []}
     for i, tr in enumerate(ds.trials):
-        img = prepare_images(tr.images, image_size, f"trial {i} ({tr.name or 'unnamed'}) images")
+        label = f"trial {i} ({tr.name or 'unnamed'}) images"
+        if isinstance(tr.images, np.ndarray):
+            img = prepare_images(tr.images, image_size, label)
+        else:  # read on demand (HDF5): checked now, read batch by batch
+            img = LazyPreparedFrames(tr.images, image_size, label)
         out[tr.split].append((np.asarray(tr.u, np.float32), img))
     if not out["val"]:
         raise DataError("the dataset has no validation trials (split 'val'); the visuo model is scored "
@@ -495,12 +554,14 @@ def _check_dataset(ds, image_size: int):
 
 
 def mean_image(trials) -> np.ndarray:
-    """The mean frame (S, S) in [0, 1] of [(u, images)] trials."""
+    """The mean frame (S, S) in [0, 1] of [(u, images)] trials (lazy ones read in blocks: the
+    sum of uint8 levels in float64 is exact, so the mean is the same read whole or in blocks)."""
     acc = np.zeros(trials[0][1].shape[1:], np.float64)
     n = 0
     for _, im in trials:
-        acc += im.sum(0, dtype=np.float64)
-        n += len(im)
+        for block in _blocks(im):
+            acc += block.sum(0, dtype=np.float64)
+            n += len(block)
     return acc / n / 255.0
 
 
@@ -509,7 +570,7 @@ def mean_image_baseline(train, val, burn_in: int = 0) -> float:
     mean = mean_image(train)
     se, cnt = 0.0, 0
     for _, im in val:
-        x = im[burn_in:].astype(np.float64) / 255.0
+        x = np.asarray(im[burn_in:]).astype(np.float64) / 255.0  # one validation trial at a time
         se += float(((x - mean) ** 2).sum())
         cnt += x.size
     return se / cnt
@@ -547,6 +608,8 @@ class TrainResult:
     paths: dict = field(default_factory=dict)  # checkpoint, model, history, frames
     baseline_mean_image_mse: float = float("nan")
     config: VisuoConfig | None = None
+    device: str = "cpu"        # the torch device type it trained on: "cpu" or "cuda"
+    device_name: str = "cpu"   # "cpu" or the GPU's name (torch.cuda.get_device_name)
 
     @property
     def val_mse(self) -> float:
@@ -566,7 +629,7 @@ def _val_mse(model, val, burn_in: int, dev) -> float:
     with torch.inference_mode():
         for u, im in val:
             pred = model.predict(u)
-            x = im[burn_in:].astype(np.float32) / 255.0
+            x = np.asarray(im[burn_in:]).astype(np.float32) / 255.0  # one validation trial at a time
             se += float(((pred[burn_in:] - x).astype(np.float64) ** 2).sum())
             cnt += x.size
     return se / max(cnt, 1)
@@ -626,15 +689,20 @@ def _n_batches(train, cfg) -> int:
                      / cfg.batch_size)
 
 
-def save_frames_png(model, u, images, path, n_times: int = 6, burn_in: int = 0, title: str = "") -> Path:
-    """A two-row grid: predicted (top) against real (bottom) frames at ``n_times`` time points."""
+def save_frames_png(model, u, images, path, n_times: int = 6, burn_in: int = 0, title: str = "", *,
+                    robot=None, controller: str = "visuo-dynamic model, validation frames", model_hash=None,
+                    when=None) -> Path:
+    """A two-row grid: predicted (top) against real (bottom) frames at ``n_times`` time points;
+    stamped (:func:`host.plots.stamp`) with ``robot``, ``controller``, ``model_hash``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from host.plots import stamp
+
     pred = model.predict(u)
-    real = images.astype(np.float32) / 255.0
+    real = np.asarray(images).astype(np.float32) / 255.0
     T = len(u)
     idx = np.linspace(burn_in, T - 1, n_times).round().astype(int)
     fig, axes = plt.subplots(2, n_times, figsize=(2 * n_times, 4.4))
@@ -651,6 +719,7 @@ def save_frames_png(model, u, images, path, n_times: int = 6, burn_in: int = 0, 
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     return save_figure(fig, path, dpi=80)
 
 
@@ -666,10 +735,16 @@ def train_visuo(dataset, cfg: VisuoConfig | None = None, out_dir="out/visuo", re
     real frames of the first validation trial). ``resume=True`` continues from ``checkpoint.pt``
     (the same result as an uninterrupted run: every epoch's shuffling and noise derive from
     (seed, epoch)), training up to ``cfg.epochs``.
+
+    ``cfg.device`` "auto" trains on a CUDA GPU where torch sees one, else the CPU; the device used
+    is in the result (``device``, ``device_name``), ``history.json`` and the model file
+    (``trained_on``). A dataset loaded from HDF5 (frames read lazily) is read one batch of
+    streams at a time, never whole; it trains to the same weights as the same data in memory.
     """
     torch = _torch()
     cfg = (cfg or VisuoConfig.default()).validate()
     dev = resolve_device(cfg.device)
+    dev_name = device_name(dev)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     train, val = _check_dataset(dataset, cfg.image_size)
@@ -740,13 +815,17 @@ def train_visuo(dataset, cfg: VisuoConfig | None = None, out_dir="out/visuo", re
         _atomic_torch_save({"format": CHECKPOINT_FORMAT, "epoch": epoch + 1, "config": cfg.to_dict(),
                             "model": model.to_payload(), "optimizer": opt.state_dict(), "history": history},
                            ckpt_path)
-        atomic_write_text(paths["history"], json.dumps(
-            {"baseline_mean_image_mse": baseline, "config": cfg.to_dict(), "history": history}, indent=1))
+        atomic_write_text(paths["history"], json_dumps(
+            {"baseline_mean_image_mse": baseline, "config": cfg.to_dict(), "device": dev.type,
+             "device_name": dev_name, "history": history}, indent=1))
     model.eval()
+    model.trained_on = dev_name
     model.save(paths["model"])
     if frames_png:
         u, im = val[0]
-        save_frames_png(model, u, im, paths["frames"], burn_in=cfg.burn_in,
+        save_frames_png(model, u, im, paths["frames"], burn_in=cfg.burn_in, robot=getattr(dataset, "robot", None),
+                        controller=f"train visuo, {len(history)} epochs, seed {cfg.seed}",
                         title=f"validation: predicted (top) vs real (bottom); val MSE "
                               f"{history[-1]['val_mse']:.4f} (mean image {baseline:.4f})" if history else "")
-    return TrainResult(model=model, history=history, paths=paths, baseline_mean_image_mse=baseline, config=cfg)
+    return TrainResult(model=model, history=history, paths=paths, baseline_mean_image_mse=baseline, config=cfg,
+                       device=dev.type, device_name=dev_name)

@@ -268,13 +268,17 @@ def _save_fig(fig, path):
     return save_figure(fig, path, dpi=90)
 
 
-def plot_decay(result: DecayResult, path, real: DecayResult | None = None):
+def plot_decay(result: DecayResult, path, real: DecayResult | None = None, *, robot=None,
+               controller: str = "visuo-analysis: decay", model_hash=None, when=None):
     """The paper's Figure 8 bottom: mean MSE to steady state with min/max bounds (left) and on a
-    log scale with the fitted rate (right); ``real`` overlays the real system's curve."""
+    log scale with the fitted rate (right); ``real`` overlays the real system's curve. Stamped
+    (:func:`host.plots.stamp`) with ``robot``, ``controller``, ``model_hash``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from host.plots import stamp
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     for r, name, col in ((result, "model", "C0"), (real, "real", "C1")):
@@ -290,15 +294,20 @@ def plot_decay(result: DecayResult, path, real: DecayResult | None = None):
     a.legend()
     b.legend(fontsize=8)
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     return _save_fig(fig, path)
 
 
-def plot_limit_cycle(result: LimitCycleResult, path, noise_until_s: float | None = None):
-    """MSE to the noiseless-input cycle over time (and over the cycle's phase when known)."""
+def plot_limit_cycle(result: LimitCycleResult, path, noise_until_s: float | None = None, *, robot=None,
+                     controller: str = "visuo-analysis: limit cycle", model_hash=None, when=None):
+    """MSE to the noiseless-input cycle over time (and over the cycle's phase when known).
+    Stamped (:func:`host.plots.stamp`) with ``robot``, ``controller``, ``model_hash``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from host.plots import stamp
 
     polar = result.phase is not None
     fig = plt.figure(figsize=(10 if polar else 6, 3.8))
@@ -317,4 +326,5 @@ def plot_limit_cycle(result: LimitCycleResult, path, noise_until_s: float | None
         if result.real_mse is not None:
             p.plot(result.phase[:len(result.real_mse)], result.real_mse, lw=0.8, label="real")
     fig.tight_layout()
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     return _save_fig(fig, path)

@@ -3,6 +3,12 @@
 Data collection and the control loops' plants; the models are in :mod:`host.learn.node`, the
 Jacobian controller and its tasks in :mod:`host.control.node_control`.
 
+Every rig below takes the session's ``link``; without one, the rigs built inside a
+:func:`motor_loop` block use its link: the firmware's motor loop (the default), or the rods on
+simulated CiA 402 drives (``motor_loop("epos4")``, :mod:`host.loop.drives`: EPOS4s in profile
+position over CANopen, no fw_emu; ``softloop experiment node --drives epos4``). The numbers
+below are the firmware's.
+
 Data collection goes through the firmware like every other run: :class:`NodeRig` holds a
 :class:`host.loop.session.Session` (fw_emu in lockstep with the simulator), sends rod set-points
 (``set_inputs(u)``: the robot's ``InputSpace`` maps the three inputs to the four rods) and lets
@@ -47,6 +53,8 @@ Plants of the control loops (``lo``, ``hi``, ``dt``, ``reset() -> x``, ``apply(u
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 from collections import deque
 
@@ -57,9 +65,25 @@ from host.learn.errors import DataError
 from host.learn.node import DEMO_HALF_RANGE_M, Demonstrations
 from host.loop.session import Session
 
-__all__ = ["NodeRig", "collect_demonstrations", "collect_static", "FirmwareLoop", "KinematicLoop",
-           "AnalyticPlant", "SETTLE_MIN_S", "SETTLE_WINDOW_S", "SETTLE_TOL_M", "SETTLE_MAX_S",
+__all__ = ["NodeRig", "motor_loop", "MOTOR_LINK", "collect_demonstrations", "collect_static", "FirmwareLoop",
+           "KinematicLoop", "AnalyticPlant", "SETTLE_MIN_S", "SETTLE_WINDOW_S", "SETTLE_TOL_M", "SETTLE_MAX_S",
            "STEP_SETTLE_MIN_S", "STEP_SETTLE_WINDOW_S", "STEP_SETTLE_MAX_S", "RESET_MIN_S"]
+
+#: the rigs' link when none is given: fw_emu on the serial socket (the firmware's motor loop), or
+#: CiA 402 drives (``epos4``...: :mod:`host.loop.drives`) inside a :func:`motor_loop` block
+MOTOR_LINK = contextvars.ContextVar("node_rig_motor_link", default="serial-socket")
+
+
+@contextlib.contextmanager
+def motor_loop(link: str | None):
+    """The rigs built inside the block run their motors on ``link`` (None: the firmware's motor
+    loop, fw_emu on the serial socket; ``epos4`` / ``epos4:...``: CiA 402 drives instead)."""
+    token = MOTOR_LINK.set(link or "serial-socket")
+    try:
+        yield
+    finally:
+        MOTOR_LINK.reset(token)
+
 
 SETTLE_MIN_S = 0.1        # the arm follows its rods within ~0.1 s (measured)
 SETTLE_WINDOW_S = 0.1     # the reported rod positions stay within SETTLE_TOL_M this long ...
@@ -97,13 +121,14 @@ class NodeRig:
     count the camera frames taken and those without the marker."""
 
     def __init__(self, robot: str = "tendon_arm", *, seed: int = 0, camera: bool = False,
-                 link: str = "serial-socket", fw_binary: str | None = None, spin_s: float | None = 0.0,
+                 link: str | None = None, fw_binary: str | None = None, spin_s: float | None = 0.0,
                  settle_min_s: float = SETTLE_MIN_S, settle_window_s: float = SETTLE_WINDOW_S,
                  settle_tol_m: float = SETTLE_TOL_M, settle_max_s: float = SETTLE_MAX_S):
         self.settle_min_s = _positive("settle_min_s", settle_min_s)
         self.settle_window_s = _positive("settle_window_s", settle_window_s)
         self.settle_tol_m = _positive("settle_tol_m", settle_tol_m)
         self.settle_max_s = _positive("settle_max_s", settle_max_s)
+        link = MOTOR_LINK.get() if link is None else link   # (motor_loop: the firmware's, or drives)
         self.session = Session(robot, link=link, seed=seed, camera=camera, fw_binary=fw_binary, spin_s=spin_s)
         try:
             s = self.session
@@ -463,7 +488,7 @@ class KinematicLoop(_TipFeedback):
     owns an fw_emu process."""
 
     def __init__(self, robot: str = "tendon_arm", rate_hz: float = 15.0, feedback: str = "mocap",
-                 camera: bool | None = None, seed: int = 0, link: str = "serial-socket",
+                 camera: bool | None = None, seed: int = 0, link: str | None = None,
                  fw_binary: str | None = None, spin_s: float | None = 0.0,
                  settle_min_s: float = STEP_SETTLE_MIN_S, settle_window_s: float = STEP_SETTLE_WINDOW_S,
                  settle_tol_m: float = SETTLE_TOL_M, settle_max_s: float = STEP_SETTLE_MAX_S,
@@ -585,13 +610,14 @@ class FirmwareLoop(_TipFeedback):
     """
 
     def __init__(self, robot: str = "tendon_arm", rate_hz: float = 15.0, feedback: str = "camera",
-                 seed: int = 0, link: str = "serial-socket", fw_binary: str | None = None,
+                 seed: int = 0, link: str | None = None, fw_binary: str | None = None,
                  settle_min_s: float = 1.0, settle_max_s: float = 8.0, settle_tol_m: float = 2e-6,
                  spin_s: float | None = 0.0, camera: bool | None = None):
         _check_feedback(feedback)
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise SoftLoopError(f"rate_hz must be a positive number, got {rate_hz!r}")
         cam = (feedback == "camera") if camera is None else bool(camera or feedback == "camera")
+        link = MOTOR_LINK.get() if link is None else link   # (motor_loop: the firmware's, or drives)
         self.session = Session(robot, link=link, seed=seed, camera=cam, fw_binary=fw_binary, spin_s=spin_s)
         self._closed = False
         try:

@@ -11,7 +11,6 @@ largest differences of the logged set-points, pressures and duties.
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -75,14 +74,11 @@ def pressure_run(target: str | None, duration_s: float, robot: str = "planar_arm
 
 
 def _read_log(path: Path) -> dict:
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    cols = rows[0]
-    log = {c: [] for c in cols}
-    for r in rows[1:]:
-        for c, v in zip(cols, r):
-            log[c].append(float(v))
-    return log
+    """A log CSV read back with its columns' names as the run's log has them (``t``, ``sp_0``:
+    :func:`host.loop.runner.read_log_csv` takes the units off the header's names)."""
+    from host.loop.runner import read_log_csv
+
+    return read_log_csv(path)
 
 
 def deepc_run(target: str | None, header, model_meta: dict, out: Path, after_s: float, image=None,

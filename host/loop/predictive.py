@@ -250,11 +250,13 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
         logs["baseline"] = rb.log
     if out is not None:
         from host.fileio import write_results
+        from host.loop.mcap_log import tracking_reference, write_run_mcap
         from host.loop.runner import write_json, write_log_csv
 
         def metrics(path):
             d = path.parent
             m["files"] = {**{f"log_{k}": str(d / f"log_{k}.csv") for k in logs},
+                          **{f"mcap_{k}": str(d / f"log_{k}.mcap") for k in logs},
                           "plot": str(d / "tracking.png"), "metrics": str(path)}
             if can_log is not None:
                 m["files"]["can_log"] = str(can_log)
@@ -263,41 +265,119 @@ def run_tracking(robot: str, link: str, header_path, model_meta: dict, duration_
             write_json(m, path)
 
         writers = {f"log_{k}.csv": (lambda p, lg=lg: write_log_csv(lg, p)) for k, lg in logs.items()}
+        writers.update({f"log_{k}.mcap": (lambda p, k=k, lg=lg: write_run_mcap(
+            p, lg, channel_names=names, live=sensor is not None, solver=tm.solver if k == "predictive" else None,
+            reference=tracking_reference(ref, t0, (xi, zi)),
+            info={"robot": robot, "link": link, "run": k, "model_hash": summ["hash"], "seed": seed,
+                  "duration_s": duration_s, "reference": ref.describe(),
+                  "controller": f"{m['controller']} (firmware)" if k == "predictive" else m["baseline"]["controller"]}))
+            for k, lg in logs.items()})
         writers["tracking.png"] = lambda p: plot_tracking(
             logs, ref, t0, t_from, (xi, zi), p, f"{robot}: {m['controller']} (firmware) vs open-loop baseline, "
-            "sine reference")
+            "sine reference", robot=robot, controller=f"{m['controller']} (firmware)"
+            + (" vs open-loop baseline" if baseline else ""), model_hash=summ["hash"])
         writers["metrics.json"] = metrics
         write_results(Path(out), writers, "runs' logs, plot and metrics")
     return m
 
 
-def plot_tracking(logs: dict, ref, t0: float, t_from: float, idx, path: Path, title: str) -> None:
-    """PNG: z and x against the reference over time, and the x-z path."""
+def _error_series(log: dict, ref, t0: float, t_from: float, idx=(0, 1)) -> tuple[list, list]:
+    """(times, errors in mm) of the scored samples: :func:`_errors_mm` and the log times it scores."""
+    return [v for v in log["t"] if v - t0 >= t_from], _errors_mm(log, ref, t0, t_from, idx)
+
+
+def plot_tracking(logs: dict, ref, t0: float, t_from: float, idx, path: Path, title: str, *, robot=None,
+                  controller=None, model_hash=None, when=None) -> None:
+    """PNG: tip z and x against the reference over time (their y range: the tracked part); the
+    tracking error against time of each run in ``logs`` (:func:`_errors_mm`, mean and max in the
+    legend); tip z zoomed on the stretch where the runs' errors differ most (the largest error of
+    a single run); the x-z path. Stamped (:func:`host.plots.stamp`) with ``robot``,
+    ``controller`` (default: the runs' names) and ``model_hash``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+
+    from host.plots import error_panel, stamp
 
     path = Path(path)
     xi, zi = idx
-    fig, axes = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
-    t = logs["predictive"]["t"]
+    colour = {name: f"C{i}" for i, name in enumerate(logs)}
+    zo = {name: 2.9 - 0.1 * i for i, name in enumerate(logs)}  # the first run (predictive) drawn on top
+    fig = plt.figure(figsize=(10, 13), constrained_layout=True)
+    gs = fig.add_gridspec(4, 2, height_ratios=[1, 1, 1, 1.25])
+    az = fig.add_subplot(gs[0, :])
+    axx = fig.add_subplot(gs[1, :], sharex=az)
+    ae = fig.add_subplot(gs[2, :], sharex=az)
+    azoom = fig.add_subplot(gs[3, 0])
+    apath = fig.add_subplot(gs[3, 1])
+    t = logs[next(iter(logs))]["t"]
     rt = [v for v in t if v - t0 >= 0]
     ry = [ref(v - t0) for v in rt]
-    for ax, key, j, lab in ((axes[0], "tip_z", zi, "tip z (mm)"), (axes[1], "tip_x", xi, "tip x (mm)")):
-        ax.plot(rt, [1e3 * y[j] for y in ry], "k--", lw=1.2, label="reference")
+    for ax, key, j, lab in ((az, "tip_z", zi, "tip z (mm)"), (axx, "tip_x", xi, "tip x (mm)")):
+        ax.plot(rt, [1e3 * y[j] for y in ry], "k--", lw=1.4, label="reference", zorder=3)
         for name, lg in logs.items():
-            ax.plot(lg["t"], [1e3 * v for v in lg[key]], lw=1, label=name)
+            ax.plot(lg["t"], [1e3 * v for v in lg[key]], lw=1, color=colour[name], label=name, zorder=zo[name])
         ax.axvline(t0 + t_from, color="grey", lw=0.8, ls=":")
+        # the y range of the tracked part (the reference and the runs from t0 + t_from): the pre-roll's
+        # rise from rest would otherwise squeeze the millimetres that tell the runs apart
+        ys = [1e3 * y[j] for v, y in zip(rt, ry) if v - t0 >= t_from]
+        ys += [1e3 * w for lg in logs.values() for v, w in zip(lg["t"], lg[key]) if v - t0 >= t_from]
+        if ys:
+            lo, hi = min(ys), max(ys)
+            pad = 0.08 * (hi - lo) or 1.0
+            ax.set_ylim(lo - pad, hi + pad)
         ax.set_ylabel(lab)
         ax.legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[1].set_xlabel("simulated time (s); dotted: first solved predictive step")
-    ax = axes[2]
-    ax.plot([1e3 * y[xi] for y in ry], [1e3 * y[zi] for y in ry], "k--", lw=1.2, label="reference")
+    az.set_title(title)
+    series = {name: _error_series(lg, ref, t0, t_from, idx) for name, lg in logs.items()}
+    for name, (te, ee) in series.items():
+        error_panel(ae, te, ee, name, color=colour[name], zorder=zo[name])
+    ae.axvline(t0 + t_from, color="grey", lw=0.8, ls=":")
+    ae.set_xlabel("simulated time (s); dotted: first solved predictive step (the y ranges above: from there on)")
+    ae.set_title("tracking error |tip - reference| against time", fontsize=9)
+    errs = [np.asarray(e, dtype=float) for _, e in series.values()]
+    te = np.asarray(next(iter(series.values()))[0], dtype=float)
+    if te.size >= 2:
+        if len(errs) > 1 and all(e.size == te.size for e in errs):
+            k = int(np.nanargmax(np.abs(errs[0] - errs[1])))
+            why = "where the errors differ most"
+        else:
+            k = int(np.nanargmax(errs[0]))
+            why = "around the largest error"
+        w = (te[-1] - te[0]) / 8
+        lo = max(te[0], te[k] - w / 2)
+        hi = min(te[-1], lo + w)
+        lo = max(te[0], hi - w)
+        rsel = [(v, y) for v, y in zip(rt, ry) if lo <= v <= hi]
+        azoom.plot([v for v, _ in rsel], [1e3 * y[zi] for _, y in rsel], "k--", lw=1.4, label="reference", zorder=3)
+        for name, lg in logs.items():
+            sel = [(v, z) for v, z in zip(lg["t"], lg["tip_z"]) if lo <= v <= hi]
+            azoom.plot([v for v, _ in sel], [1e3 * z for _, z in sel], lw=1.2, color=colour[name], label=name,
+                       zorder=zo[name])
+        for ax in (az, ae):
+            ax.axvspan(lo, hi, color="0.88", zorder=0)
+        azoom.set_title(f"tip z, {lo:.1f}-{hi:.1f} s (shaded above: {why})", fontsize=9)
+        azoom.legend(fontsize=8)
+    else:
+        azoom.text(0.5, 0.5, "no scored samples", ha="center", va="center", transform=azoom.transAxes)
+    azoom.set_xlabel("simulated time (s)")
+    azoom.set_ylabel("tip z (mm)")
+    ax = apath
+    ax.plot([1e3 * y[xi] for y in ry], [1e3 * y[zi] for y in ry], "k--", lw=1.4, label="reference", zorder=3)
     for name, lg in logs.items():
-        ax.plot([1e3 * v for v in lg["tip_x"]], [1e3 * v for v in lg["tip_z"]], lw=1, label=name)
+        ax.plot([1e3 * v for v in lg["tip_x"]], [1e3 * v for v in lg["tip_z"]], lw=1, color=colour[name], label=name,
+                zorder=zo[name])
+    for lim, key, j in ((ax.set_xlim, "tip_x", xi), (ax.set_ylim, "tip_z", zi)):  # the tracked part, as above
+        vs = [1e3 * y[j] for v, y in zip(rt, ry) if v - t0 >= t_from]
+        vs += [1e3 * w for lg in logs.values() for v, w in zip(lg["t"], lg[key]) if v - t0 >= t_from]
+        if vs:
+            pad = 0.08 * (max(vs) - min(vs)) or 1.0
+            lim(min(vs) - pad, max(vs) + pad)
     ax.set_xlabel("tip x (mm)")
     ax.set_ylabel("tip z (mm)")
+    ax.set_title("x-z path (the tracked part)", fontsize=9)
     ax.legend(fontsize=8)
+    stamp(fig, robot=robot, controller=controller or " vs ".join(logs), model_hash=model_hash, when=when)
     save_figure(fig, path, dpi=110)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import json
 import math
 import sys
 import time
@@ -37,6 +36,7 @@ from typing import Callable
 
 from host.errors import FirmwareRebooted, SoftLoopError
 from host.fileio import atomic_file, save_figure
+from host.jsonout import dumps
 from host.hil_sim.robot_config import ChainRobotConfig
 from host.hil_sim.errors import SimulationUnstableError
 from host.loop.events import EventSchedule
@@ -556,33 +556,115 @@ def compute_metrics(log: dict, n: int, dt: float, band: float = 0.02, value: str
             f"max_abs_position_{unit}": [max(abs(x) for x in log[f"{value}_{c}"]) / scale for c in range(n)] if t else []}
 
 
+#: the units of log.csv's columns, as the suffix of each name in its header (``t_s``, ``p_0_pa``)
+LOG_UNITS = {"s": "s", "pa": "Pa", "m": "m", "pct": "%"}
+
+
+def log_column_unit(col: str, motor: bool) -> str | None:
+    """The unit suffix of a run log's column in log.csv (:data:`LOG_UNITS`; None: ``state``,
+    the FW_HEARTBEAT.STATE code). ``t``: s; ``sp_<c>``: Pa (a motor robot's: m); ``p_<c>``,
+    ``fw_p_<c>``: Pa (gauge); ``x_<c>``, ``fw_x_<c>``: m; ``duty_<c>``: %; ``tip_*``, ``mocap_*``: m.
+    A column of no such name is refused (:class:`SoftLoopError`): every column says its unit."""
+    head, _, tail = col.rpartition("_")
+    if col == "t":
+        return "s"
+    if col == "state":
+        return None
+    if tail.isdigit():
+        if head == "sp":
+            return "m" if motor else "pa"
+        if head in ("p", "fw_p"):
+            return "pa"
+        if head in ("x", "fw_x"):
+            return "m"
+        if head == "duty":
+            return "pct"
+    if col.startswith(("tip_", "mocap_")):
+        return "m"
+    raise SoftLoopError(f"run log column {col!r} has no unit (log.csv's header gives each column's unit)")
+
+
+def log_csv_header(log: dict) -> list[str]:
+    """log.csv's header: each column's name with its unit as a suffix (``t_s``, ``sp_0_pa``,
+    ``p_0_pa``, ``fw_p_0_pa``, ``duty_0_pct``, ``tip_x_m``, ``mocap_x_m``, ``state``)."""
+    motor = "x_0" in log
+    out = []
+    for c in log:
+        u = log_column_unit(c, motor)
+        out.append(c if u is None else f"{c}_{u}")
+    return out
+
+
 def write_log_csv(log: dict, path: Path) -> None:
-    """Write the log atomically (a temporary file renamed into place)."""
+    """Write the log atomically (a temporary file renamed into place), with the units in its
+    header (:func:`log_csv_header`); time to 9 significant digits (1 ms steps stay exact to
+    10^6 s), the other values to 6."""
     cols = list(log)
     with atomic_file(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(cols)
+        w.writerow(log_csv_header(log))
+        i_t = cols.index("t") if "t" in cols else -1
         for row in zip(*(log[c] for c in cols)):
-            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+            out = [f"{v:.6g}" if isinstance(v, float) else v for v in row]
+            if i_t >= 0:
+                out[i_t] = f"{row[i_t]:.9g}"
+            w.writerow(out)
+
+
+def read_log_csv(path) -> dict:
+    """A log.csv read back into :class:`RunResult`'s ``log`` (column name without its unit ->
+    list of floats); a log from before the units (header ``t,sp_0,...``) reads too."""
+    path = Path(path)
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise SoftLoopError(f"{path} is empty: not a run's log.csv")
+    header = rows[0]
+    motor = any(h in ("x_0", "x_0_m") for h in header)
+    cols = []
+    for h in header:
+        key = h
+        head, _, tail = h.rpartition("_")
+        if head and tail in LOG_UNITS:
+            try:
+                if log_column_unit(head, motor) == tail:
+                    key = head
+            except SoftLoopError:
+                pass
+        cols.append(key)
+    log = {c: [] for c in cols}
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != len(cols):
+            raise SoftLoopError(f"{path} line {i}: {len(r)} fields, its header has {len(cols)}")
+        for c, v in zip(cols, r):
+            log[c].append(float(v))
+    return log
 
 
 def write_json(obj, path: Path) -> None:
+    """Strict JSON (:func:`host.jsonout.dumps`: NaN and inf as null; a value JSON cannot hold
+    raises, naming its key, before anything is written), written atomically."""
+    text = dumps(obj, indent=2) + "\n"
     with atomic_file(path, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
+        f.write(text)
 
 
-def plot_run(log: dict, n: int, path: Path, title: str) -> None:
-    """PNG: set-point vs pressure (or rod position) per channel, valve / H-bridge duty, tip path."""
+def plot_run(log: dict, n: int, path: Path, title: str, *, robot=None, controller=None, model_hash=None,
+             when=None) -> None:
+    """PNG: set-point vs pressure (or rod position) per channel, the set-point error |set-point -
+    measured| of each channel against time (mean and max in the legend), valve / H-bridge duty,
+    tip path; stamped (:func:`host.plots.stamp`) with ``robot``, ``controller``, ``model_hash``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from host.plots import error_panel, stamp
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     t = log["t"]
-    fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+    fig, axes = plt.subplots(4, 1, figsize=(9, 12), constrained_layout=True)
     motor = "x_0" in log
     v, scale, what = ("x", 1e-3, "motor") if motor else ("p", 1e3, "chamber")
     ax = axes[0]
@@ -594,14 +676,20 @@ def plot_run(log: dict, n: int, path: Path, title: str) -> None:
     ax.legend(loc="upper right", fontsize=8, ncol=2)
     ax = axes[1]
     for c in range(n):
+        error_panel(ax, t, [abs(s - x) / scale for s, x in zip(log[f"sp_{c}"], log[f"{v}_{c}"])], f"{what} {c}",
+                    unit="mm" if motor else "kPa")
+    ax.set_ylabel("|set-point - rod position| (mm)" if motor else "|set-point - pressure| (kPa)")
+    ax = axes[2]
+    for c in range(n):
         ax.plot(t, log[f"duty_{c}"], label=f"{what} {c}")
     ax.set_ylabel("H-bridge duty % (+fwd / -rev)" if motor else "valve duty % (+inlet / -exhaust)")
     ax.set_xlabel("simulated time (s)")
     ax.legend(loc="upper right", fontsize=8)
-    ax = axes[2]
+    ax = axes[3]
     ax.plot([x * 1e3 for x in log["tip_x"]], [z * 1e3 for z in log["tip_z"]], lw=1)
     ax.set_xlabel("tip x (mm)")
     ax.set_ylabel("tip z (mm)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("tip path (motion capture frame)")
+    stamp(fig, robot=robot, controller=controller, model_hash=model_hash, when=when)
     save_figure(fig, path, dpi=110)

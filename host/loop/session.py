@@ -145,7 +145,9 @@ class Session:
     robot : a shipped robot name or a robot TOML path
     link : ``serial-socket`` (default), ``serial``, ``slcan``, ``socketcan:IFACE`` (fw_emu is
         started, ``--lockstep`` for a lockstep clock) or a device (``serial:PATH``,
-        ``can:slcan:PATH``, ...: a board, or an fw_emu someone else started)
+        ``can:slcan:PATH``, ...: a board, or an fw_emu someone else started); or CiA 402 drives
+        instead of the firmware (``epos4``, ``epos4:virtual[:NAME]``: simulated EPOS4 drives on
+        python-can's virtual bus; ``epos4:INTERFACE:CHANNEL``: real ones; :mod:`host.loop.drives`)
     seed : the simulated plant's noise seed
     camera : build the simulated plant with its camera (``plant.sim.render()``)
     fw_binary : the fw_emu to start (default build/host/fw_emu; a model image for predictive runs)
@@ -191,6 +193,12 @@ class Session:
         else:
             self.cfg = load_robot(robot)
         self.robot = robot
+        if isinstance(link, str) and link.split(":", 1)[0] == "epos4":
+            # CiA 402 drives instead of the firmware's motor loop (host.loop.drives): no fw_emu
+            from host.loop.drives import start_drives
+
+            start_drives(self, link, plant=plant, seed=seed, camera=camera, can_log=can_log, setpoints=setpoints)
+            return
         spec = parse_link(link)
         self.link = link
         self.transport = spec.transport

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from host.fileio import atomic_write_text
+from host.jsonout import dumps as json_dumps
 from host.sense.measurement import SensorError
 
 __all__ = ["CalibrationError", "Intrinsics", "CalibrationResult", "calibrate_charuco", "make_board",
@@ -253,7 +254,7 @@ def write_intrinsics(path, K, dist, image_size, rms_px=None, camera_pose=None, *
            "camera_pose": None if camera_pose is None else
            {"R": np.asarray(camera_pose[0], float).tolist(), "t": np.asarray(camera_pose[1], float).ravel().tolist()}}
     doc.update(extra)
-    return atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+    return atomic_write_text(path, json_dumps(doc, indent=1) + "\n")
 
 
 def read_intrinsics(path) -> Intrinsics:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import select
 import shutil
@@ -11,6 +12,8 @@ from pathlib import Path
 
 from host.errors import EmulatorError
 from host.protocol.dbc import REPO_ROOT
+
+log = logging.getLogger(__name__)
 
 #: Where ``make firmware`` builds the emulator.
 DEFAULT_FW_EMU = REPO_ROOT / "build" / "host" / "fw_emu"
@@ -81,6 +84,7 @@ class Emulator:
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      stdin=subprocess.DEVNULL)
         self.path = self._first_line(start_timeout)
+        log.debug("fw_emu pid %d: %s -> %s", self.proc.pid, " ".join(self.argv), self.path)
 
     def _first_line(self, timeout: float) -> str:
         try:
@@ -106,6 +110,7 @@ class Emulator:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+            log.debug("fw_emu pid %d stopped (exit status %s)", self.proc.pid, self.proc.returncode)
         for f in (self.proc.stdout, self.proc.stderr):
             if f:
                 f.close()
