@@ -50,7 +50,8 @@ import threading
 
 from host.errors import SoftLoopError
 from host.loop.plant import Plant, Sensors, SimPlant
-from host.target.cia402 import CW, EDS_PATH, MASTER_NODE_ID, NOTIFIER_CYCLE_S, SIM_TICK_COB_ID, SW
+from host.target.cia402 import (CW, EDS_PATH, MASTER_NODE_ID, NOTIFIER_CYCLE_S, SIM_TICK_COB_ID, SW,
+                                 pump_frames)
 
 __all__ = ["SimDrive", "SimDriveBank", "DrivePlant", "FAILURES"]
 
@@ -432,13 +433,7 @@ class SimDriveBank:
 
     def pump(self) -> None:
         """Handle every frame that has reached the drives, in this thread (the master's, in lockstep)."""
-        bus, notify = self.network.bus, self.network.notify
-        while True:
-            msg = bus.recv(0)
-            if msg is None:
-                return
-            if not (msg.is_error_frame or msg.is_remote_frame):
-                notify(msg.arbitration_id, msg.data, msg.timestamp)
+        pump_frames(self.network)
 
     def threaded(self, on: bool) -> None:
         """The drives' network read by its notifier thread (on) or by :meth:`pump` (off)."""

@@ -172,6 +172,11 @@ class DriveLink:
 
     def lockstep_tick(self, tick: int, counts, encoders=None, **_):
         self.master.now_s = tick * self.dt
+        self._cycle()
+        return self._zeros, self._zeros
+
+    def _cycle(self) -> None:
+        """One master cycle (SYNC, frames, safety checks); a drive error marks the run FAULT."""
         try:
             self.master.cycle()
         except DriveError as exc:
@@ -180,21 +185,13 @@ class DriveLink:
             raise
         finally:
             self._update()
-        return self._zeros, self._zeros
 
     def drain(self, timeout: float = 0.0) -> int:
         """On the wall clock: the tick's SYNC and the safety checks; in lockstep nothing (the
         tick did it)."""
         if self.master.lockstep:
             return 0
-        try:
-            self.master.cycle()
-        except DriveError as exc:
-            self.tm.state = "FAULT"
-            self.tm.faults.append(str(exc))
-            raise
-        finally:
-            self._update()
+        self._cycle()
         return 0
 
     def handle_raw(self, msg_id, data) -> None:

@@ -129,6 +129,18 @@ class SW:
     FOLLOWING_ERROR = 0x2000
 
 
+def pump_frames(network) -> None:
+    """Hand every frame waiting on a canopen Network's bus to its handlers, in this thread (in
+    lockstep both the master and the simulated drives run their frames here, not in a Notifier)."""
+    bus, notify = network.bus, network.notify
+    while True:
+        msg = bus.recv(0)
+        if msg is None:
+            return
+        if not (msg.is_error_frame or msg.is_remote_frame):
+            notify(msg.arbitration_id, msg.data, msg.timestamp)
+
+
 def state_name(sw: int) -> str:
     """The CiA 402 state a statusword shows."""
     if sw & 0x4F == 0x00:
@@ -546,13 +558,7 @@ class Cia402Master:
             self.syncs += 1
             self.network.sync.transmit()
             self.pump.pump()
-            bus, notify = self.network.bus, self.network.notify
-            while True:
-                msg = bus.recv(0)
-                if msg is None:
-                    break
-                if not (msg.is_error_frame or msg.is_remote_frame):
-                    notify(msg.arbitration_id, msg.data, msg.timestamp)
+            pump_frames(self.network)
             if not self._tick.is_set():
                 self._fail(DriveSilent(f"the simulated EPOS4 drives on {self.link} did not answer SYNC: "
                                        f"the drive simulator stopped"))
