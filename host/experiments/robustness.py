@@ -48,9 +48,9 @@ read the prepared models from it).
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -58,6 +58,8 @@ import numpy as np
 
 from host.errors import SoftLoopError
 from host.fileio import atomic_write_text, save_figure
+
+_log = logging.getLogger(__name__)  # progress lines (softloop: info: ...; -q hides them)
 
 __all__ = ["CONTROLLERS", "STIFFNESS", "PAYLOAD_KG", "NOISE", "grid_cells", "grid_points", "cell_overrides",
            "prepare", "robustness_point", "summarize", "markdown", "plot_heatmaps", "run_robustness"]
@@ -199,7 +201,7 @@ def prepare(shared_dir, *, quick: bool = False, seed: int = 0, link: str = "seri
 
     def say(msg):
         if progress:
-            print(f"[robustness prepare {time.perf_counter() - wall0:5.0f} s] {msg}", file=sys.stderr, flush=True)
+            _log.info(f"[robustness prepare {time.perf_counter() - wall0:5.0f} s] {msg}")
 
     say(f"nominal arm: {p['trials']} x {p['duration_s']:.0f} s of babbling at {p['sample_hz']:g} Hz")
     ds = collect(robot=ROBOT, duration_s=p["duration_s"], trials=p["trials"], val_trials=1,
@@ -760,8 +762,8 @@ def run_robustness(out_dir, *, run_points, quick: bool = False, controllers=tupl
         if q["controller"] == FLOOR:
             q.update(floor_sweep or {})
     if progress:
-        print(f"[robustness] {len(cells)} cells x {len(controllers)} controllers = {len(cells) * len(controllers)} "
-              f"runs{f', and {len(cells)} static sweeps for the floor' if floor else ''}", file=sys.stderr, flush=True)
+        _log.info(f"[robustness] {len(cells)} cells x {len(controllers)} controllers = {len(cells) * len(controllers)} "
+                  f"runs{f', and {len(cells)} static sweeps for the floor' if floor else ''}")
     names = [f"{q['controller']}_E{q['stiffness']:g}_plus{1e3 * q['payload_kg']:g}g_noise{q['noise']:g}" for q in points]
     sweep = run_points("robustness", points, out / "sweep", address=address, resume=resume, progress=progress,
                        num_cpus=num_cpus, names=names)
