@@ -614,17 +614,12 @@ def _plot_time(rows: list[dict], path: Path, *, robot="planar_arm", controller="
 
 
 def _read_log(path):
-    """(t, tip_x, tip_z) of a run's log: the firmware runs' (t, tip_x, tip_z, every tick) or the
-    host runs' (t_s, tip_x_m, tip_z_m, every 10 ms)."""
-    import csv
+    """(t, tip_x, tip_z) of a run's log: the firmware runs' log.csv (every tick) or the host runs'
+    (:func:`_write_log`, every 10 ms), both read by :func:`host.loop.runner.read_log_csv`."""
+    from host.loop.runner import read_log_csv
 
-    t, x, z = [], [], []
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            t.append(float(row.get("t", row.get("t_s"))))
-            x.append(float(row.get("tip_x", row.get("tip_x_m"))))
-            z.append(float(row.get("tip_z", row.get("tip_z_m"))))
-    return np.array(t), np.array(x), np.array(z)
+    log = read_log_csv(path)
+    return np.array(log["t"]), np.array(log["tip_x"]), np.array(log["tip_z"])
 
 
 def _mean_error_after(log_path, ref, t0: float, skip_s: float):
